@@ -1,0 +1,3 @@
+"""seod — safety-aware energy optimization runtime (see SEO.md)."""
+
+__version__ = "0.1.0"

@@ -1,0 +1,372 @@
+"""Typed configuration, loaded from YAML with errors that name the file, the key and what was expected.
+
+Every section is a frozen dataclass; `build()` turns parsed YAML into it, checking types, ranges
+(`meta(check=...)`) and unknown keys. Relative paths are resolved against the directory of the file
+that names them, so a config tree can be moved as a whole.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+import typing
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, TypeVar, get_args, get_origin
+
+import yaml
+
+T = TypeVar("T")
+
+PROJECT_ROOT = Path(__file__).resolve().parent.parent
+DEFAULT_CONFIG = PROJECT_ROOT / "config" / "default.yaml"
+
+
+class ConfigError(ValueError):
+    """A configuration value is missing, of the wrong type, out of range or unknown."""
+
+    def __init__(self, file: Path | str, key: str, expected: str, got: Any = dataclasses.MISSING) -> None:
+        self.file = str(file)
+        self.key = key or "<top level>"
+        self.expected = expected
+        tail = "" if got is dataclasses.MISSING else f", got {_show(got)}"
+        super().__init__(f"{self.file}: {self.key}: expected {expected}{tail}")
+
+
+def _show(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+# --- range checks attached to fields: each returns None when fine, else what was expected -------------
+
+Check = Callable[[Any], "str | None"]
+
+
+def positive(value: Any) -> str | None:
+    return None if value > 0 and math.isfinite(value) else "a finite number > 0"
+
+
+def non_negative(value: Any) -> str | None:
+    return None if value >= 0 and math.isfinite(value) else "a finite number >= 0"
+
+
+def in_range(low: float, high: float) -> Check:
+    def check(value: Any) -> str | None:
+        return None if low <= value <= high else f"a number in [{low}, {high}]"
+
+    return check
+
+
+def non_empty(value: Any) -> str | None:
+    return None if len(value) > 0 else "a non-empty list"
+
+
+def meta(*, check: Check | None = None, doc: str = "") -> dict[str, Any]:
+    """Field metadata: a range check and a one-line description."""
+    return {"check": check, "doc": doc}
+
+
+# --- the generic builder ------------------------------------------------------------------------------
+
+
+def load_yaml(path: Path) -> Any:
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(path, "", "a readable YAML file", exc.strerror) from None
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f"line {mark.line + 1}, column {mark.column + 1}" if mark is not None else "?"
+        raise ConfigError(path, f"<syntax at {where}>", "valid YAML", getattr(exc, "problem", str(exc))) from None
+
+
+def build(cls: type[T], data: Any, *, file: Path, key: str = "") -> T:
+    """Build dataclass `cls` from parsed YAML `data`; `key` is the path of `data` inside `file`."""
+    return typing.cast(T, _convert(cls, data, file, key))
+
+
+def _join(key: str, name: str | int) -> str:
+    if isinstance(name, int):
+        return f"{key}[{name}]"
+    return f"{key}.{name}" if key else name
+
+
+def _type_name(tp: Any) -> str:
+    if tp is type(None):
+        return "null"
+    origin = get_origin(tp)
+    if origin is Literal:
+        return "one of " + ", ".join(repr(a) for a in get_args(tp))
+    if origin in (types.UnionType, typing.Union):
+        return " or ".join(_type_name(a) for a in get_args(tp))
+    if origin is list or origin is tuple:
+        return f"a list of {_type_name(get_args(tp)[0])}"
+    if origin is dict:
+        return f"a mapping of {_type_name(get_args(tp)[1])}"
+    if dataclasses.is_dataclass(tp):
+        return f"a mapping ({tp.__name__})"
+    return {int: "an integer", float: "a number", str: "a string", bool: "true or false", Path: "a path"}.get(
+        tp, getattr(tp, "__name__", str(tp))
+    )
+
+
+def _convert(tp: Any, value: Any, file: Path, key: str) -> Any:
+    origin = get_origin(tp)
+    if tp is Any:
+        return value
+    if dataclasses.is_dataclass(tp) and isinstance(tp, type):
+        return _build_dataclass(tp, value, file, key)
+    if origin in (types.UnionType, typing.Union):
+        options = get_args(tp)
+        if value is None and type(None) in options:
+            return None
+        for option in options:
+            if option is type(None):
+                continue
+            try:
+                return _convert(option, value, file, key)
+            except ConfigError:
+                if len([o for o in options if o is not type(None)]) == 1:
+                    raise
+        raise ConfigError(file, key, _type_name(tp), value)
+    if origin is Literal:
+        if value in get_args(tp):
+            return value
+        raise ConfigError(file, key, _type_name(tp), value)
+    if origin in (list, tuple):
+        if not isinstance(value, list):
+            raise ConfigError(file, key, _type_name(tp), value)
+        items = [_convert(get_args(tp)[0], v, file, _join(key, i)) for i, v in enumerate(value)]
+        return tuple(items) if origin is tuple else items
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise ConfigError(file, key, _type_name(tp), value)
+        value_type = get_args(tp)[1]
+        out: dict[str, Any] = {}
+        for k, v in value.items():
+            if not isinstance(k, str):
+                raise ConfigError(file, _join(key, str(k)), "a string key", k)
+            out[k] = _convert(value_type, v, file, _join(key, k))
+        return out
+    if tp is bool:
+        if isinstance(value, bool):
+            return value
+        raise ConfigError(file, key, "true or false", value)
+    if tp is int:
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+        raise ConfigError(file, key, "an integer", value)
+    if tp is float:
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            number = float(value)
+            if math.isnan(number):
+                raise ConfigError(file, key, "a number", value)
+            return number
+        raise ConfigError(file, key, "a number", value)
+    if tp is str:
+        if isinstance(value, str):
+            return value
+        raise ConfigError(file, key, "a string", value)
+    if tp is Path:
+        if isinstance(value, str) and value:
+            path = Path(value).expanduser()
+            return path if path.is_absolute() else (file.parent / path).resolve()
+        raise ConfigError(file, key, "a path", value)
+    raise TypeError(f"config type {tp!r} is not supported")  # a programming error, not a user's
+
+
+def _build_dataclass(cls: type, value: Any, file: Path, key: str) -> Any:
+    if value is None:
+        value = {}
+    if not isinstance(value, dict):
+        raise ConfigError(file, key, _type_name(cls), value)
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    unknown = sorted(set(value) - set(fields), key=str)
+    if unknown:
+        raise ConfigError(file, _join(key, str(unknown[0])), "one of the keys " + ", ".join(fields), "an unknown key")
+    kwargs: dict[str, Any] = {}
+    for name, f in fields.items():
+        sub = _join(key, name)
+        if name not in value:
+            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+                raise ConfigError(file, sub, f"{_type_name(hints[name])} (the key is missing)")
+            continue
+        converted = _convert(hints[name], value[name], file, sub)
+        check: Check | None = f.metadata.get("check")
+        if check is not None and converted is not None:
+            problem = check(converted)
+            if problem is not None:
+                raise ConfigError(file, sub, problem, value[name])
+        kwargs[name] = converted
+    return cls(**kwargs)
+
+
+# --- the sections ---------------------------------------------------------------------------------------
+
+Subset = Literal["critical", "optimizable"]
+Optimization = Literal["none", "gating", "sensor_gating", "offload"]
+
+
+@dataclass(frozen=True)
+class RuntimeConfig:
+    tau_ms: float = field(default=20.0, metadata=meta(check=positive, doc="base period τ"))
+    max_window: int = field(default=50, metadata=meta(check=non_negative, doc="cap on δmax, in ticks"))
+    stale_after_ms: float = field(default=100.0, metadata=meta(check=positive, doc="critical state freshness"))
+
+    @property
+    def tau_s(self) -> float:
+        return self.tau_ms / 1000.0
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """One sensor pipeline: a sensor, its driver and (optionally) the neural model fed by it."""
+
+    name: str
+    subset: Subset
+    period_ms: float = field(metadata=meta(check=positive))
+    sensor: str = field(metadata=meta(doc="entry in the sensor data sheets"))
+    driver: str = field(metadata=meta(doc="name in the driver registry"))
+    model: Path | None = None
+    optimization: Optimization = "none"
+    power: str | None = field(default=None, metadata=meta(doc="platform profile entry; default: name"))
+    phase_ticks: int = field(default=0, metadata=meta(check=non_negative))
+    driver_options: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def power_entry(self) -> str:
+        return self.power or self.name
+
+
+@dataclass(frozen=True)
+class ModelPower:
+    inference_s: float = field(metadata=meta(check=positive, doc="T_N"))
+    power_w: float = field(metadata=meta(check=non_negative, doc="P_N"))
+    description: str = ""
+
+
+@dataclass(frozen=True)
+class PlatformProfile:
+    name: str
+    models: dict[str, ModelPower]
+    description: str = ""
+
+
+@dataclass(frozen=True)
+class SensorSheet:
+    p_meas_w: float = field(metadata=meta(check=non_negative, doc="P_meas"))
+    p_mech_w: float = field(metadata=meta(check=non_negative, doc="P_mech"))
+    description: str = ""
+
+
+@dataclass(frozen=True)
+class SensorSheets:
+    sensors: dict[str, SensorSheet]
+
+
+@dataclass(frozen=True)
+class RadioConfig:
+    """Wi-Fi radio power model, linear in rate (SEO.md §6)."""
+
+    alpha_up_mw_per_mbps: float = field(default=283.17, metadata=meta(check=non_negative))
+    alpha_down_mw_per_mbps: float = field(default=137.01, metadata=meta(check=non_negative))
+    beta_mw: float = field(default=132.86, metadata=meta(check=non_negative))
+
+
+@dataclass(frozen=True)
+class Config:
+    """The whole configuration of one vehicle; `source` is the file it was read from."""
+
+    vehicle: str
+    pipelines: list[PipelineConfig] = field(metadata=meta(check=non_empty))
+    platform: Path
+    sensors: Path
+    runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
+    radio: RadioConfig = field(default_factory=RadioConfig)
+    source: Path = field(default=Path("<memory>"), init=False, compare=False)
+    platform_profile: PlatformProfile = field(init=False, compare=False, repr=False)
+    sensor_sheets: SensorSheets = field(init=False, compare=False, repr=False)
+
+    def pipeline(self, name: str) -> PipelineConfig:
+        for p in self.pipelines:
+            if p.name == name:
+                return p
+        raise KeyError(name)
+
+    @property
+    def optimizable(self) -> list[PipelineConfig]:
+        return [p for p in self.pipelines if p.subset == "optimizable"]
+
+    @property
+    def critical(self) -> list[PipelineConfig]:
+        return [p for p in self.pipelines if p.subset == "critical"]
+
+    def period_ticks(self, pipeline: PipelineConfig) -> int:
+        """δ_i = p_i/τ if p_i is a multiple of τ, else ⌊p_i/τ⌋ + 1 (SEO.md §2)."""
+        return period_ticks(pipeline.period_ms, self.runtime.tau_ms)
+
+
+def period_ticks(period_ms: float, tau_ms: float) -> int:
+    ratio = period_ms / tau_ms
+    nearest = round(ratio)
+    # Periods are written in ms; tolerate float noise so 40/20 is exactly 2.
+    if nearest >= 1 and abs(ratio - nearest) < 1e-9:
+        return int(nearest)
+    return math.floor(ratio) + 1
+
+
+def _set(obj: Any, name: str, value: Any) -> None:
+    object.__setattr__(obj, name, value)  # frozen dataclass: fill the derived fields once, at load
+
+
+def load_config(path: Path | str = DEFAULT_CONFIG) -> Config:
+    """Read a vehicle config and the platform profile and sensor sheets it names; check references."""
+    path = Path(path).resolve()
+    config = build(Config, load_yaml(path), file=path)
+    _set(config, "source", path)
+    platform = build(PlatformProfile, load_yaml(config.platform), file=config.platform)
+    sheets = build(SensorSheets, load_yaml(config.sensors), file=config.sensors)
+    _set(config, "platform_profile", platform)
+    _set(config, "sensor_sheets", sheets)
+    _check_references(config, path)
+    return config
+
+
+def _check_references(config: Config, path: Path) -> None:
+    seen: set[str] = set()
+    for i, p in enumerate(config.pipelines):
+        key = f"pipelines[{i}]"
+        if p.name in seen:
+            raise ConfigError(path, f"{key}.name", "a pipeline name used once", p.name)
+        seen.add(p.name)
+        if p.sensor not in config.sensor_sheets.sensors:
+            raise ConfigError(
+                path, f"{key}.sensor", f"a sensor of {config.sensors.name}: {', '.join(config.sensor_sheets.sensors)}", p.sensor
+            )
+        if p.model is not None and p.power_entry not in config.platform_profile.models:
+            raise ConfigError(
+                path,
+                f"{key}.power",
+                f"a model entry of {config.platform.name}: {', '.join(config.platform_profile.models)}",
+                p.power_entry,
+            )
+        if p.subset == "critical" and p.optimization != "none":
+            raise ConfigError(path, f"{key}.optimization", "'none' for a critical pipeline", p.optimization)
+        if p.optimization != "none" and p.model is None:
+            raise ConfigError(path, f"{key}.model", f"a model file for optimization {p.optimization!r}")
+
+
+def describe(config: Config) -> Mapping[str, Any]:
+    """A plain summary for logs and `meta.yaml` files."""
+    return {
+        "vehicle": config.vehicle,
+        "source": str(config.source),
+        "tau_ms": config.runtime.tau_ms,
+        "pipelines": [dataclasses.asdict(p) | {"model": str(p.model) if p.model else None} for p in config.pipelines],
+    }

@@ -1,0 +1,69 @@
+"""seo-demo: Algorithm 1 and the energy ledger over a generated Δmax profile, in virtual time.
+
+The simplest real job of the core: a vehicle approaches a static obstacle head-on at constant speed
+and passes it; Δmax is the exact head-on expiration (r − r_min(π))/v while it approaches and infinite
+once the obstacle is behind. Prints per-model energy and gains against the baseline.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+from seod.clock import Ratekeeper, VirtualClock
+from seod.config import DEFAULT_CONFIG, ConfigError, load_config
+from seod.energy import EnergyLedger
+from seod.scheduler import Scheduler
+
+
+def head_on_delta_max(distance_m: float, speed_mps: float, r_bar: float = 4.0, sigma: float = 0.48) -> float:
+    r_min = r_bar / (1.0 - sigma)  # r_min(π) of SEO.md §3
+    if distance_m < 0:
+        return math.inf  # obstacle behind
+    return max(0.0, (distance_m - r_min) / speed_mps)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="seo-demo", description=__doc__.splitlines()[0])
+    parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG)
+    parser.add_argument("--speed-kmh", type=float, default=40.0)
+    parser.add_argument("--road-m", type=float, default=100.0)
+    parser.add_argument("--obstacle-m", type=float, default=80.0)
+    args = parser.parse_args(argv)
+    try:
+        config = load_config(args.config)
+    except ConfigError as exc:
+        print(f"seo-demo: {exc}", file=sys.stderr)
+        return 2
+
+    clock = VirtualClock()
+    keeper = Ratekeeper(config.runtime.tau_s, clock)
+    scheduler = Scheduler.from_config(config)
+    ledger = EnergyLedger.from_config(config)
+    speed = args.speed_kmh / 3.6
+    windows: list[int] = []
+    position = 0.0
+    while position < args.road_m:
+        plan = scheduler.step(lambda: head_on_delta_max(args.obstacle_m - position, speed))
+        if plan.new_window:
+            windows.append(plan.delta_max)
+        for name, decision in plan.decisions.items():
+            ledger.record(name, decision)
+        keeper.keep_time()
+        position += speed * config.runtime.tau_s
+
+    summary = ledger.summary()
+    print(f"seo-demo: {scheduler.tick} ticks of {config.runtime.tau_ms:g} ms, {len(windows)} windows, "
+          f"mean δmax {sum(windows) / len(windows):.1f} ticks (offloading needs seo-edge: gated here)")
+    print(f"{'model':<10}{'baseline J':>12}{'SEO J':>10}{'gain':>8}  decisions")
+    for name, account in ledger.accounts.items():
+        print(f"{name:<10}{account.baseline_j:>12.3f}{account.seo_j:>10.3f}{account.gain:>8.1%}  "
+              f"{dict(sorted(account.decisions.items()))}")
+    print(f"{'combined':<10}{ledger.baseline_j:>12.3f}{ledger.seo_j:>10.3f}{summary['gain']['combined']:>8.1%}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
