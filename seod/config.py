@@ -82,7 +82,9 @@ def load_yaml(path: Path) -> Any:
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1}, column {mark.column + 1}" if mark is not None else "?"
-        raise ConfigError(path, f"<syntax at {where}>", "valid YAML", getattr(exc, "problem", str(exc))) from None
+        raise ConfigError(
+            path, f"<syntax at {where}>", "valid YAML", getattr(exc, "problem", str(exc))
+        ) from None
 
 
 def build(cls: type[T], data: Any, *, file: Path, key: str = "") -> T:
@@ -109,7 +111,7 @@ def _type_name(tp: Any) -> str:
     if origin is dict:
         return f"a mapping of {_type_name(get_args(tp)[1])}"
     if dataclasses.is_dataclass(tp):
-        return f"a mapping ({tp.__name__})"
+        return f"a mapping ({getattr(tp, '__name__', tp)})"
     return {int: "an integer", float: "a number", str: "a string", bool: "true or false", Path: "a path"}.get(
         tp, getattr(tp, "__name__", str(tp))
     )
@@ -189,7 +191,9 @@ def _build_dataclass(cls: type, value: Any, file: Path, key: str) -> Any:
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     unknown = sorted(set(value) - set(fields), key=str)
     if unknown:
-        raise ConfigError(file, _join(key, str(unknown[0])), "one of the keys " + ", ".join(fields), "an unknown key")
+        raise ConfigError(
+            file, _join(key, str(unknown[0])), "one of the keys " + ", ".join(fields), "an unknown key"
+        )
     kwargs: dict[str, Any] = {}
     for name, f in fields.items():
         sub = _join(key, name)
@@ -217,7 +221,9 @@ Optimization = Literal["none", "gating", "sensor_gating", "offload"]
 class RuntimeConfig:
     tau_ms: float = field(default=20.0, metadata=meta(check=positive, doc="base period τ"))
     max_window: int = field(default=50, metadata=meta(check=non_negative, doc="cap on δmax, in ticks"))
-    stale_after_ms: float = field(default=100.0, metadata=meta(check=positive, doc="critical state freshness"))
+    stale_after_ms: float = field(
+        default=100.0, metadata=meta(check=positive, doc="critical state freshness")
+    )
 
     @property
     def tau_s(self) -> float:
@@ -280,6 +286,42 @@ class RadioConfig:
 
 
 @dataclass(frozen=True)
+class SafetyConfig:
+    """Safety filter Ψ and expiration table T (SEO.md §3–§4). Owned by seod.safety."""
+
+    sigma: float = field(default=0.48, metadata=meta(check=in_range(0.0, 1.0)))
+    r_bar_m: float = field(default=4.0, metadata=meta(check=positive, doc="safety radius r̄"))
+    l_r_m: float = field(default=2.0, metadata=meta(check=positive))
+    delta_f_max_rad: float = field(default=math.pi / 4, metadata=meta(check=in_range(0.0, math.pi / 2)))
+    v_max_mps: float = field(default=20.0, metadata=meta(check=positive))
+    a_max_mps2: float = field(default=3.0, metadata=meta(check=non_negative))
+    filtered: bool = field(default=True, metadata=meta(doc="Ψ active; false passes u through"))
+    method: Literal["path", "lipschitz"] = "path"
+    lut: Path | None = field(default=None, metadata=meta(doc="table file; default: the shipped one"))
+
+
+@dataclass(frozen=True)
+class CanConfig:
+    """The CAN bus carrying radar object frames in and actuator commands out (SEO.md §8)."""
+
+    interface: str = field(default="virtual", metadata=meta(doc="socketcan | virtual | remote"))
+    channel: str = "seod"
+    dbc: Path | None = field(default=None, metadata=meta(doc="default: config/seod.dbc"))
+
+
+@dataclass(frozen=True)
+class OffloadConfig:
+    """Offloading to seo-edge over Zenoh (SEO.md §7). Owned by seod.offload."""
+
+    zenoh: Path | None = field(default=None, metadata=meta(doc="Zenoh JSON5 config of the vehicle session"))
+    key_prefix: str = "seo"
+    encoding: Literal["raw", "zlib"] = "zlib"
+    channel: Literal["emulated", "measured"] = "emulated"
+    rayleigh_scale_mbps: float = field(default=20.0, metadata=meta(check=positive))
+    seed: int = 0
+
+
+@dataclass(frozen=True)
 class Config:
     """The whole configuration of one vehicle; `source` is the file it was read from."""
 
@@ -289,6 +331,10 @@ class Config:
     sensors: Path
     runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
     radio: RadioConfig = field(default_factory=RadioConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    can: CanConfig = field(default_factory=CanConfig)
+    offload: OffloadConfig = field(default_factory=OffloadConfig)
+    scenario: Path | None = field(default=None, metadata=meta(doc="scenario file for the simulator"))
     source: Path = field(default=Path("<memory>"), init=False, compare=False)
     platform_profile: PlatformProfile = field(init=False, compare=False, repr=False)
     sensor_sheets: SensorSheets = field(init=False, compare=False, repr=False)
@@ -347,7 +393,10 @@ def _check_references(config: Config, path: Path) -> None:
         seen.add(p.name)
         if p.sensor not in config.sensor_sheets.sensors:
             raise ConfigError(
-                path, f"{key}.sensor", f"a sensor of {config.sensors.name}: {', '.join(config.sensor_sheets.sensors)}", p.sensor
+                path,
+                f"{key}.sensor",
+                f"a sensor of {config.sensors.name}: {', '.join(config.sensor_sheets.sensors)}",
+                p.sensor,
             )
         if p.model is not None and p.power_entry not in config.platform_profile.models:
             raise ConfigError(
@@ -368,5 +417,7 @@ def describe(config: Config) -> Mapping[str, Any]:
         "vehicle": config.vehicle,
         "source": str(config.source),
         "tau_ms": config.runtime.tau_ms,
-        "pipelines": [dataclasses.asdict(p) | {"model": str(p.model) if p.model else None} for p in config.pipelines],
+        "pipelines": [
+            dataclasses.asdict(p) | {"model": str(p.model) if p.model else None} for p in config.pipelines
+        ],
     }

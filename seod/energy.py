@@ -84,7 +84,11 @@ class WifiRadio:
     @classmethod
     def from_config(cls, radio: RadioConfig) -> WifiRadio:
         per_mbps = 1e-3 / 1e6  # mW per Mbit/s → W per bit/s
-        return cls(radio.alpha_up_mw_per_mbps * per_mbps, radio.alpha_down_mw_per_mbps * per_mbps, radio.beta_mw * 1e-3)
+        return cls(
+            radio.alpha_up_mw_per_mbps * per_mbps,
+            radio.alpha_down_mw_per_mbps * per_mbps,
+            radio.beta_mw * 1e-3,
+        )
 
     def uplink_power_w(self, rate_bps: float) -> float:
         return self.alpha_up_w_per_bps * rate_bps + self.beta_w
@@ -126,7 +130,8 @@ class EnergyLedger:
     def from_config(cls, config: Config, pipelines: Iterable[PipelineConfig] | None = None) -> EnergyLedger:
         chosen = list(config.optimizable if pipelines is None else pipelines)
         return cls(
-            {p.name: ModelEnergy.from_pipeline(config, p) for p in chosen}, WifiRadio.from_config(config.radio)
+            {p.name: ModelEnergy.from_pipeline(config, p) for p in chosen},
+            WifiRadio.from_config(config.radio),
         )
 
     def record(self, name: str, decision: Decision) -> float:
@@ -145,7 +150,12 @@ class EnergyLedger:
         return charged
 
     def record_offload(
-        self, name: str, tx_bits: float, uplink_bps: float, rx_bits: float = 0.0, downlink_bps: float | None = None
+        self,
+        name: str,
+        tx_bits: float,
+        uplink_bps: float,
+        rx_bits: float = 0.0,
+        downlink_bps: float | None = None,
     ) -> float:
         """Charge an offload exchange: request on the uplink, reply (if any) on the downlink."""
         if self.radio is None:

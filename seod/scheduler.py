@@ -125,7 +125,8 @@ class Scheduler:
     @classmethod
     def from_config(cls, config: Config) -> Scheduler:
         specs = [
-            ModelSpec(p.name, config.period_ticks(p), p.optimization, p.phase_ticks) for p in config.optimizable
+            ModelSpec(p.name, config.period_ticks(p), p.optimization, p.phase_ticks)
+            for p in config.optimizable
         ]
         return cls(specs, config.runtime.tau_s, config.runtime.max_window)
 

@@ -46,7 +46,8 @@ def main(argv: list[str] | None = None) -> int:
     windows: list[int] = []
     position = 0.0
     while position < args.road_m:
-        plan = scheduler.step(lambda: head_on_delta_max(args.obstacle_m - position, speed))
+        distance = args.obstacle_m - position
+        plan = scheduler.step(lambda d=distance: head_on_delta_max(d, speed))  # type: ignore[misc]
         if plan.new_window:
             windows.append(plan.delta_max)
         for name, decision in plan.decisions.items():
@@ -55,13 +56,19 @@ def main(argv: list[str] | None = None) -> int:
         position += speed * config.runtime.tau_s
 
     summary = ledger.summary()
-    print(f"seo-demo: {scheduler.tick} ticks of {config.runtime.tau_ms:g} ms, {len(windows)} windows, "
-          f"mean δmax {sum(windows) / len(windows):.1f} ticks (offloading needs seo-edge: gated here)")
+    print(
+        f"seo-demo: {scheduler.tick} ticks of {config.runtime.tau_ms:g} ms, {len(windows)} windows, "
+        f"mean δmax {sum(windows) / len(windows):.1f} ticks (offloading needs seo-edge: gated here)"
+    )
     print(f"{'model':<10}{'baseline J':>12}{'SEO J':>10}{'gain':>8}  decisions")
     for name, account in ledger.accounts.items():
-        print(f"{name:<10}{account.baseline_j:>12.3f}{account.seo_j:>10.3f}{account.gain:>8.1%}  "
-              f"{dict(sorted(account.decisions.items()))}")
-    print(f"{'combined':<10}{ledger.baseline_j:>12.3f}{ledger.seo_j:>10.3f}{summary['gain']['combined']:>8.1%}")
+        print(
+            f"{name:<10}{account.baseline_j:>12.3f}{account.seo_j:>10.3f}{account.gain:>8.1%}  "
+            f"{dict(sorted(account.decisions.items()))}"
+        )
+    print(
+        f"{'combined':<10}{ledger.baseline_j:>12.3f}{ledger.seo_j:>10.3f}{summary['gain']['combined']:>8.1%}"
+    )
     return 0
 
 
