@@ -8,6 +8,7 @@ once the obstacle is behind. Prints per-model energy and gains against the basel
 from __future__ import annotations
 
 import argparse
+import functools
 import math
 import sys
 from pathlib import Path
@@ -47,7 +48,7 @@ def main(argv: list[str] | None = None) -> int:
     position = 0.0
     while position < args.road_m:
         distance = args.obstacle_m - position
-        plan = scheduler.step(lambda d=distance: head_on_delta_max(d, speed))  # type: ignore[misc]
+        plan = scheduler.step(functools.partial(head_on_delta_max, distance, speed))
         if plan.new_window:
             windows.append(plan.delta_max)
         for name, decision in plan.decisions.items():
