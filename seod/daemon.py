@@ -1,0 +1,231 @@
+"""seod, the real-time daemon: SEO.md §5 every τ against the configured drivers.
+
+A small class in the style of openpilot's car daemon: `state_update()` reads the drivers (radar,
+camera, LiDAR) into the loop, `controls_update()` runs π and Ψ and sends the command to the
+actuators, `optimize_update()` runs the window logic for Λ' (local runs, offloads, fallbacks), and
+`publish()` logs the tick and pets the watchdog; `step()` calls them in that order. Its drivers,
+telemetry, notifier and clock are constructor arguments, so tests inject real in-process buses and
+replay/evaluation inject a virtual clock.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from seod.clock import Clock, Ratekeeper
+from seod.drivers import (
+    ActuatorSink,
+    CameraFrame,
+    DriverStatus,
+    Frame,
+    GroundTruth,
+    RadarScan,
+    SensorSource,
+)
+from seod.loop import SeoLoop
+from seod.service import ServiceNotifier, SignalFlags
+from seod.telemetry import NullTelemetry, Scene, Telemetry, TickRecord
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class DaemonStats:
+    ticks: int = 0
+    tick_ms: list[float] = field(default_factory=list)
+    collisions: int = 0
+    off_road: int = 0
+    finished: bool = False
+    radar_errors: dict[str, int] = field(default_factory=dict)
+    source_errors: dict[str, dict[str, int]] = field(default_factory=dict)
+
+
+class Seod:
+    """One vehicle's SEO runtime. `run()` drives `step()` from the clock until stopped."""
+
+    def __init__(
+        self,
+        loop: SeoLoop,
+        *,
+        radar: SensorSource,
+        sources: Mapping[str, SensorSource],
+        actuator: ActuatorSink,
+        clock: Clock,
+        telemetry: Telemetry | None = None,
+        notifier: ServiceNotifier | None = None,
+        ground_truth: SensorSource | None = None,
+        road: tuple[float, float] = (100.0, 3.5),
+    ) -> None:
+        self.loop = loop
+        self.radar = radar
+        self.sources = dict(sources)
+        self.actuator = actuator
+        self.clock = clock
+        self.telemetry: Telemetry = telemetry if telemetry is not None else NullTelemetry()
+        self.notifier = notifier
+        self.ground_truth = ground_truth
+        self.road = road
+        self.keeper = Ratekeeper(loop.config.runtime.tau_s, clock)
+        self.stats = DaemonStats()
+        self._frames: dict[str, Frame] = {}
+        self._truth: GroundTruth | None = None
+        self._record: TickRecord | None = None
+        self._tick_started = clock.now()
+        self._radar_errors_seen = 0
+        self._was_stale = False
+
+    # -- the four steps ------------------------------------------------------------------------------
+
+    def state_update(self) -> None:
+        scans = [f for f in self.radar.read() if isinstance(f, RadarScan)]
+        radar_status = self.radar.status()
+        for name, source in self.sources.items():
+            frames = source.read()
+            if frames:
+                self._frames[name] = frames[-1]
+        if self.ground_truth is not None:
+            for frame in self.ground_truth.read():
+                if isinstance(frame, GroundTruth):
+                    self._truth = frame
+        # A CAN or decode error on the critical path since the last tick trips the fail-safe (SEO.md §5).
+        errors = radar_status.error_count
+        fault = errors > self._radar_errors_seen
+        self._radar_errors_seen = errors
+        self.loop.state_update(scans[-1] if scans else None, self._frames, critical_fault=fault)
+
+    def controls_update(self) -> None:
+        self.actuator.send(self.loop.controls_update())
+
+    def optimize_update(self) -> None:
+        _, self._record = self.loop.optimize_update()
+
+    def publish(self) -> None:
+        record = self._record
+        assert record is not None
+        record.tick_ms = (self.clock.now() - self._tick_started) * 1000.0
+        record.lag_ms = self.keeper.stats.lags_s[-1] * 1000.0 if self.keeper.stats.lags_s else 0.0
+        self.stats.tick_ms.append(record.tick_ms)
+        scene = None
+        if self._truth is not None:
+            truth = self._truth
+            scene = Scene(
+                (truth.x_m, truth.y_m),
+                truth.yaw_rad,
+                [(o.x_m, o.y_m, o.radius_m) for o in truth.obstacles],
+                self.road[0],
+                self.road[1],
+            )
+            self.stats.collisions = int(truth.collided)
+            self.stats.off_road = int(truth.off_road)
+            self.stats.finished = truth.finished
+        image = None
+        camera = self._frames.get("camera")
+        if isinstance(camera, CameraFrame) and record.decisions.get("camera") in ("compute", "fallback"):
+            image = camera.image
+        self.telemetry.log_tick(record, scene, image)
+        if record.stale and record.new_window and (record.tick == 0 or not self._was_stale):
+            self.telemetry.event(record.tick, "critical state stale: δmax = 0")
+        self._was_stale = record.stale
+        if self.notifier is not None:
+            self.notifier.watchdog(self.clock.now())
+
+    def step(self) -> None:
+        self._tick_started = self.clock.now()
+        self.state_update()
+        self.controls_update()
+        self.optimize_update()
+        self.publish()
+        self.stats.ticks += 1
+
+    # -- running -------------------------------------------------------------------------------------
+
+    def run(self, *, duration_s: float | None = None, flags: SignalFlags | None = None) -> None:
+        """Tick until `duration_s` of clock time, a stop signal, or the plant says the drive is over."""
+        start = self.clock.now()
+        if self.notifier is not None:
+            self.notifier.ready(f"running, τ = {self.loop.config.runtime.tau_ms:g} ms")
+        last_status = start
+        while True:
+            self.step()
+            if flags is not None and flags.reload.is_set():
+                flags.reload.clear()
+                log.warning(
+                    "SIGHUP: nothing can be reloaded safely mid-drive (models, table and drivers are fixed); restart to apply a new config"
+                )
+                self.telemetry.event(self.stats.ticks, "SIGHUP ignored: restart to reload")
+            if flags is not None and flags.stop.is_set():
+                break
+            if duration_s is not None and self.clock.now() - start >= duration_s:
+                break
+            if self._truth is not None and self._truth.done:
+                log.info(
+                    "plant reports the drive is over (%s)",
+                    "collision" if self._truth.collided else "end of road",
+                )
+                break
+            if self.notifier is not None and self.clock.now() - last_status >= 1.0:
+                last_status = self.clock.now()
+                self.notifier.status(self.status_line())
+            if self.keeper.keep_time():
+                self.telemetry.event(self.stats.ticks, f"overrun at tick {self.stats.ticks}")
+        if self.notifier is not None:
+            self.notifier.stopping()
+
+    def status_line(self) -> str:
+        gain = self.loop.ledger.gain
+        return f"tick {self.stats.ticks}, gain {gain:.1%}, overruns {self.keeper.stats.overruns}"
+
+    def summary(self) -> dict[str, Any]:
+        radar = self.radar.status()
+        statuses: dict[str, DriverStatus] = {n: s.status() for n, s in self.sources.items()}
+        summary: dict[str, Any] = self.loop.summary()
+        summary.update(
+            {
+                "ticks": self.stats.ticks,
+                "overruns": self.keeper.stats.overruns,
+                "tick_jitter_p50_ms": self.keeper.stats.percentile_ms(50),
+                "tick_jitter_p99_ms": self.keeper.stats.percentile_ms(99),
+                "tick_work_p99_ms": _percentile(self.stats.tick_ms, 99),
+                "collisions": self.stats.collisions,
+                "off_road": self.stats.off_road,
+                "finished": self.stats.finished,
+                "driver_errors": {"radar": radar.errors, **{n: s.errors for n, s in statuses.items()}},
+            }
+        )
+        return summary
+
+    def close(self) -> None:
+        self.telemetry.close()
+        drivers: list[SensorSource | ActuatorSink] = [self.radar, *self.sources.values(), self.actuator]
+        for driver in drivers:
+            try:
+                driver.close()
+            except Exception:  # closing must not hide the summary
+                log.exception("closing a driver failed")
+        if self.ground_truth is not None:
+            self.ground_truth.close()
+
+
+def _percentile(values: list[float], q: float) -> float:
+    if not values:
+        return 0.0
+    ordered = sorted(values)
+    return ordered[min(len(ordered) - 1, round(q / 100 * (len(ordered) - 1)))]
+
+
+def write_summary(path: Path, summary: Mapping[str, Any]) -> None:
+    """Write atomically, so a reader never sees half a summary (SIGTERM mid-write)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(summary, indent=2, sort_keys=True, default=float) + "\n")
+    tmp.replace(path)
+
+
+def now_id() -> str:
+    return time.strftime("%Y%m%dT%H%M%S")

@@ -1,0 +1,335 @@
+"""The runtime loop of SEO.md §5, one tick at a time, with no I/O of its own.
+
+    x, Θ'' ← run every model in Λ''                   # state_update()
+    Θ ← aggregate(Θ', Θ'')
+    u ← π(Θ);  u' ← Ψ(x, u);  send u' to the actuators  # controls_update()
+    window logic of Algorithm 1 for each N_i in Λ'     # optimize_update()
+
+Everything outside — the clock, the sensor frames, the models, the safety filter and table, the
+offload client — comes in through the small ports below, so the daemon (real clock, CAN and Zenoh
+drivers), replay (recorded frames) and evaluation (the simulator on a virtual clock) all run this
+same code. The caller sends the command that `controls_update()` returns.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections import Counter
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from seod.aggregate import Aggregate, AggregateError, RadarState, Theta
+from seod.clock import Clock
+from seod.config import Config
+from seod.drivers import ActuatorCommand, Frame, RadarScan
+from seod.energy import EnergyLedger
+from seod.scheduler import Decision, Scheduler, TickPlan
+from seod.telemetry import TickRecord
+
+log = logging.getLogger(__name__)
+
+Tensors = dict[str, np.ndarray]
+Obstacles = Sequence[tuple[float, float]]  # (r, ξ) per obstacle, SEO.md §3
+
+
+# --- ports -------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Shielded:
+    """Ψ's verdict on one steering command."""
+
+    steering_rad: float
+    intervened: bool
+    barrier_h: list[float]
+
+
+class SafetyPort(Protocol):
+    """Ψ and the table T, in steering terms (the port converts to the slip angle β)."""
+
+    def shield(self, obstacles: Obstacles, steering_rad: float) -> Shielded: ...
+
+    def expiration_s(self, obstacles: Obstacles, steering_rad: float, speed_mps: float) -> float:
+        """Δmax for holding this control; 0 for bad input, ∞ with nothing in range."""
+        ...
+
+
+class ControllerPort(Protocol):
+    """π: Θ → actuator command."""
+
+    def control(self, theta: Theta) -> ActuatorCommand: ...
+
+
+class DetectorPort(Protocol):
+    """One optimizable model N_i: turns its sensor frame into input tensors and runs locally."""
+
+    def prepare(self, frame: Frame) -> Tensors: ...
+
+    def infer(self, feeds: Tensors) -> Tensors: ...
+
+    @property
+    def last_latency_ms(self) -> float: ...
+
+
+class OffloadPort(Protocol):
+    """The edge client (SEO.md §7). Nothing here blocks the loop."""
+
+    def eta_ticks(self, name: str) -> int | None:
+        """δ̂ for `name` in ticks (rounded up); None when offloading is impossible now."""
+        ...
+
+    def start(self, name: str, window: int, feeds: Tensors, stamp_s: float, deadline_s: float) -> None:
+        """Send `feeds` for `window`; the reply is useful only until `deadline_s` (clock time)."""
+        ...
+
+    def ready(self, window: int) -> set[str]:
+        """Models whose reply for `window` has arrived (valid, in time)."""
+        ...
+
+    def take(self, name: str, window: int) -> tuple[Tensors, float, float] | None:
+        """The reply for (`name`, `window`): (outputs, stamp of the frame sent, round trip ms)."""
+        ...
+
+    def drain_energy(self) -> list[tuple[str, float, float, float, float]]:
+        """Radio exchanges since the last call: (model, tx_bits, uplink_bps, rx_bits, downlink_bps)."""
+        ...
+
+
+# --- the loop ----------------------------------------------------------------------------------------
+
+
+@dataclass
+class LoopCounters:
+    stale_critical_ticks: int = 0
+    filter_interventions: int = 0
+    missing_frames: Counter[str] = field(default_factory=Counter)
+    bad_outputs: Counter[str] = field(default_factory=Counter)
+    offloads: int = 0
+    accepted_offloads: int = 0
+    fallbacks: int = 0
+
+
+class SeoLoop:
+    """Algorithm 1 over injected ports; call `state_update`, `controls_update`, `optimize_update` in order."""
+
+    def __init__(
+        self,
+        config: Config,
+        *,
+        clock: Clock,
+        safety: SafetyPort,
+        controller: ControllerPort,
+        detectors: Mapping[str, DetectorPort],
+        offload: OffloadPort | None = None,
+    ) -> None:
+        self.config = config
+        self.clock = clock
+        self.safety = safety
+        self.controller = controller
+        self.detectors = dict(detectors)
+        self.offload = offload
+        self.scheduler = Scheduler.from_config(config)
+        self.ledger = EnergyLedger.from_config(config)
+        self.aggregate = Aggregate([m.name for m in self.scheduler.models])
+        self.counters = LoopCounters()
+        missing = [m.name for m in self.scheduler.models if m.name not in self.detectors]
+        if missing:
+            raise ValueError(f"no detector for optimizable model(s): {', '.join(missing)}")
+        self._stale_after_s = config.runtime.stale_after_ms / 1000.0
+        self._radar: RadarScan | None = None
+        self._frames: Mapping[str, Frame] = {}
+        self._critical_fault = False
+        self._stale = True
+        self._command = ActuatorCommand()
+        self._desired = ActuatorCommand()
+        self._shielded = Shielded(0.0, False, [])
+        self._t0 = clock.now()
+        self._was_stale = False
+
+    # -- phase 1 ------------------------------------------------------------------------------------
+
+    def state_update(
+        self, radar: RadarScan | None, frames: Mapping[str, Frame], *, critical_fault: bool = False
+    ) -> None:
+        """The critical state x (radar) and the latest frame of each optimizable sensor.
+
+        `radar` is the newest scan (None: nothing new this tick); `critical_fault` reports a CAN or
+        decode error on the critical path; `frames` may be lazy (a simulator renders on access).
+        """
+        now = self.clock.now()
+        if radar is not None:
+            self._radar = radar
+            try:
+                r, xi = zip(*radar.state, strict=True) if radar.objects else ((), ())
+                self.aggregate.update_radar(
+                    RadarState(tuple(r), tuple(xi), radar.ego_speed_mps), radar.timestamp
+                )
+            except AggregateError as exc:
+                log.warning("radar scan %d rejected: %s", radar.seq, exc)
+                critical_fault = True
+        self._frames = frames
+        self._critical_fault = critical_fault
+        age = math.inf if self._radar is None else now - self._radar.timestamp
+        self._stale = critical_fault or age > self._stale_after_s
+        if self._stale != self._was_stale:
+            log.warning(
+                "critical state %s (age %.0f ms)",
+                "STALE: δmax = 0" if self._stale else "fresh again",
+                age * 1e3,
+            )
+            self._was_stale = self._stale
+
+    @property
+    def critical_stale(self) -> bool:
+        return self._stale
+
+    def _obstacles(self) -> Obstacles:
+        return self._radar.state if self._radar is not None else []
+
+    def _speed(self) -> float:
+        return self._radar.ego_speed_mps if self._radar is not None else 0.0
+
+    # -- phase 2 ------------------------------------------------------------------------------------
+
+    def controls_update(self) -> ActuatorCommand:
+        """u ← π(Θ); u' ← Ψ(x, u). Returns u', the command to send this tick."""
+        theta = self.aggregate.snapshot(self.clock.now())
+        desired = self.controller.control(theta)
+        shielded = self.safety.shield(self._obstacles(), desired.steering_rad)
+        if not self.config.safety.filtered:  # "unfiltered": Ψ passes u through, Δmax still computed
+            shielded = Shielded(desired.steering_rad, False, shielded.barrier_h)
+        if shielded.intervened:
+            self.counters.filter_interventions += 1
+        self._desired = desired
+        self._shielded = shielded
+        self._command = ActuatorCommand(shielded.steering_rad, desired.throttle, desired.brake)
+        return self._command
+
+    # -- phase 3 ------------------------------------------------------------------------------------
+
+    def _delta_max_s(self) -> float:
+        return self.safety.expiration_s(self._obstacles(), self._command.steering_rad, self._speed())
+
+    def optimize_update(self) -> tuple[TickPlan, TickRecord]:
+        """The window logic of Algorithm 1 for Λ': gate, offload, accept, or run each model."""
+        now = self.clock.now()
+        if self._stale:
+            self.counters.stale_critical_ticks += 1
+        offload = self.offload
+        # Replies are for the window in progress; a window starting now has no offload in flight.
+        window = self.scheduler.window
+        sampled: list[float] = []
+
+        def delta_max() -> float:
+            value = self._delta_max_s()
+            sampled.append(value)
+            return value
+
+        plan = self.scheduler.step(
+            delta_max,
+            offload_eta_ticks=offload.eta_ticks if offload is not None else (lambda _: None),
+            offload_ready=offload.ready(window) if offload is not None else (),
+            critical_stale=self._stale,
+        )
+        inference_ms: dict[str, float] = {}
+        offload_ms: dict[str, float] = {}
+        for name, decision in plan.decisions.items():
+            if decision is not Decision.IDLE:
+                self._execute(name, decision, plan, now, inference_ms, offload_ms)
+            self.ledger.record(name, decision)
+        if offload is not None:
+            for model, tx_bits, up_bps, rx_bits, down_bps in offload.drain_energy():
+                self.ledger.record_offload(model, tx_bits, up_bps, rx_bits, down_bps)
+        record = TickRecord(
+            tick=plan.tick,
+            time_s=now - self._t0,
+            window=plan.window,
+            window_tick=plan.window_tick,
+            delta_max_ticks=plan.delta_max,
+            new_window=plan.new_window,
+            stale=plan.stale,
+            decisions={n: d.value for n, d in plan.decisions.items()},
+            delta_max_s=sampled[0] if sampled else None,
+            steering_desired_rad=self._desired.steering_rad,
+            steering_rad=self._command.steering_rad,
+            throttle=self._command.throttle,
+            brake=self._command.brake,
+            intervened=self._shielded.intervened,
+            barrier_h=list(self._shielded.barrier_h),
+            energy_seo_j={n: a.seo_j for n, a in self.ledger.accounts.items()},
+            energy_baseline_j={n: a.baseline_j for n, a in self.ledger.accounts.items()},
+            inference_ms=inference_ms,
+            offload_ms=offload_ms,
+        )
+        return plan, record
+
+    def _execute(
+        self,
+        name: str,
+        decision: Decision,
+        plan: TickPlan,
+        now: float,
+        inference_ms: dict[str, float],
+        offload_ms: dict[str, float],
+    ) -> None:
+        if decision in (Decision.GATE, Decision.SENSOR_GATE):
+            return
+        if decision is Decision.ACCEPT_OFFLOAD:
+            assert self.offload is not None
+            reply = self.offload.take(name, plan.window)
+            if reply is not None and self._accept(name, reply[0], reply[1]):
+                offload_ms[name] = reply[2]
+                self.counters.accepted_offloads += 1
+                return
+            decision = Decision.FALLBACK  # the reply vanished or was bad: run locally after all
+        frame = self._frames.get(name)
+        if frame is None:
+            self.counters.missing_frames[name] += 1
+            return
+        detector = self.detectors[name]
+        feeds = detector.prepare(frame)
+        if decision is Decision.OFFLOAD_START:
+            assert self.offload is not None
+            last = plan.last_ticks[name]
+            assert last is not None  # offloading only happens for optimized models
+            deadline = now + (last - plan.window_tick) * self.scheduler.tau_s
+            self.offload.start(name, plan.window, feeds, frame.timestamp, deadline)
+            self.counters.offloads += 1
+            return
+        if decision is Decision.FALLBACK:
+            self.counters.fallbacks += 1
+        outputs = detector.infer(feeds)
+        inference_ms[name] = detector.last_latency_ms
+        self._accept(name, outputs, frame.timestamp)
+
+    def _accept(self, name: str, outputs: Tensors, stamp_s: float) -> bool:
+        try:
+            self.aggregate.update_outputs(name, outputs, stamp_s)
+        except AggregateError as exc:
+            self.counters.bad_outputs[name] += 1
+            log.warning("%s: output dropped: %s", name, exc)
+            return False
+        return True
+
+    # -- summary ------------------------------------------------------------------------------------
+
+    def summary(self) -> dict[str, object]:
+        energy = self.ledger.summary()
+        return {
+            "ticks": self.scheduler.tick,
+            "windows": self.scheduler.window + 1,
+            "energy_j": energy["energy_j"],
+            "gain": energy["gain"],
+            "decisions": energy["decisions"],
+            "offloads": self.counters.offloads,
+            "accepted_offloads": self.counters.accepted_offloads,
+            "fallbacks": self.counters.fallbacks,
+            "filter_interventions": self.counters.filter_interventions,
+            "stale_critical_ticks": self.counters.stale_critical_ticks,
+            "missing_frames": dict(self.counters.missing_frames),
+            "bad_outputs": dict(self.counters.bad_outputs),
+        }
