@@ -34,3 +34,8 @@ pipelines:
     driver: sim_lidar
     model: ../models/lidar_detector.onnx
     optimization: offload
+
+controller:             # main controller π (seod.controller); gains: see ControllerConfig
+  kind: neural          # classical | neural (the behaviour-cloned ONNX policy)
+  model: ../models/policy.onnx
+  target_speed_mps: 11.1

@@ -285,6 +285,22 @@ class RadioConfig:
     beta_mw: float = field(default=132.86, metadata=meta(check=non_negative))
 
 
+def _positive_list(value: Any) -> str | None:
+    ok = len(value) > 0 and all(v > 0 and math.isfinite(v) for v in value)
+    return None if ok else "a non-empty list of finite numbers > 0"
+
+
+@dataclass(frozen=True)
+class LutGridConfig:
+    """Cells of the expiration table T over (r − r_min(ξ), |ξ|, β) (SEO.md §4). Owned by seod.safety."""
+
+    offset_step_m: float = field(default=0.25, metadata=meta(check=positive))
+    xi_cells: int = field(default=90, metadata=meta(check=positive, doc="cells over |ξ| ∈ [0, π]"))
+    beta_cells: int = field(default=48, metadata=meta(check=positive, doc="cells over [−β_max, β_max]"))
+    refine: int = field(default=2, metadata=meta(check=positive, doc="sub-grid steps per cell and axis"))
+    min_step_m: float = field(default=0.002, metadata=meta(check=positive, doc="smallest certified step"))
+
+
 @dataclass(frozen=True)
 class SafetyConfig:
     """Safety filter Ψ and expiration table T (SEO.md §3–§4). Owned by seod.safety."""
@@ -298,6 +314,20 @@ class SafetyConfig:
     filtered: bool = field(default=True, metadata=meta(doc="Ψ active; false passes u through"))
     method: Literal["path", "lipschitz"] = "path"
     lut: Path | None = field(default=None, metadata=meta(doc="table file; default: the shipped one"))
+    bands_m: tuple[float, ...] = field(
+        default=(1.0, 2.0, 4.0, 6.0, 8.0, 16.0),
+        metadata=meta(check=_positive_list, doc="offset bands above r_min; Δmax = 0 below the first"),
+    )
+    horizon_m: float = field(
+        default=50.0, metadata=meta(check=positive, doc="arc length checked; beyond it Δmax = inf")
+    )
+    margin_m: float = field(default=0.05, metadata=meta(check=non_negative, doc="ε subtracted per cell"))
+    grid: LutGridConfig = field(default_factory=LutGridConfig)
+
+    @property
+    def lut_path(self) -> Path:
+        """The table file: `lut` if set, else the shipped table for `method` (models/luts/)."""
+        return self.lut if self.lut is not None else PROJECT_ROOT / "models" / "luts" / f"{self.method}.npz"
 
 
 @dataclass(frozen=True)
@@ -322,6 +352,29 @@ class OffloadConfig:
 
 
 @dataclass(frozen=True)
+class ControllerConfig:
+    """The main controller π (seod.controller): classical law or its behaviour-cloned ONNX policy."""
+
+    kind: Literal["classical", "neural"] = "classical"
+    model: Path | None = field(default=None, metadata=meta(doc="neural policy; default: models/policy.onnx"))
+    target_speed_mps: float = field(default=11.1, metadata=meta(check=positive, doc="40 km/h"))
+    speed_gain: float = field(default=0.5, metadata=meta(check=non_negative, doc="accel command per m/s"))
+    heading_gain: float = field(default=1.5, metadata=meta(check=positive, doc="steering per rad"))
+    max_steering_rad: float = field(default=0.5, metadata=meta(check=in_range(0.0, math.pi / 2)))
+    preview_time_s: float = field(default=1.2, metadata=meta(check=positive))
+    min_preview_m: float = field(default=6.0, metadata=meta(check=positive))
+    half_width_m: float = field(default=3.5, metadata=meta(check=positive, doc="usable lateral range"))
+    profile_bins: int = field(default=29, metadata=meta(check=positive, doc="lateral occupancy bins"))
+    clearance_m: float = field(default=2.5, metadata=meta(check=positive, doc="obstacle blocks ± this"))
+    lookahead_m: float = field(default=40.0, metadata=meta(check=positive))
+    block_weight: float = field(default=4.0, metadata=meta(check=non_negative))
+    centre_weight: float = field(default=0.3, metadata=meta(check=non_negative))
+    stay_weight: float = field(default=0.5, metadata=meta(check=non_negative))
+    presence_threshold: float = field(default=0.5, metadata=meta(check=in_range(0.0, 1.0)))
+    use_radar: bool = field(default=True, metadata=meta(doc="also avoid the radar's objects"))
+
+
+@dataclass(frozen=True)
 class Config:
     """The whole configuration of one vehicle; `source` is the file it was read from."""
 
@@ -334,6 +387,7 @@ class Config:
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     can: CanConfig = field(default_factory=CanConfig)
     offload: OffloadConfig = field(default_factory=OffloadConfig)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
     scenario: Path | None = field(default=None, metadata=meta(doc="scenario file for the simulator"))
     source: Path = field(default=Path("<memory>"), init=False, compare=False)
     platform_profile: PlatformProfile = field(init=False, compare=False, repr=False)
