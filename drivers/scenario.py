@@ -1,0 +1,145 @@
+"""Scenario files (config/scenarios/*.yaml): the road, the obstacles, the vehicle and its sensors.
+
+Loaded with seod.config's `build()`, so a wrong key or value is an error naming file, key and what
+was expected. Every field has a default; a scenario file states what makes it different, e.g.::
+
+    name: straight_2
+    obstacles: 2
+    seed: 2
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from seod.config import PROJECT_ROOT, ConfigError, build, in_range, load_yaml, meta, non_negative, positive
+
+SCENARIO_DIR = PROJECT_ROOT / "config" / "scenarios"
+
+
+@dataclass(frozen=True)
+class VehicleSpec:
+    """Kinematic bicycle (SEO.md §3: l_f = l_r = 2 m) and its limits. The body is a rectangle centred
+    on the reference point (the centre of gravity, where β is defined and where the sensors sit)."""
+
+    l_f_m: float = field(default=2.0, metadata=meta(check=positive))
+    l_r_m: float = field(default=2.0, metadata=meta(check=positive))
+    length_m: float = field(default=4.6, metadata=meta(check=positive))
+    width_m: float = field(default=1.8, metadata=meta(check=positive))
+    max_steer_rad: float = field(default=math.pi / 4, metadata=meta(check=in_range(0.0, math.pi / 2)))
+    max_accel_mps2: float = field(default=3.0, metadata=meta(check=non_negative, doc="at throttle 1"))
+    max_brake_mps2: float = field(default=8.0, metadata=meta(check=non_negative, doc="at brake 1"))
+    max_speed_mps: float = field(default=20.0, metadata=meta(check=positive))
+
+
+@dataclass(frozen=True)
+class CameraSpec:
+    period_ms: float = field(default=20.0, metadata=meta(check=positive))
+    width: int = field(default=128, metadata=meta(check=positive))
+    height: int = field(default=64, metadata=meta(check=positive))
+    fov_deg: float = field(default=90.0, metadata=meta(check=in_range(1.0, 170.0), doc="horizontal"))
+    mount_height_m: float = field(default=1.5, metadata=meta(check=positive))
+    horizon_row: float = field(default=20.0, metadata=meta(doc="image row of the horizon (pitch)"))
+    noise_std: float = field(default=3.0, metadata=meta(check=non_negative, doc="pixel noise, grey levels"))
+
+
+@dataclass(frozen=True)
+class LidarSpec:
+    period_ms: float = field(default=40.0, metadata=meta(check=positive))
+    beams: int = field(default=180, metadata=meta(check=positive))
+    fov_deg: float = field(default=180.0, metadata=meta(check=in_range(1.0, 360.0)))
+    range_max_m: float = field(default=50.0, metadata=meta(check=positive))
+    noise_std_m: float = field(default=0.02, metadata=meta(check=non_negative))
+    see_road_edges: bool = field(default=True, metadata=meta(doc="curbs at the road edges reflect"))
+
+
+@dataclass(frozen=True)
+class RadarSpec:
+    period_ms: float = field(default=20.0, metadata=meta(check=positive))
+    fov_deg: float = field(default=150.0, metadata=meta(check=in_range(1.0, 360.0)))
+    range_max_m: float = field(default=100.0, metadata=meta(check=positive))
+    range_noise_std_m: float = field(default=0.1, metadata=meta(check=non_negative))
+    angle_noise_std_deg: float = field(default=0.3, metadata=meta(check=non_negative))
+    velocity_noise_std_mps: float = field(default=0.1, metadata=meta(check=non_negative))
+    ego_speed_noise_std_mps: float = field(default=0.02, metadata=meta(check=non_negative))
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A 100 m straight road with lanes and 0–N static obstacles in its final third (SEO.md §9)."""
+
+    name: str = "straight"
+    seed: int = 0
+    road_length_m: float = field(default=100.0, metadata=meta(check=positive))
+    road_width_m: float = field(default=10.5, metadata=meta(check=positive))
+    lanes: int = field(default=3, metadata=meta(check=positive))
+    start_lane: int | None = field(default=None, metadata=meta(doc="0 = rightmost; default: middle"))
+    obstacles: int = field(default=0, metadata=meta(check=non_negative))
+    obstacle_radius_m: float = field(default=0.6, metadata=meta(check=positive))
+    obstacle_zone: tuple[float, float] = field(
+        default=(2.0 / 3.0, 0.95), metadata=meta(doc="longitudinal zone, fractions of the road length")
+    )
+    obstacle_min_gap_m: float = field(default=9.0, metadata=meta(check=non_negative))
+    speed_min_kmh: float = field(default=35.0, metadata=meta(check=positive))
+    speed_max_kmh: float = field(default=45.0, metadata=meta(check=positive))
+    physics_dt_ms: float = field(default=10.0, metadata=meta(check=positive, doc="largest physics sub-step"))
+    vehicle: VehicleSpec = field(default_factory=VehicleSpec)
+    camera: CameraSpec = field(default_factory=CameraSpec)
+    lidar: LidarSpec = field(default_factory=LidarSpec)
+    radar: RadarSpec = field(default_factory=RadarSpec)
+    source: Path | None = field(default=None, compare=False)
+
+    @property
+    def lane_width_m(self) -> float:
+        return self.road_width_m / self.lanes
+
+    def lane_center_y(self, lane: int) -> float:
+        """y of lane `lane`'s centre (0 = rightmost, y grows to the left; the road spans ±width/2)."""
+        return -self.road_width_m / 2 + (lane + 0.5) * self.lane_width_m
+
+    @property
+    def speed_band_mps(self) -> tuple[float, float]:
+        return self.speed_min_kmh / 3.6, self.speed_max_kmh / 3.6
+
+    def with_seed(self, seed: int) -> Scenario:
+        from dataclasses import replace
+
+        return replace(self, seed=seed)
+
+
+def load_scenario(path: Path | str) -> Scenario:
+    """Read and check a scenario file. A bare name (``straight_2``) means config/scenarios/<name>.yaml."""
+    p = Path(path)
+    if not p.suffix and not p.exists():
+        p = SCENARIO_DIR / f"{p.name}.yaml"
+    p = p.resolve()
+    scenario = build(Scenario, load_yaml(p), file=p)
+    _check(scenario, p)
+    from dataclasses import replace
+
+    return replace(scenario, source=p)
+
+
+def _check(s: Scenario, path: Path) -> None:
+    if len(s.obstacle_zone) != 2 or not 0.0 <= s.obstacle_zone[0] < s.obstacle_zone[1] <= 1.0:
+        raise ConfigError(path, "obstacle_zone", "two fractions 0 <= a < b <= 1", list(s.obstacle_zone))
+    if s.speed_min_kmh > s.speed_max_kmh:
+        raise ConfigError(
+            path, "speed_max_kmh", f"a speed >= speed_min_kmh ({s.speed_min_kmh})", s.speed_max_kmh
+        )
+    if s.start_lane is not None and not 0 <= s.start_lane < s.lanes:
+        raise ConfigError(path, "start_lane", f"a lane index in [0, {s.lanes - 1}]", s.start_lane)
+    zone = (s.obstacle_zone[1] - s.obstacle_zone[0]) * s.road_length_m
+    if s.obstacles > 1 and (s.obstacles - 1) * s.obstacle_min_gap_m > zone:
+        raise ConfigError(
+            path,
+            "obstacle_min_gap_m",
+            f"a gap that fits {s.obstacles} obstacles in {zone:.1f} m",
+            s.obstacle_min_gap_m,
+        )
+    if 2 * s.obstacle_radius_m >= s.road_width_m:
+        raise ConfigError(
+            path, "obstacle_radius_m", "an obstacle narrower than the road", s.obstacle_radius_m
+        )
