@@ -334,8 +334,12 @@ class SafetyConfig:
 class CanConfig:
     """The CAN bus carrying radar object frames in and actuator commands out (SEO.md §8)."""
 
-    interface: str = field(default="virtual", metadata=meta(doc="socketcan | virtual | remote"))
-    channel: str = "seod"
+    interface: Literal["socketcan", "virtual", "remote"] = field(
+        default="virtual", metadata=meta(doc="socketcan (Linux), virtual (in-process), remote (python-can-remote hub)")
+    )
+    channel: str = field(
+        default="seod", metadata=meta(doc="vcan0 / a virtual channel name / ws://127.0.0.1:PORT/ for remote")
+    )
     dbc: Path | None = field(default=None, metadata=meta(doc="default: config/seod.dbc"))
 
 

@@ -1,0 +1,76 @@
+"""Radar over CAN: object-list frames (config/seod.dbc) → `RadarScan` with x = {(r_j, ξ_j)} and v.
+
+Registered as driver ``can_radar``. Options (``pipelines[].driver_options``): ``stale_after_ms``
+(default: runtime.stale_after_ms). `read()` drains the frames already received (never waits) and
+returns the scans they complete, stamped with the driver clock's time of reception. Bad frames (bad
+checksum, wrong DLC, unknown id, out-of-range value …) are counted per kind in `status().errors`,
+logged and dropped; a bus error is counted as ``bus_error`` and the loop goes on. `status().stale`
+turns true when no complete scan arrived for `stale_after` — the scheduler's fail-safe (SEO.md §5).
+"""
+
+from __future__ import annotations
+
+import logging
+
+import can
+from seod_drivers.can_bus import SharedBus, drain, shared_bus
+from seod_drivers.can_codec import CanCodec, ErrorCounts, RadarScanDecoder
+
+from seod.clock import Clock
+from seod.drivers import DriverContext, DriverStatus, RadarScan
+
+log = logging.getLogger(__name__)
+
+
+class CanRadarSource:
+    def __init__(
+        self,
+        bus: can.BusABC,
+        codec: CanCodec,
+        clock: Clock,
+        stale_after_s: float,
+        owner: SharedBus | None = None,
+    ) -> None:
+        self.bus = bus
+        self.clock = clock
+        self.stale_after_s = stale_after_s
+        self.errors = ErrorCounts(log)
+        self.decoder = RadarScanDecoder(codec, self.errors)
+        self.last_scan: RadarScan | None = None
+        self._last_time: float | None = None
+        self._owner = owner
+        self._bus_detail = ""
+
+    def read(self) -> list[RadarScan]:
+        now = self.clock.now()
+        try:
+            frames = drain(self.bus)
+            self._bus_detail = ""
+        except (can.CanError, OSError) as exc:
+            self.errors.add("bus_error", str(exc))
+            self._bus_detail = f"bus error: {exc}"
+            return []
+        scans = [s for s in (self.decoder.feed(m, now) for m in frames) if s is not None]
+        if scans:
+            self.last_scan = scans[-1]
+            self._last_time = now
+        return scans
+
+    def status(self) -> DriverStatus:
+        now = self.clock.now()
+        stale = self._last_time is None or now - self._last_time > self.stale_after_s
+        detail = self._bus_detail or ("no radar scan yet" if self._last_time is None else "")
+        return DriverStatus(self._last_time, stale, self.errors.as_dict(), detail)
+
+    def close(self) -> None:
+        if self._owner is not None:
+            self._owner.release()
+            self._owner = None
+
+
+def create(context: DriverContext) -> CanRadarSource:
+    cfg = context.config
+    owner = shared_bus(context.shared, cfg.can)
+    stale_ms = float(context.options.get("stale_after_ms", cfg.runtime.stale_after_ms))
+    codec = CanCodec(cfg.can.dbc)
+    return CanRadarSource(owner.acquire(), codec, context.clock, stale_ms / 1000.0, owner)

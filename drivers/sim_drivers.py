@@ -1,0 +1,143 @@
+"""The simulator as in-process drivers: ``sim_radar``, ``sim_camera``, ``sim_lidar``, ``sim_truth``
+(sources) and ``sim_actuator`` (sink), all sharing one `SimWorld` per process.
+
+The world advances lazily to the driver clock: every `read()`/`send()` first steps the simulator in
+fixed steps of `dt` until it has caught up with `clock.now()` (so on a VirtualClock it runs as fast
+as the daemon loop, on a MonotonicClock in real time). Frame timestamps are on the driver clock.
+Until an actuator command arrives the built-in ground-truth policy drives (``autopilot``), so a
+daemon without an actuator pipeline still gets a moving vehicle.
+
+Options (the first driver created in a process sets up the world): ``scenario`` (path or name;
+default: config `scenario:`, else straight_0), ``seed``, ``dt_ms`` (default: τ), ``autopilot``
+(default true).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections import deque
+from collections.abc import Callable
+from typing import Any
+
+from seod.clock import Clock
+from seod.drivers import ActuatorCommand, DriverContext, DriverStatus, Frame
+from seod_drivers.policy import GroundTruthPolicy
+from seod_drivers.scenario import load_scenario
+from seod_drivers.sim import SENSORS, Simulator
+
+WORLD_KEY = "sim_world"
+STREAMS = (*SENSORS, "truth")
+
+
+class SimWorld:
+    def __init__(self, sim: Simulator, clock: Clock, dt: float, autopilot: bool = True) -> None:
+        self.sim = sim
+        self.clock = clock
+        self.dt = dt
+        self.t0 = clock.now()
+        self.autopilot = GroundTruthPolicy.for_simulator(sim) if autopilot else None
+        self.command: ActuatorCommand | None = None
+        self.queues: dict[str, deque[Frame]] = {s: deque(maxlen=256) for s in STREAMS}
+        self.truth = sim.ground_truth()
+        self._restamp(sim.observe())
+
+    def _restamp(self, out: Any) -> None:
+        for name in SENSORS:
+            frame = getattr(out, name)
+            if frame is not None:
+                self.queues[name].append(dataclasses.replace(frame, timestamp=self.t0 + frame.timestamp))
+        self.queues["truth"].append(dataclasses.replace(out.truth, timestamp=self.t0 + out.truth.timestamp))
+
+    def sync(self) -> None:
+        """Step the simulator until it has caught up with the clock."""
+        target = self.clock.now() - self.t0
+        while self.sim.t + self.dt <= target + 1e-9:
+            if self.command is not None:
+                command = self.command
+            elif self.autopilot is not None:
+                command = self.autopilot.act(self.truth)
+            else:
+                command = ActuatorCommand()
+            out = self.sim.step(command, self.dt)
+            self.truth = out.truth
+            self._restamp(out)
+
+    def take(self, stream: str) -> list[Frame]:
+        self.sync()
+        q = self.queues[stream]
+        frames = list(q)
+        q.clear()
+        return frames
+
+
+class SimSource:
+    def __init__(self, world: SimWorld, stream: str, stale_after_s: float) -> None:
+        self.world = world
+        self.stream = stream
+        self.stale_after_s = stale_after_s
+        self._last: float | None = None
+
+    def read(self) -> list[Frame]:
+        frames = self.world.take(self.stream)
+        if frames:
+            self._last = self.world.clock.now()
+        return frames
+
+    def status(self) -> DriverStatus:
+        stale = self._last is None or self.world.clock.now() - self._last > self.stale_after_s
+        return DriverStatus(self._last, stale, {})
+
+    def close(self) -> None:
+        pass
+
+
+class SimActuator:
+    def __init__(self, world: SimWorld) -> None:
+        self.world = world
+        self._last: float | None = None
+
+    def send(self, command: ActuatorCommand) -> None:
+        self.world.sync()  # the previous command held until now
+        self.world.command = command
+        self._last = self.world.clock.now()
+
+    def status(self) -> DriverStatus:
+        return DriverStatus(self._last, self._last is None, {})
+
+    def close(self) -> None:
+        pass
+
+
+def world(context: DriverContext) -> SimWorld:
+    def make() -> SimWorld:
+        opts = context.options
+        name = opts.get("scenario") or context.config.scenario or "straight_0"
+        scenario = load_scenario(name)
+        seed = opts.get("seed")
+        dt = float(opts.get("dt_ms", context.config.runtime.tau_ms)) / 1000.0
+        sim = Simulator(scenario, seed=None if seed is None else int(seed))
+        return SimWorld(sim, context.clock, dt, bool(opts.get("autopilot", True)))
+
+    return context.resource(WORLD_KEY, make)
+
+
+def _source(stream: str) -> Callable[[DriverContext], SimSource]:
+    def create(context: DriverContext) -> SimSource:
+        w = world(context)
+        period = getattr(w.sim.scenario, stream).period_ms if stream in SENSORS else w.dt * 1000
+        default_stale = max(context.config.runtime.stale_after_ms, 2.5 * period)
+        stale_ms = float(context.options.get("stale_after_ms", default_stale))
+        return SimSource(w, stream, stale_ms / 1000.0 if math.isfinite(stale_ms) else math.inf)
+
+    return create
+
+
+create_radar = _source("radar")
+create_camera = _source("camera")
+create_lidar = _source("lidar")
+create_truth = _source("truth")
+
+
+def create_actuator(context: DriverContext) -> SimActuator:
+    return SimActuator(world(context))
