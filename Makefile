@@ -28,5 +28,9 @@ pytest: $(STAMP)
 bench: $(STAMP)
 	for b in bench/*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
 
+luts: $(STAMP)
+	$(BIN)/seo-lut build --config config/default.yaml --method path --out models/luts/path.npz
+	$(BIN)/seo-lut build --config config/default.yaml --method lipschitz --out models/luts/lipschitz.npz
+
 clean:
 	rm -rf $(VENV) out build *.egg-info .mypy_cache .ruff_cache .pytest_cache

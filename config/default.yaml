@@ -14,6 +14,18 @@ radio:                  # Wi-Fi power model, P = α·φ + β
   alpha_down_mw_per_mbps: 137.01
   beta_mw: 132.86
 
+safety:                 # Ψ and the expiration table T (SEO.md §3–§4); a table is bound to these values
+  sigma: 0.48
+  r_bar_m: 4.0          # safety radius r̄
+  l_r_m: 2.0
+  delta_f_max_rad: 0.7853981633974483   # π/4
+  v_max_mps: 20.0
+  a_max_mps2: 3.0       # speed bound of the path method
+  filtered: true        # false: Ψ passes u through (Δmax still computed)
+  method: path          # path | lipschitz; table: models/luts/<method>.npz unless `lut:` is set
+  horizon_m: 50.0       # arc length checked; no crossing within it ⇒ Δmax = inf (capped by max_window)
+  bands_m: [1, 2, 4, 6, 8, 16]   # offset bands above r_min; Δmax = 0 below the first
+
 pipelines:
   - name: radar
     subset: critical
@@ -34,6 +46,20 @@ pipelines:
     driver: sim_lidar
     model: ../models/lidar_detector.onnx
     optimization: offload
+
+offload:                # offloading to seo-edge over Zenoh (SEO.md §7; seod.offload)
+  zenoh: zenoh/vehicle.json5   # loopback peer session; connects to seo-edge on tcp/127.0.0.1:7447
+  key_prefix: seo       # requests on seo/<vehicle>/offload/<model>
+  encoding: zlib        # raw | zlib: bits sent set E_tx (zlib ≈ 0.4× of raw on camera frames)
+  zlib_level: 1
+  channel: emulated     # emulated: Rayleigh uplink rate + held-back T_tx; measured: a real link
+  rayleigh_scale_mbps: 20.0
+  seed: 0
+  estimate_window: 8    # δ̂: moving averages over the last 8 observations
+  margin_ms: 2.0        # added to δ̂ before rounding up to ticks
+  retry_after_ms: 1000  # after a failed offload the model runs locally this long, then probes again
+  late_grace_ms: 20     # query kept open past the deadline so late replies are counted (never used)
+  edge_id: edge0
 
 controller:             # main controller π (seod.controller); gains: see ControllerConfig
   kind: neural          # classical | neural (the behaviour-cloned ONNX policy)

@@ -353,6 +353,16 @@ class OffloadConfig:
     channel: Literal["emulated", "measured"] = "emulated"
     rayleigh_scale_mbps: float = field(default=20.0, metadata=meta(check=positive))
     seed: int = 0
+    zlib_level: int = field(default=1, metadata=meta(check=in_range(0, 9), doc="1: fastest"))
+    estimate_window: int = field(default=8, metadata=meta(check=positive, doc="samples in δ̂'s averages"))
+    margin_ms: float = field(default=2.0, metadata=meta(check=non_negative, doc="added to δ̂"))
+    retry_after_ms: float = field(
+        default=1000.0, metadata=meta(check=non_negative, doc="back-off after a failed offload")
+    )
+    late_grace_ms: float = field(
+        default=20.0, metadata=meta(check=non_negative, doc="query open past the deadline: late replies counted")
+    )
+    edge_id: str = field(default="edge0", metadata=meta(doc="seo-edge instance whose health key is queried"))
 
 
 @dataclass(frozen=True)

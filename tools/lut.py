@@ -1,0 +1,140 @@
+"""seo-lut: build the safety expiration table T, or query it (SEO.md §4).
+
+    seo-lut build [--config F] [--method path|lipschitz] [--out F] [--workers N]
+    seo-lut query [--config F] [--lut F] [--method path|lipschitz] [CSV]
+
+`query` reads rows `r,xi,beta,v` (header optional) from CSV or stdin and prints one JSON object per row.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import json
+import math
+import os
+import sys
+import time
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import TextIO
+
+from tqdm import tqdm
+
+from seod.config import DEFAULT_CONFIG, ConfigError, SafetyConfig, load_config
+from seod.safety.expiration import Method
+from seod.safety.table import ExpirationTable, LutError, build_table, build_work, load_table
+
+FIELDS = ("r", "xi", "beta", "v")
+
+
+class InputError(ValueError):
+    """A query row that is not four finite numbers in range."""
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="seo-lut", description=__doc__.split("\n\n")[0])
+    sub = p.add_subparsers(dest="command", required=True)
+    b = sub.add_parser("build", help="build a table from the configured safety parameters")
+    q = sub.add_parser("query", help="print Δmax for rows r,xi,beta,v")
+    for s in (b, q):
+        s.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="vehicle config (YAML)")
+        s.add_argument("--method", choices=("path", "lipschitz"), help="default: safety.method")
+    b.add_argument("--out", type=Path, help="output .npz; default: the configured/shipped table")
+    b.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1), help="processes")
+    q.add_argument("--lut", type=Path, help="table file; default: the configured table")
+    q.add_argument("csv", nargs="?", type=Path, help="CSV file; default: stdin")
+    return p
+
+
+def _safety(config: Path, method: str | None) -> SafetyConfig:
+    cfg = load_config(config).safety
+    if method is not None and method != cfg.method:
+        # The configured `lut` names the table of the configured method only.
+        cfg = dataclasses.replace(cfg, method=method, lut=None)  # type: ignore[arg-type]
+    return cfg
+
+
+def build(args: argparse.Namespace) -> int:
+    cfg = _safety(args.config, args.method)
+    method: Method = cfg.method
+    out: Path = args.out or cfg.lut_path
+    start = time.monotonic()
+    with tqdm(total=build_work(cfg, method), unit="node", unit_scale=True, desc=f"T[{method}]") as bar:
+        table = build_table(cfg, method, out, workers=max(1, args.workers), progress=bar.update)
+    print(
+        f"wrote {out} ({out.stat().st_size / 1e6:.2f} MB, cells {table.values.shape}, "
+        f"{time.monotonic() - start:.1f} s)"
+    )
+    return 0
+
+
+def _rows(stream: TextIO, name: str) -> Iterator[tuple[int, tuple[float, float, float, float]]]:
+    for line_no, row in enumerate(csv.reader(stream), start=1):
+        cells = [c.strip() for c in row]
+        if not cells or all(not c for c in cells) or cells[0].startswith("#"):
+            continue
+        if line_no == 1 and [c.lower() for c in cells] == list(FIELDS):
+            continue  # header
+        if len(cells) != 4:
+            raise InputError(f"{name}:{line_no}: expected 4 values r,xi,beta,v, got {len(cells)}")
+        try:
+            values = tuple(float(c) for c in cells)
+        except ValueError:
+            raise InputError(f"{name}:{line_no}: not a number in {','.join(cells)!r}") from None
+        yield line_no, (values[0], values[1], values[2], values[3])
+
+
+def _check_row(where: str, row: tuple[float, float, float, float], table: ExpirationTable) -> None:
+    for key, value in zip(FIELDS, row, strict=True):
+        if not math.isfinite(value):
+            raise InputError(f"{where}: {key} = {value} is not finite")
+    r, _, beta, v = row
+    if r < 0.0:
+        raise InputError(f"{where}: r = {r} is negative (a distance)")
+    if v < 0.0:
+        raise InputError(f"{where}: v = {v} is negative (a speed)")
+    limit = table.grid.beta_max
+    if abs(beta) > limit * (1.0 + 1e-12):
+        raise InputError(f"{where}: beta = {beta} is outside the steering range ±{limit:.6f} rad")
+
+
+def query(args: argparse.Namespace) -> int:
+    cfg = _safety(args.config, args.method)
+    table = load_table(args.lut or cfg.lut_path, cfg, cfg.method)
+    name = str(args.csv) if args.csv else "<stdin>"
+    try:
+        stream: TextIO = args.csv.open(encoding="utf-8", newline="") if args.csv else sys.stdin
+    except OSError as exc:
+        raise InputError(f"{name}: cannot read ({exc.strerror})") from None
+    try:
+        for line_no, row in _rows(stream, name):
+            _check_row(f"{name}:{line_no}", row, table)
+            r, xi, beta, v = row
+            result = {
+                "r": r,
+                "xi": xi,
+                "beta": beta,
+                "v": v,
+                "delta_max_s": table.delta_max([(r, xi)], beta, v),
+            }
+            print(json.dumps(result), flush=False)
+    finally:
+        if args.csv:
+            stream.close()
+    sys.stdout.flush()
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        return build(args) if args.command == "build" else query(args)
+    except (ConfigError, LutError, InputError) as exc:
+        print(f"seo-lut: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
