@@ -1,0 +1,207 @@
+"""Offload round trip through seod's client vs a bare `session.get` of the same payload, same server.
+
+One seo-edge process on a free loopback port serves a camera-sized detector (models/camera_detector.onnx
+if present, else a stand-in built with onnx.helper: float32[1, 3, 64, 64] → [1, 10]). Both sides send
+the same bytes (raw encoding, measured channel: no emulated hold-back) alternately:
+
+- bare:   `session.get(key, payload, attachment)` on the calling thread, waiting for the reply;
+- client: `OffloadClient.start()` + `wait_ready()` (sender thread, callback decode and validation).
+
+Also: the loop thread's cost of handing a request over (`start()`) vs calling `session.get` itself
+with a callback (what the loop would pay inline), and per encoding the bits on the wire, the encode
+time and E_tx (WifiRadio at Rayleigh(20 Mbps) rates, seeded; same draws for each encoding).
+Last line: one JSON object.
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from seod.clock import MonotonicClock
+from seod.config import OffloadConfig, RadioConfig
+from seod.energy import WifiRadio
+from seod.inference import OnnxRunner
+from seod.offload import codec
+from seod.offload.channel import EmulatedChannel, MeasuredChannel
+from seod.offload.client import OffloadClient
+from seod.offload.process import EdgeProcess
+from seod.offload.server import offload_key
+from seod.offload.session import VEHICLE_ZENOH, open_session
+
+ROOT = Path(__file__).resolve().parent.parent
+ROUNDS = 600
+WARMUP = 50
+
+
+def stand_in_model(path: Path, side: int = 64, classes: int = 10) -> Path:
+    import onnx
+    from onnx import TensorProto, helper, numpy_helper
+
+    rng = np.random.default_rng(0)
+    weight = (rng.standard_normal((3 * side * side, classes)) / side).astype(np.float32)
+    graph = helper.make_graph(
+        [
+            helper.make_node("Flatten", ["image"], ["flat"], axis=1),
+            helper.make_node("MatMul", ["flat", "W"], ["mm"]),
+            helper.make_node("Relu", ["mm"], ["scores"]),
+        ],
+        "stand_in_detector",
+        [helper.make_tensor_value_info("image", TensorProto.FLOAT, [1, 3, side, side])],
+        [helper.make_tensor_value_info("scores", TensorProto.FLOAT, [1, classes])],
+        [numpy_helper.from_array(weight, "W")],
+    )
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)], ir_version=8)
+    onnx.save(model, str(path))
+    return path
+
+
+def camera_frame(shape: tuple[int, ...]) -> np.ndarray:
+    """A camera-like frame: smooth content quantised to 8-bit levels (real frames compress; noise does not)."""
+    rng = np.random.default_rng(1)
+    side_y, side_x = shape[-2], shape[-1]
+    yy, xx = np.mgrid[0:side_y, 0:side_x]
+    base = np.stack([np.sin(xx / (7 + c)) * np.cos(yy / (5 + c)) for c in range(shape[-3])])
+    frame = 0.5 + 0.45 * base + 0.02 * rng.standard_normal(base.shape)
+    return (np.round(np.clip(frame, 0, 1) * 255) / 255).astype(np.float32).reshape(shape)
+
+
+def pct(values: list[float], q: float) -> float:
+    ordered = sorted(values)
+    return ordered[min(len(ordered) - 1, round(q / 100 * (len(ordered) - 1)))] * 1000.0
+
+
+def main() -> int:
+    with tempfile.TemporaryDirectory() as tmp:
+        model_path = ROOT / "models" / "camera_detector.onnx"
+        if not model_path.is_file():
+            model_path = stand_in_model(Path(tmp) / "camera_stand_in.onnx")
+        runner = OnnxRunner(model_path, name="camera")
+        spec = runner.inputs[0]
+        frame = camera_frame(spec.concrete_shape())
+        feeds = {spec.name: frame}
+        print(f"model {model_path.name}: {runner}; request {frame.nbytes} bytes raw")
+
+        with EdgeProcess({"camera": model_path}) as edge:
+            session = open_session(VEHICLE_ZENOH, connect=[edge.endpoint])
+            try:
+                edge.wait_reachable(session)
+                result = measure(session, runner, feeds)
+            finally:
+                session.close()
+    print(json.dumps(result))
+    return 0
+
+
+def measure(session: object, runner: OnnxRunner, feeds: dict[str, np.ndarray]) -> dict[str, object]:
+    clock = MonotonicClock()
+    config = OffloadConfig(encoding="raw", channel="measured", retry_after_ms=0.0)
+    client = OffloadClient(
+        session,
+        vehicle="bench",
+        tau_s=0.02,
+        clock=clock,
+        models={"camera": runner},
+        config=config,
+        channel=MeasuredChannel(),
+    )
+    key = offload_key("seo", "bench", "camera")
+    bare_times: list[float] = []
+    client_times: list[float] = []
+    start_call: list[float] = []
+    inline_call: list[float] = []
+    failures = 0
+    try:
+        for i in range(ROUNDS + WARMUP):
+            # bare: the same bytes the client sends (raw encoding), pre-encoded
+            message = codec.encode(
+                "request", feeds, vehicle="bench", model="camera", window=i, seq=10**9 + i, encoding="raw"
+            )
+            t0 = time.perf_counter()
+            replies = list(
+                session.get(key, payload=message.payload, attachment=message.attachment, timeout=1.0)  # type: ignore[attr-defined]
+            )
+            t1 = time.perf_counter()
+            if not replies or replies[0].ok is None:
+                failures += 1
+            # client
+            t2 = time.perf_counter()
+            client.start("camera", i, feeds, clock.now() + 1.0)
+            t3 = time.perf_counter()
+            ok = client.wait_ready("camera", 1.0)
+            t4 = time.perf_counter()
+            if ok:
+                client.accept("camera")
+            else:
+                client.fallback("camera")
+                failures += 1
+            # inline: what the loop thread would pay calling session.get with a callback itself
+            done = threading.Event()
+            t5 = time.perf_counter()
+            session.get(  # type: ignore[attr-defined]
+                key,
+                zenoh.handlers.Callback(lambda _r: None, done.set),
+                payload=message.payload,
+                attachment=message.attachment,
+                timeout=1.0,
+            )
+            t6 = time.perf_counter()
+            done.wait(1.0)
+            if i >= WARMUP:
+                bare_times.append(t1 - t0)
+                client_times.append(t4 - t2)
+                start_call.append(t3 - t2)
+                inline_call.append(t6 - t5)
+        counters = client.counters()
+    finally:
+        client.close()
+
+    bare_p50, bare_p99 = pct(bare_times, 50), pct(bare_times, 99)
+    client_p50, client_p99 = pct(client_times, 50), pct(client_times, 99)
+    print(f"{ROUNDS} round trips each ({failures} failures); client counters {counters}")
+    print(f"bare session.get   p50 {bare_p50:7.3f} ms   p99 {bare_p99:7.3f} ms")
+    print(f"seod OffloadClient p50 {client_p50:7.3f} ms   p99 {client_p99:7.3f} ms")
+    print(f"ratio p50 {client_p50 / bare_p50:.2f}x  p99 {client_p99 / bare_p99:.2f}x  (goal p50 <= 1.5x)")
+    print(
+        f"loop-thread cost: client.start() p50 {pct(start_call, 50) * 1000:.0f} us p99 {pct(start_call, 99) * 1000:.0f} us"
+        f" vs inline session.get(callback) p50 {pct(inline_call, 50) * 1000:.0f} us"
+        f" p99 {pct(inline_call, 99) * 1000:.0f} us"
+    )
+
+    radio = WifiRadio.from_config(RadioConfig())
+    etx: dict[str, float] = {}
+    for encoding in codec.ENCODINGS:
+        channel = EmulatedChannel(20e6, seed=7)  # the same rate draws for every encoding
+        times, energies = [], []
+        for _ in range(200):
+            t0 = time.perf_counter()
+            m = codec.encode(
+                "request", feeds, vehicle="bench", model="camera", window=0, seq=0, encoding=encoding
+            )
+            times.append(time.perf_counter() - t0)
+            energies.append(radio.tx_energy_j(m.wire_bits, channel.draw_rate_bps()))
+        etx[encoding] = statistics.fmean(energies)
+        print(
+            f"encoding {encoding:<5} {m.wire_bytes:>7} bytes on the wire ({m.wire_bytes / m.raw_bytes:.1%} of raw), "
+            f"encode p50 {pct(times, 50):.3f} ms, mean E_tx {etx[encoding] * 1000:.3f} mJ"
+        )
+    return {
+        "client_p50_ms": round(client_p50, 4),
+        "bare_p50_ms": round(bare_p50, 4),
+        "client_p99_ms": round(client_p99, 4),
+        "bare_p99_ms": round(bare_p99, 4),
+        "ratio_p50": round(client_p50 / bare_p50, 3),
+        "etx_j": {k: round(v, 6) for k, v in etx.items()},
+    }
+
+
+if __name__ == "__main__":
+    sys.exit(main())

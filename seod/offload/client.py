@@ -1,0 +1,577 @@
+"""The vehicle side of offloading (SEO.md §7): decide, send without blocking, accept or fall back.
+
+Per tick the daemon calls, from its loop thread (all non-blocking, microseconds):
+
+    plan = scheduler.step(Δmax, offload_eta_ticks=client.eta_ticks, offload_ready=client.ready_now())
+    OFFLOAD_START  → client.start(name, plan.window, feeds, deadline_s)   # deadline: start of tick last_i
+    ACCEPT_OFFLOAD → outputs = client.accept(name)                        # the edge's reply
+    FALLBACK       → reason = client.fallback(name); run the local model
+
+`eta_ticks` is δ̂ in ticks: ⌈(bits/φ̂ + ŝ + r̂ + margin)/τ⌉ from moving averages (channel.py); None
+while a model backs off after a failure (server down, timeout, error …) — the scheduler then gates
+instead of offloading, and after `retry_after_ms` the next window probes the server again.
+
+`start` only queues the request. A sender thread encodes it, holds it back by the emulated
+transmission time T_tx = bits/φ (φ drawn per transmission; measured channel: no hold-back) and issues
+an asynchronous `session.get` whose reply callback runs on Zenoh's thread. A reply is accepted only if
+it decodes, carries this request's (vehicle, model, window, seq), has the model's output names, dtypes
+and shapes, and arrives before the deadline; anything else is counted, logged (rate-limited) and
+dropped. The Zenoh query stays open `late_grace_ms` past the deadline so that late replies are seen,
+counted and feed the round-trip estimate, but they are never used.
+
+Energy: E_tx (uplink, at the drawn rate) and E_rx (the reply, downlink) go to the EnergyLedger via
+`record_offload`, applied on the loop thread (the ledger is not thread-safe). The fallback's local
+compute is charged by the daemon's `ledger.record(name, Decision.FALLBACK)`, not here.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import json
+import logging
+import math
+import threading
+from collections import Counter
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+import zenoh
+
+from seod.clock import Clock
+from seod.config import OffloadConfig
+from seod.energy import EnergyLedger, WifiRadio
+from seod.inference import TensorSpec
+from seod.offload import codec
+from seod.offload.channel import Channel, EmulatedChannel, MeasuredChannel, ResponseEstimator, transmit_time_s
+from seod.offload.codec import CodecError, Message
+from seod.offload.server import offload_key
+
+log = logging.getLogger("seod.offload.client")
+
+#: Why a model fell back to local inference at its fallback tick.
+FALLBACK_REASONS = (
+    "timeout",  # no reply by the deadline (the server is slow, or the reply was lost)
+    "no_server",  # the query ended without any reply: nobody serves the key (server down)
+    "error_reply",  # the server answered with an error
+    "malformed",  # the reply did not decode or did not match the model's outputs
+    "wrong_window",  # the reply carried another request's tag
+    "late",  # the reply arrived, but after the deadline
+    "channel_too_slow",  # the emulated transmission would end after the deadline: not sent
+    "send_failed",  # session.get raised
+    "closed",  # the client was closed
+)
+
+
+class ModelIO(Protocol):
+    """What the client needs of a model: its declared inputs and outputs (an OnnxRunner has both)."""
+
+    @property
+    def inputs(self) -> Sequence[TensorSpec]: ...
+
+    @property
+    def outputs(self) -> Sequence[TensorSpec]: ...
+
+
+@dataclass
+class _Request:
+    name: str
+    window: int
+    seq: int
+    deadline: float
+    created: float
+    feeds: dict[str, np.ndarray] | None
+    state: str = "queued"  # queued → holding (T_tx) → sent → accepted | failed; concluded by the loop
+    concluded: bool = False
+    problem: str | None = None  # the last thing that went wrong (the fallback reason)
+    replies: int = 0
+    rate_bps: float = 0.0
+    tx_bits: int = 0
+    sent_at: float | None = None
+    outputs: dict[str, np.ndarray] | None = None
+    server_ms: float | None = None
+    round_trip_s: float | None = None
+
+    @property
+    def tag(self) -> tuple[int, int]:
+        return (self.window, self.seq)
+
+
+@dataclass
+class _Model:
+    estimator: ResponseEstimator
+    bits_hint: float = 0.0  # bits of the last request sent (raw input size before the first)
+    current: _Request | None = None
+    retry_at: float = -math.inf  # backing off until then after a failure
+
+
+@dataclass
+class OffloadStats:
+    offloads: int = 0  # start() calls
+    sent: int = 0  # requests that left
+    accepted: int = 0  # replies used as the model's output
+    fallbacks: Counter[str] = field(default_factory=Counter)
+    replies: int = 0  # every reply received, good or bad
+    malformed_replies: int = 0
+    wrong_window_replies: int = 0
+    error_replies: int = 0
+    late_replies: int = 0
+    timeouts: int = 0
+    skipped_backoff: int = 0  # eta_ticks said "not now" because the model is backing off
+    superseded: int = 0  # a new start() replaced an offload that was never concluded
+    tx_bits: int = 0
+    raw_bits: int = 0
+    rx_bits: int = 0
+    tx_j: float = 0.0
+    rx_j: float = 0.0
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "offloads": self.offloads,
+            "sent": self.sent,
+            "accepted": self.accepted,
+            "fallbacks": dict(self.fallbacks),
+            "replies": self.replies,
+            "malformed_replies": self.malformed_replies,
+            "wrong_window_replies": self.wrong_window_replies,
+            "error_replies": self.error_replies,
+            "late_replies": self.late_replies,
+            "timeouts": self.timeouts,
+            "skipped_backoff": self.skipped_backoff,
+            "superseded": self.superseded,
+            "tx_bits": self.tx_bits,
+            "raw_bits": self.raw_bits,
+            "rx_bits": self.rx_bits,
+            "tx_j": self.tx_j,
+            "rx_j": self.rx_j,
+        }
+
+
+class OffloadError(RuntimeError):
+    """The daemon asked for something the protocol does not allow (a programming error)."""
+
+
+class OffloadClient:
+    """Offloads models of one vehicle to seo-edge over an open Zenoh `session`."""
+
+    def __init__(
+        self,
+        session: Any,
+        *,
+        vehicle: str,
+        tau_s: float,
+        clock: Clock,
+        models: Mapping[str, ModelIO],
+        config: OffloadConfig | None = None,
+        radio: WifiRadio | None = None,
+        ledger: EnergyLedger | None = None,
+        channel: Channel | None = None,
+    ) -> None:
+        if tau_s <= 0:
+            raise ValueError("tau_s must be positive")
+        self.session = session
+        self.vehicle = vehicle
+        self.tau_s = tau_s
+        self.clock = clock
+        self.config = config = config if config is not None else OffloadConfig()
+        self.radio = radio
+        self.ledger = ledger
+        if channel is None:
+            scale = config.rayleigh_scale_mbps * 1e6
+            channel = (
+                EmulatedChannel(scale, config.seed)
+                if config.channel == "emulated"
+                else MeasuredChannel(scale)
+            )
+        self.channel = channel
+        self._outputs = {name: {s.name: s for s in io.outputs} for name, io in models.items()}
+        self._models: dict[str, _Model] = {}
+        for name, io in models.items():
+            raw_bits = 8 * sum(math.prod(d or 1 for d in s.shape) * s.dtype.itemsize for s in io.inputs)
+            estimator = ResponseEstimator(
+                prior_rate_bps=_mean_rate(channel),
+                window=config.estimate_window,
+                transmit_in_round_trip=not channel.emulated,
+            )
+            self._models[name] = _Model(estimator, bits_hint=float(raw_bits))
+        self.stats = OffloadStats()
+        self._lock = threading.Lock()
+        self._wake = threading.Condition(self._lock)  # the sender thread waits on it
+        self._settled = threading.Condition(self._lock)  # wait_ready() waits on it
+        self._heap: list[tuple[float, int, _Request]] = []  # (due time, seq, request)
+        self._seq = itertools.count()
+        self._charges: list[tuple[str, float, float, float, float]] = []  # (name, tx bits, up, rx bits, down)
+        self._warned: Counter[str] = Counter()
+        self._message_for: dict[int, Message] = {}  # seq → encoded request, between encoding and sending
+        self._closed = False
+        self._sender = threading.Thread(target=self._send_loop, name="offload-sender", daemon=True)
+        self._sender.start()
+
+    # --- the loop thread's API (non-blocking) ------------------------------------------------------------
+
+    def eta_ticks(self, name: str) -> int | None:
+        """δ̂ for `name` in ticks (for Scheduler.step's offload_eta_ticks); None: do not offload now."""
+        model = self._models.get(name)
+        if model is None or self._closed:
+            return None
+        now = self.clock.now()
+        with self._lock:
+            if now < model.retry_at:
+                self.stats.skipped_backoff += 1
+                return None
+            estimate = model.estimator.estimate(model.bits_hint)
+        seconds = estimate.total_s + self.config.margin_ms / 1000.0
+        return max(1, math.ceil(seconds / self.tau_s - 1e-9))
+
+    def ready_now(self) -> frozenset[str]:
+        """The models whose reply for their current window has been accepted (for offload_ready)."""
+        with self._lock:
+            self._flush_charges()
+            return frozenset(
+                name
+                for name, m in self._models.items()
+                if m.current is not None and m.current.state == "accepted" and not m.current.concluded
+            )
+
+    def start(self, name: str, window: int, feeds: Mapping[str, np.ndarray], deadline_s: float) -> None:
+        """Offload `feeds` of `name` for `window`; the reply must arrive by `deadline_s` (clock time)."""
+        model = self._models.get(name)
+        if model is None:
+            raise OffloadError(f"{name}: not an offloadable model of this client")
+        copies = {k: np.array(v, copy=True) for k, v in feeds.items()}  # the caller may reuse its buffers
+        now = self.clock.now()
+        with self._wake:
+            old = model.current
+            if old is not None and not old.concluded:
+                # The daemon moved on without concluding (e.g. the fail-safe restarted the window).
+                self._conclude(old, "superseded")
+                self.stats.superseded += 1
+            request = _Request(name, window, next(self._seq), deadline_s, now, copies)
+            model.current = request
+            self.stats.offloads += 1
+            heapq.heappush(self._heap, (now, request.seq, request))
+            self._wake.notify()
+
+    def accept(self, name: str) -> dict[str, np.ndarray]:
+        """The edge's outputs for `name`'s current window (call at ACCEPT_OFFLOAD)."""
+        with self._lock:
+            request = self._current(name)
+            if request.state != "accepted" or request.outputs is None:
+                raise OffloadError(f"{name}: no accepted reply for window {request.window}")
+            self._conclude(request, None)
+            self.stats.accepted += 1
+            self._flush_charges()
+            return request.outputs
+
+    def fallback(self, name: str) -> str:
+        """Conclude `name`'s offload without a usable reply (call at FALLBACK); returns the reason."""
+        with self._lock:
+            request = self._current(name)
+            if request.state == "accepted":
+                reason = "late"  # arrived after the scheduler looked: too late for this tick
+                self.stats.late_replies += 1
+            elif request.problem is not None:
+                reason = request.problem
+            else:
+                reason = "timeout"
+            self._conclude(request, reason)
+            self.stats.fallbacks[reason] += 1
+            self._back_off(request.name, reason)
+            self._flush_charges()
+            return reason
+
+    def wait_ready(self, name: str, timeout_s: float) -> bool:
+        """Block until `name`'s current offload is accepted (True) or has failed / timed out (False).
+
+        For tests and benchmarks only: the daemon never blocks, it polls `ready_now()` each tick.
+        """
+        with self._settled:
+            request = self._current(name)
+            self._settled.wait_for(lambda: request.state in ("accepted", "failed"), timeout_s)
+            return request.state == "accepted"
+
+    def counters(self) -> dict[str, Any]:
+        with self._lock:
+            self._flush_charges()
+            return self.stats.as_dict()
+
+    def estimate(self, name: str) -> dict[str, float]:
+        """The current δ̂ terms of `name` in seconds (for logs and the benchmark)."""
+        with self._lock:
+            model = self._models[name]
+            e = model.estimator.estimate(model.bits_hint)
+            return {
+                "rate_bps": e.rate_bps,
+                "transmit_s": e.transmit_s,
+                "server_s": e.server_s,
+                "network_s": e.network_s,
+            }
+
+    def close(self) -> None:
+        with self._wake:
+            self._closed = True
+            for m in self._models.values():
+                if m.current is not None and m.current.state in ("queued", "holding", "sent"):
+                    self._fail(m.current, "closed")
+            self._wake.notify()
+        self._sender.join(timeout=2.0)
+
+    def __enter__(self) -> OffloadClient:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # --- internals (call with the lock held) --------------------------------------------------------------
+
+    def _current(self, name: str) -> _Request:
+        model = self._models.get(name)
+        if model is None or model.current is None or model.current.concluded:
+            raise OffloadError(f"{name}: no offload in flight")
+        return model.current
+
+    def _conclude(self, request: _Request, reason: str | None) -> None:
+        request.concluded = True
+        request.feeds = None
+        if reason is not None and request.state != "accepted":
+            request.problem = request.problem or reason
+
+    def _fail(self, request: _Request, problem: str) -> None:
+        request.problem = request.problem or problem
+        request.state = "failed"
+        self._settled.notify_all()
+
+    def _back_off(self, name: str, reason: str) -> None:
+        if reason in ("late",):
+            return  # the server answered; the estimate already learned its round trip
+        self._models[name].retry_at = self.clock.now() + self.config.retry_after_ms / 1000.0
+
+    def _charge(self, name: str, tx_bits: float, up_bps: float, rx_bits: float, down_bps: float) -> None:
+        if self.radio is not None:
+            self.stats.tx_j += self.radio.tx_energy_j(tx_bits, up_bps)
+            self.stats.rx_j += self.radio.rx_energy_j(rx_bits, down_bps)
+        if self.ledger is not None:
+            self._charges.append((name, tx_bits, up_bps, rx_bits, down_bps))
+
+    def _flush_charges(self) -> None:
+        # Loop thread only: the ledger is not thread-safe, so Zenoh's thread just queues charges.
+        if self.ledger is None or not self._charges:
+            return
+        for name, tx_bits, up, rx_bits, down in self._charges:
+            if tx_bits > 0:
+                self.ledger.record_offload(name, tx_bits, up)
+            if rx_bits > 0:
+                self.ledger.record_offload(name, 0.0, up, rx_bits, down)
+        self._charges.clear()
+
+    def _warn(self, code: str, message: str) -> None:
+        self._warned[code] += 1
+        n = self._warned[code]
+        if n <= 5 or n % 1000 == 0:
+            log.warning("%s (%s #%d)", message, code, n)
+
+    # --- the sender thread ----------------------------------------------------------------------------------
+
+    def _send_loop(self) -> None:
+        while True:
+            with self._wake:
+                while not self._closed and (not self._heap or self._heap[0][0] > self.clock.now()):
+                    wait = self._heap[0][0] - self.clock.now() if self._heap else None
+                    self._wake.wait(timeout=wait)
+                if self._closed:
+                    return
+                _, _, request = heapq.heappop(self._heap)
+                if request.concluded or request.state not in ("queued", "holding"):
+                    self._message_for.pop(request.seq, None)
+                    continue
+                feeds, request.feeds = request.feeds, None
+            if request.state == "queued" and feeds is not None:
+                self._prepare(request, feeds)  # encode (off the lock), then hold back by T_tx
+            else:
+                self._send(request)
+
+    def _prepare(self, request: _Request, feeds: dict[str, np.ndarray]) -> None:
+        try:
+            message = codec.encode(
+                "request",
+                feeds,
+                vehicle=self.vehicle,
+                model=request.name,
+                window=request.window,
+                seq=request.seq,
+                encoding=self.config.encoding,
+                level=self.config.zlib_level,
+            )
+        except ValueError as exc:
+            with self._lock:
+                self._warn("encode", f"{request.name}: cannot encode the request: {exc}")
+                self._fail(request, "send_failed")
+            return
+        rate = self.channel.draw_rate_bps()
+        hold = transmit_time_s(message.wire_bits, rate) if self.channel.emulated else 0.0
+        now = self.clock.now()
+        # The server drops a request that waited in its queue past the time the vehicle still waits.
+        message = codec.with_budget(message, max(0.0, (request.deadline - now - hold) * 1000.0))
+        with self._wake:
+            model = self._models[request.name]
+            model.bits_hint = float(message.wire_bits)
+            if self.channel.emulated:
+                model.estimator.rate.add(rate)  # the rate this transmission saw: an observation
+            request.rate_bps = rate
+            request.tx_bits = message.wire_bits
+            self.stats.raw_bits += 8 * message.raw_bytes
+            self.stats.tx_bits += message.wire_bits
+            self._message_for[request.seq] = message
+            if now + hold >= request.deadline:
+                # The transmission itself would end after the deadline: the radio was busy for nothing.
+                self._charge(request.name, message.wire_bits, rate, 0.0, rate)
+                self._fail(request, "channel_too_slow")
+                self._message_for.pop(request.seq, None)
+                return
+            request.state = "holding"
+            if hold > 0:
+                heapq.heappush(self._heap, (now + hold, request.seq, request))
+                return
+        self._send(request)  # nothing to wait for (measured channel): send at once
+
+    def _send(self, request: _Request) -> None:
+        with self._lock:
+            message = self._message_for.pop(request.seq, None)
+            if message is None or request.concluded:
+                return
+            now = self.clock.now()
+            left = request.deadline - now
+            if left <= 0:  # the hold-back (or a busy sender) ate the time left: the radio still sent
+                self._charge(request.name, message.wire_bits, request.rate_bps, 0.0, request.rate_bps)
+                self._fail(request, "channel_too_slow")
+                return
+            request.sent_at = now
+            request.state = "sent"
+            self.stats.sent += 1
+            self._charge(request.name, message.wire_bits, request.rate_bps, 0.0, request.rate_bps)
+        key = offload_key(self.config.key_prefix, self.vehicle, request.name)
+        try:
+            self.session.get(
+                key,
+                zenoh.handlers.Callback(
+                    lambda reply: self._on_reply(request, message, reply),
+                    lambda: self._on_done(request),
+                    indirect=False,
+                ),
+                payload=message.payload,
+                attachment=message.attachment,
+                encoding=codec.ZENOH_ENCODING,
+                timeout=left + self.config.late_grace_ms / 1000.0,
+                express=True,
+            )
+        except Exception as exc:  # a closed session, a transport error: fall back, never crash the sender
+            with self._lock:
+                self._warn("send", f"{request.name}: session.get failed: {exc}")
+                self._fail(request, "send_failed")
+
+    # --- Zenoh's threads: replies -------------------------------------------------------------------------
+
+    def _on_reply(self, request: _Request, sent: Message, reply: Any) -> None:
+        now = self.clock.now()
+        ok = reply.ok
+        if ok is None:
+            self._on_error_reply(request, reply.err)
+            return
+        payload = ok.payload.to_bytes()
+        attachment = ok.attachment.to_bytes() if ok.attachment is not None else None
+        rx_bits = 8 * (len(payload) + (len(attachment) if attachment else 0))
+        problem: str | None = None
+        outputs: dict[str, np.ndarray] | None = None
+        header = None
+        detail = ""
+        try:
+            header, outputs = codec.decode(
+                attachment, payload, kind="reply", expect=self._outputs.get(request.name)
+            )
+        except CodecError as exc:
+            problem = "malformed"
+            detail = str(exc)
+        if header is not None and (header.vehicle, header.model, header.seq) != (
+            self.vehicle,
+            request.name,
+            request.seq,
+        ):
+            problem, detail = "malformed", f"reply tag {header.tag} is not this request's"
+        elif header is not None and header.window != request.window:
+            problem, detail = (
+                "wrong_window",
+                f"reply for window {header.window}, request window {request.window}",
+            )
+        with self._lock:
+            self.stats.replies += 1
+            request.replies += 1
+            self.stats.rx_bits += rx_bits
+            self._charge(request.name, 0.0, request.rate_bps, rx_bits, request.rate_bps)
+            if problem is not None:
+                if problem == "malformed":
+                    self.stats.malformed_replies += 1
+                else:
+                    self.stats.wrong_window_replies += 1
+                self._warn(problem, f"{request.name}: dropped a reply: {detail}")
+                if request.state == "sent":
+                    request.problem = problem
+                return
+            assert header is not None and outputs is not None
+            round_trip = now - (request.sent_at or now)
+            server_s = (header.server_ms or 0.0) / 1000.0
+            self._models[request.name].estimator.observe_reply(
+                bits=sent.wire_bits, round_trip_s=round_trip, server_s=server_s
+            )
+            if request.concluded or request.state != "sent" or now > request.deadline:
+                self.stats.late_replies += 1
+                request.problem = request.problem or "late"
+                self._warn(
+                    "late", f"{request.name}: dropped a reply {1000 * (now - request.deadline):.1f} ms late"
+                )
+                return
+            request.state = "accepted"
+            request.outputs = {k: v.copy() for k, v in outputs.items()}
+            request.server_ms = header.server_ms
+            request.round_trip_s = round_trip
+            self._settled.notify_all()
+
+    def _on_error_reply(self, request: _Request, err: Any) -> None:
+        text = err.payload.to_bytes() if err is not None else b""
+        try:
+            body = json.loads(text)
+            code = str(body["error"]) if isinstance(body, dict) and "error" in body else None
+        except (ValueError, UnicodeDecodeError):
+            code = None
+        with self._lock:
+            if code is None:
+                # Zenoh's own "Timeout" (the query outlived its timeout) or another transport error.
+                self.stats.timeouts += 1
+                if request.state == "sent":
+                    request.problem = request.problem or "timeout"
+                return
+            self.stats.replies += 1
+            self.stats.error_replies += 1
+            self._warn("error_reply", f"{request.name}: the edge answered {code}: {body.get('detail', '')}")
+            if request.state == "sent":
+                request.problem = "error_reply"
+
+    def _on_done(self, request: _Request) -> None:
+        with self._lock:
+            if request.state == "sent":
+                request.state = "failed"
+                if request.problem is None:
+                    request.problem = "no_server" if request.replies == 0 else "timeout"
+                self._settled.notify_all()
+
+
+def fallback_deadline(tick_start_s: float, window_tick: int, last_tick: int | None, tau_s: float) -> float:
+    """The clock time of tick last_i, given the current tick's start and n (TickPlan.window_tick)."""
+    if last_tick is None:
+        raise OffloadError("a model that is done at once has no fallback tick")
+    return tick_start_s + (last_tick - window_tick) * tau_s
+
+
+def _mean_rate(channel: Channel) -> float:
+    return float(getattr(channel, "mean_rate_bps", 20e6))
