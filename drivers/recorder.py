@@ -1,0 +1,106 @@
+"""Recording a closed-loop scenario run (seo-record): the built-in policy drives, everything the
+vehicle's buses would carry is written to a recording directory (see seod_drivers.recording).
+
+Per tick of `dt`: the policy's command is encoded as an ActuatorCommand frame (timestamp = the time
+it is sent), the simulator steps, and the radar scan due at the end of the step is encoded into
+EgoSpeed / RadarStatus / RadarObject frames; camera, LiDAR (when due) and ground truth (every tick)
+go to sensors.mcap. The run ends with the episode (finish, collision, road departure) or at
+`max_time_s`.
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+import platform
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+from seod_drivers.can_codec import ActuatorCodec, CanCodec, RadarScanEncoder
+from seod_drivers.policy import GroundTruthPolicy
+from seod_drivers.recording import CAN_LOG, META, SENSORS_MCAP, RecordingWriter, asdict_scenario
+from seod_drivers.scenario import Scenario
+from seod_drivers.sim import Simulator
+
+
+@dataclass
+class RecordSummary:
+    directory: Path
+    ticks: int
+    t: float
+    finished: bool
+    collided: bool
+    off_road: bool
+    counts: dict[str, int]
+
+
+def _version(pkg: str) -> str:
+    try:
+        return importlib.metadata.version(pkg)
+    except importlib.metadata.PackageNotFoundError:
+        return "unknown"
+
+
+def record_scenario(
+    scenario: Scenario,
+    out_dir: Path | str,
+    seed: int | None = None,
+    dt: float = 0.02,
+    max_time_s: float = 60.0,
+    dbc: Path | None = None,
+) -> RecordSummary:
+    out = Path(out_dir)
+    sim = Simulator(scenario, seed=seed)
+    policy = GroundTruthPolicy.for_simulator(sim)
+    codec = CanCodec(dbc)
+    actuator = ActuatorCodec(codec)
+    radar = RadarScanEncoder(codec)
+    truth = sim.ground_truth()
+    ticks = 0
+    with RecordingWriter(out) as writer:
+        writer.write_frame(truth)
+        while not truth.done and sim.t < max_time_s - 1e-9:
+            command = policy.act(truth)
+            writer.write_can(actuator.encode(command, timestamp=sim.t))
+            step = sim.step(command, dt)
+            truth = step.truth
+            if step.radar is not None:
+                for frame in radar.encode(step.radar, timestamp=step.radar.timestamp):
+                    writer.write_can(frame)
+            for frame in (step.camera, step.lidar, truth):
+                if frame is not None:
+                    writer.write_frame(frame)
+            ticks += 1
+        counts = dict(writer.counts)
+    meta: dict[str, Any] = {
+        "format": "seod-recording/1",
+        "scenario": {"name": scenario.name, "file": str(scenario.source) if scenario.source else None},
+        "scenario_parameters": asdict_scenario(scenario),
+        "seed": sim.seed,
+        "dt_s": dt,
+        "target_speed_mps": sim.target_speed_mps,
+        "obstacles": [
+            {"id": o.id, "x_m": o.x_m, "y_m": o.y_m, "radius_m": o.radius_m} for o in sim.obstacles
+        ],
+        "files": {"can": CAN_LOG, "sensors": SENSORS_MCAP},
+        "counts": counts,
+        "result": {
+            "ticks": ticks,
+            "t_s": sim.t,
+            "finished": truth.finished,
+            "collided": truth.collided,
+            "off_road": truth.off_road,
+        },
+        "versions": {
+            "seod": _version("seod"),
+            "python": platform.python_version(),
+            "numpy": _version("numpy"),
+            "python-can": _version("python-can"),
+            "cantools": _version("cantools"),
+            "mcap": _version("mcap"),
+        },
+        "dbc": str(codec.path),
+    }
+    (out / META).write_text(yaml.safe_dump(meta, sort_keys=False), encoding="utf-8")
+    return RecordSummary(out, ticks, sim.t, truth.finished, truth.collided, truth.off_road, counts)

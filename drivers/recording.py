@@ -1,0 +1,378 @@
+"""Recorded drive logs: a directory with ``can.log``, ``sensors.mcap`` and ``meta.yaml``.
+
+``can.log`` — candump format (python-can `can.Logger`; play it with ``python -m can.player``): the
+radar frames (EgoSpeed, RadarStatus, RadarObject × n per scan) and one ActuatorCommand frame per
+tick, channel ``sim``, timestamps = simulated seconds since the start. Every frame decodes with
+config/seod.dbc.
+
+``sensors.mcap`` — MCAP (written with the `mcap` package, zstd chunks), JSON messages
+(message encoding ``json``, schema encoding ``jsonschema``; binary data base64, so the encoding is
+binary-safe and the files open in Foxglove). log_time = publish_time = round(t · 1e9) ns.
+
+- topic ``/camera``, schema ``foxglove.RawImage``: ``timestamp {sec, nsec}``, ``frame_id``,
+  ``width``, ``height``, ``encoding: "rgb8"``, ``step``, ``data`` (base64 of the H×W×3 uint8 bytes),
+  plus ``seq`` and ``t`` (the frame's timestamp, exact float seconds);
+- topic ``/lidar``, schema ``foxglove.LaserScan``: ``timestamp``, ``frame_id``, ``pose`` (identity),
+  ``start_angle``, ``end_angle``, ``ranges`` (float32 values as JSON numbers, exact),
+  ``intensities`` (empty), plus ``seq``, ``t``, ``angle_increment``, ``range_max``;
+- topic ``/ground_truth``, schema ``seod.GroundTruth``: ``t``, ``seq``, ego ``x_m``, ``y_m``,
+  ``yaw_rad``, ``speed_mps``, ``steering_rad``, ``collided``, ``off_road``, ``finished`` and
+  ``obstacles`` [{id, x_m, y_m, radius_m, r, xi}].
+
+``meta.yaml`` — scenario (name, file, full parameters), seed, dt, versions, counts and the result.
+
+`RecordingReader` reads a directory back, frame for frame identical to what was recorded. A
+truncated or corrupt file is read up to the damage; `damage` then names the file, the byte offset
+where the readable part ends and why.
+"""
+
+from __future__ import annotations
+
+import base64
+import dataclasses
+import io
+import json
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+from seod_drivers.can_codec import ActuatorCodec, CanCodec, ErrorCounts, RadarScanDecoder
+from seod_drivers.frame_codec import truth_from_meta, truth_meta
+
+from seod.drivers import ActuatorCommand, CameraFrame, Frame, GroundTruth, LidarFrame
+
+CAN_LOG, SENSORS_MCAP, META = "can.log", "sensors.mcap", "meta.yaml"
+CAN_CHANNEL = "sim"
+TOPICS = {"camera": "/camera", "lidar": "/lidar", "truth": "/ground_truth"}
+
+_TIME = {
+    "type": "object",
+    "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}},
+}
+SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
+    "camera": (
+        "foxglove.RawImage",
+        {
+            "title": "foxglove.RawImage",
+            "type": "object",
+            "properties": {
+                "timestamp": _TIME,
+                "frame_id": {"type": "string"},
+                "width": {"type": "integer"},
+                "height": {"type": "integer"},
+                "encoding": {"type": "string"},
+                "step": {"type": "integer"},
+                "data": {"type": "string", "contentEncoding": "base64"},
+                "seq": {"type": "integer"},
+                "t": {"type": "number", "description": "frame timestamp, seconds"},
+            },
+        },
+    ),
+    "lidar": (
+        "foxglove.LaserScan",
+        {
+            "title": "foxglove.LaserScan",
+            "type": "object",
+            "properties": {
+                "timestamp": _TIME,
+                "frame_id": {"type": "string"},
+                "pose": {"type": "object"},
+                "start_angle": {"type": "number"},
+                "end_angle": {"type": "number"},
+                "ranges": {"type": "array", "items": {"type": "number"}},
+                "intensities": {"type": "array", "items": {"type": "number"}},
+                "seq": {"type": "integer"},
+                "t": {"type": "number"},
+                "angle_increment": {"type": "number"},
+                "range_max": {"type": "number"},
+            },
+        },
+    ),
+    "truth": (
+        "seod.GroundTruth",
+        {
+            "title": "seod.GroundTruth",
+            "type": "object",
+            "properties": {
+                "t": {"type": "number"},
+                "seq": {"type": "integer"},
+                "x_m": {"type": "number"},
+                "y_m": {"type": "number"},
+                "yaw_rad": {"type": "number"},
+                "speed_mps": {"type": "number"},
+                "steering_rad": {"type": "number"},
+                "collided": {"type": "boolean"},
+                "off_road": {"type": "boolean"},
+                "finished": {"type": "boolean"},
+                "obstacles": {
+                    "type": "array",
+                    "items": {
+                        "type": "object",
+                        "properties": {
+                            k: {"type": "number"} for k in ("id", "x_m", "y_m", "radius_m", "r", "xi")
+                        },
+                    },
+                },
+            },
+        },
+    ),
+}
+
+
+def _ns(t: float) -> int:
+    return round(t * 1e9)
+
+
+def _stamp(t: float) -> dict[str, int]:
+    ns = _ns(t)
+    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
+
+
+def frame_to_json(frame: Frame) -> tuple[str, dict[str, Any]]:
+    """(stream, JSON message) of a camera, LiDAR or ground-truth frame."""
+    if isinstance(frame, CameraFrame):
+        h, w, _ = frame.image.shape
+        return "camera", {
+            "timestamp": _stamp(frame.timestamp),
+            "frame_id": "camera",
+            "width": w,
+            "height": h,
+            "encoding": "rgb8",
+            "step": w * 3,
+            "data": base64.b64encode(np.ascontiguousarray(frame.image).tobytes()).decode("ascii"),
+            "seq": frame.seq,
+            "t": frame.timestamp,
+        }
+    if isinstance(frame, LidarFrame):
+        n = len(frame.ranges)
+        return "lidar", {
+            "timestamp": _stamp(frame.timestamp),
+            "frame_id": "lidar",
+            "pose": {"position": {"x": 0, "y": 0, "z": 0}, "orientation": {"x": 0, "y": 0, "z": 0, "w": 1}},
+            "start_angle": frame.angle_min,
+            "end_angle": frame.angle_min + frame.angle_increment * (n - 1),
+            "ranges": [float(r) for r in frame.ranges],
+            "intensities": [],
+            "seq": frame.seq,
+            "t": frame.timestamp,
+            "angle_increment": frame.angle_increment,
+            "range_max": frame.range_max,
+        }
+    if isinstance(frame, GroundTruth):
+        return "truth", {"t": frame.timestamp, "seq": frame.seq, **truth_meta(frame)}
+    raise TypeError(f"{type(frame).__name__} is not recorded in MCAP")
+
+
+def frame_from_json(stream: str, m: dict[str, Any]) -> Frame:
+    if stream == "camera":
+        raw = base64.b64decode(m["data"], validate=True)
+        image = np.frombuffer(raw, dtype=np.uint8).reshape(int(m["height"]), int(m["width"]), 3).copy()
+        return CameraFrame(float(m["t"]), int(m["seq"]), image)
+    if stream == "lidar":
+        ranges = np.array(m["ranges"], dtype=np.float32)
+        return LidarFrame(
+            float(m["t"]),
+            int(m["seq"]),
+            ranges,
+            float(m["start_angle"]),
+            float(m["angle_increment"]),
+            float(m["range_max"]),
+        )
+    if stream == "truth":
+        return truth_from_meta(float(m["t"]), int(m["seq"]), m)
+    raise ValueError(f"unknown stream {stream!r}")
+
+
+class RecordingWriter:
+    """Writes one recording directory; use as a context manager (files are closed and finished)."""
+
+    def __init__(self, out_dir: Path | str, chunk_size: int = 256 * 1024) -> None:
+        from mcap.writer import CompressionType, Writer
+
+        self.dir = Path(out_dir)
+        self.dir.mkdir(parents=True, exist_ok=True)
+        self.can_logger = can.Logger(str(self.dir / CAN_LOG))
+        self._mcap_file = open(self.dir / SENSORS_MCAP, "wb")  # noqa: SIM115 (closed in close())
+        self.mcap = Writer(self._mcap_file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self.mcap.start(profile="", library="seod")
+        self._channels: dict[str, int] = {}
+        for stream, (name, schema) in SCHEMAS.items():
+            sid = self.mcap.register_schema(name, "jsonschema", json.dumps(schema).encode())
+            self._channels[stream] = self.mcap.register_channel(TOPICS[stream], "json", sid)
+        self._seq: dict[str, int] = dict.fromkeys(SCHEMAS, 0)
+        self.counts: dict[str, int] = {"can_frames": 0, **dict.fromkeys(SCHEMAS, 0)}
+
+    def write_can(self, msg: can.Message) -> None:
+        msg.channel = CAN_CHANNEL
+        self.can_logger(msg)
+        self.counts["can_frames"] += 1
+
+    def write_frame(self, frame: Frame) -> None:
+        stream, message = frame_to_json(frame)
+        ns = _ns(frame.timestamp)
+        self.mcap.add_message(
+            self._channels[stream],
+            log_time=ns,
+            data=json.dumps(message).encode(),
+            publish_time=ns,
+            sequence=self._seq[stream],
+        )
+        self._seq[stream] += 1
+        self.counts[stream] += 1
+
+    def close(self) -> None:
+        self.can_logger.stop()
+        self.mcap.finish()
+        self._mcap_file.close()
+
+    def __enter__(self) -> RecordingWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+@dataclass(frozen=True)
+class Damage:
+    """Where a recording file stops being readable."""
+
+    file: str
+    offset: int  # bytes of the file read successfully before the damage
+    reason: str
+
+    def __str__(self) -> str:
+        return f"{self.file}: damaged at byte {self.offset}: {self.reason}"
+
+
+@dataclass
+class ReadResult:
+    frames: list[tuple[float, Frame]] = field(default_factory=list)
+    damage: Damage | None = None
+
+
+class _Lines:
+    """Iterates the complete lines of a text file, remembering where the current one starts."""
+
+    def __init__(self, data: bytes) -> None:
+        self.data = data
+        self.offset = 0  # start of the line being parsed
+        self.truncated_at: int | None = None
+
+    def __iter__(self) -> Iterator[str]:
+        pos = 0
+        while pos < len(self.data):
+            end = self.data.find(b"\n", pos)
+            self.offset = pos
+            if end < 0:  # the writer ends every line: a last line without one was cut off
+                self.truncated_at = pos
+                return
+            yield self.data[pos:end].decode("ascii")
+            pos = end + 1
+        self.offset = len(self.data)
+
+    def close(self) -> None:
+        pass
+
+
+class RecordingReader:
+    """Reads a recording directory (see the module doc). Nothing is read until asked for."""
+
+    def __init__(self, directory: Path | str, dbc: Path | str | None = None) -> None:
+        self.dir = Path(directory)
+        if not self.dir.is_dir():
+            raise FileNotFoundError(f"{self.dir}: not a recording directory")
+        self.codec = CanCodec(dbc)
+        self.damage: list[Damage] = []
+
+    def meta(self) -> dict[str, Any]:
+        import yaml
+
+        data = yaml.safe_load((self.dir / META).read_text(encoding="utf-8"))
+        return data if isinstance(data, dict) else {}
+
+    def can_messages(self) -> tuple[list[can.Message], Damage | None]:
+        """The frames of can.log up to any damage (parsed by python-can's candump reader)."""
+        path = self.dir / CAN_LOG
+        lines = _Lines(path.read_bytes())
+        out: list[can.Message] = []
+        damage: Damage | None = None
+        try:
+            for msg in can.io.CanutilsLogReader(lines):  # type: ignore[arg-type]
+                out.append(msg)
+        except (ValueError, IndexError, UnicodeDecodeError) as exc:
+            damage = Damage(CAN_LOG, lines.offset, f"unparsable line: {exc}")
+        if damage is None and lines.truncated_at is not None:
+            damage = Damage(CAN_LOG, lines.truncated_at, "last line cut off")
+        if damage is not None:
+            self._note(damage)
+        return out, damage
+
+    def radar(self) -> ReadResult:
+        """Radar scans decoded from can.log, each stamped with the time of its last frame."""
+        msgs, damage = self.can_messages()
+        decoder = RadarScanDecoder(self.codec, ErrorCounts())
+        result = ReadResult(damage=damage)
+        for m in msgs:
+            scan = decoder.feed(m, m.timestamp)
+            if scan is not None:
+                result.frames.append((m.timestamp, scan))
+        self.radar_errors = decoder.errors.as_dict()
+        return result
+
+    def commands(self) -> list[tuple[float, ActuatorCommand]]:
+        msgs, _ = self.can_messages()
+        codec = ActuatorCodec(self.codec, ErrorCounts())
+        out = []
+        for m in msgs:
+            if m.arbitration_id == self.codec.frame_id("ActuatorCommand"):
+                cmd = codec.decode(m)
+                if cmd is not None:
+                    out.append((m.timestamp, cmd))
+        return out
+
+    def sensors(self, stream: str) -> ReadResult:
+        """Frames of one MCAP stream (camera, lidar, truth) in log order, up to any damage."""
+        from mcap.stream_reader import StreamReader
+
+        topic = TOPICS[stream]
+        result = ReadResult()
+        path = self.dir / SENSORS_MCAP
+        data = path.read_bytes()
+        f = io.BytesIO(data)
+        channels: dict[int, str] = {}
+        good = 0
+        try:
+            for record in StreamReader(f, validate_crcs=True).records:
+                good = f.tell()
+                kind = type(record).__name__
+                if kind == "Channel":
+                    channels[record.id] = record.topic  # type: ignore[attr-defined]
+                elif kind == "Message" and channels.get(record.channel_id) == topic:  # type: ignore[attr-defined]
+                    message = json.loads(record.data)  # type: ignore[attr-defined]
+                    result.frames.append((record.log_time / 1e9, frame_from_json(stream, message)))  # type: ignore[attr-defined]
+        except Exception as exc:  # the mcap reader raises many kinds on damage; the reason is kept
+            result.damage = Damage(SENSORS_MCAP, good, f"{type(exc).__name__}: {exc}")
+            self._note(result.damage)
+        return result
+
+    def read(self, stream: str) -> ReadResult:
+        return self.radar() if stream == "radar" else self.sensors(stream)
+
+    def _note(self, damage: Damage) -> None:
+        if damage not in self.damage:
+            self.damage.append(damage)
+
+
+def finite_or_none(x: float) -> float | None:
+    return x if math.isfinite(x) else None
+
+
+def asdict_scenario(scenario: Any) -> dict[str, Any]:
+    d = dataclasses.asdict(scenario)
+    d["source"] = str(d["source"]) if d.get("source") is not None else None
+    d["obstacle_zone"] = list(d["obstacle_zone"])
+    return d

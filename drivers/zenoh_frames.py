@@ -1,0 +1,205 @@
+"""Camera / LiDAR / ground-truth frames over Zenoh (payloads: seod_drivers.frame_codec).
+
+Keys: ``<prefix>/<vehicle>/sensor/<name>`` (name: camera, lidar, radar) and ``<prefix>/<vehicle>/truth``
+(ground truth with collision / road-departure / finish status). The plant (seo-plant) publishes;
+the daemon subscribes with the drivers ``zenoh_camera``, ``zenoh_lidar``, ``zenoh_truth``.
+
+Driver options: ``zenoh_config`` (JSON5 file; default config/zenoh/plant_peer.json5), ``connect``
+(an endpoint such as ``tcp/127.0.0.1:7450`` overriding the file's), ``key`` (default from the config's
+vehicle name and the offload key prefix), ``stale_after_ms``. Whatever the file says, multicast
+scouting and gossip are switched off and only loopback endpoints are accepted.
+`read()` never blocks: it drains the subscriber's queue; malformed payloads are counted
+(``bad_payload``), logged and dropped.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import threading
+from collections import deque
+from pathlib import Path
+from typing import Any
+
+import zenoh
+from seod_drivers.can_codec import ErrorCounts
+from seod_drivers.frame_codec import FrameFormatError, decode_frame, encode_frame
+
+from seod.clock import Clock
+from seod.config import PROJECT_ROOT
+from seod.drivers import DriverContext, DriverStatus, Frame
+
+log = logging.getLogger(__name__)
+
+ZENOH_DIR = PROJECT_ROOT / "config" / "zenoh"
+PLANT_CONFIG = ZENOH_DIR / "plant.json5"
+PEER_CONFIG = ZENOH_DIR / "plant_peer.json5"
+
+
+def sensor_key(vehicle: str, sensor: str, prefix: str = "seo") -> str:
+    return f"{prefix}/{vehicle}/sensor/{sensor}"
+
+
+def truth_key(vehicle: str, prefix: str = "seo") -> str:
+    return f"{prefix}/{vehicle}/truth"
+
+
+def _check_endpoint(endpoint: str) -> str:
+    # tcp/127.0.0.1:PORT, tcp/[::1]:PORT, tcp/localhost:PORT
+    proto, _, rest = endpoint.partition("/")
+    host = rest.rsplit(":", 1)[0].strip("[]")
+    if not proto or not (host.startswith("127.") or host in ("localhost", "::1")):
+        raise ValueError(
+            f"Zenoh endpoint {endpoint!r}: only loopback endpoints (tcp/127.0.0.1:PORT) are allowed"
+        )
+    return endpoint
+
+
+def zenoh_config(
+    path: Path | str, listen: list[str] | None = None, connect: list[str] | None = None
+) -> zenoh.Config:
+    """Load a Zenoh JSON5 config, override endpoints, force scouting off, check loopback."""
+    config = zenoh.Config.from_file(str(path))
+    if listen is not None:
+        config.insert_json5("listen/endpoints", json.dumps([_check_endpoint(e) for e in listen]))
+    if connect is not None:
+        config.insert_json5("connect/endpoints", json.dumps([_check_endpoint(e) for e in connect]))
+    config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("scouting/gossip/enabled", "false")
+    for section in ("listen", "connect"):
+        endpoints = json.loads(config.get_json(f"{section}/endpoints")) or []
+        if isinstance(endpoints, dict):  # per-mode endpoints
+            endpoints = [e for v in endpoints.values() for e in v]
+        for e in endpoints:
+            _check_endpoint(e)
+    return config
+
+
+class ZenohFrameSource:
+    """Subscribes to one key; frames are queued by Zenoh's callback thread and drained by `read()`."""
+
+    def __init__(
+        self, session: zenoh.Session, key: str, clock: Clock, stale_after_s: float, maxlen: int = 64
+    ) -> None:
+        self.key = key
+        self.clock = clock
+        self.stale_after_s = stale_after_s
+        self.errors = ErrorCounts(log)
+        self._queue: deque[bytes] = deque(maxlen=maxlen)
+        self._lock = threading.Lock()
+        self._last: float | None = None
+        self.received = 0
+        self._sub = session.declare_subscriber(key, self._on_sample)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        data = sample.payload.to_bytes()
+        with self._lock:
+            self._queue.append(data)
+
+    def read(self) -> list[Frame]:
+        with self._lock:
+            payloads = list(self._queue)
+            self._queue.clear()
+        frames: list[Frame] = []
+        for p in payloads:
+            try:
+                frames.append(decode_frame(p))
+            except FrameFormatError as exc:
+                self.errors.add("bad_payload", f"{self.key}: {exc}")
+        if frames:
+            self.received += len(frames)
+            self._last = self.clock.now()
+        return frames
+
+    def status(self) -> DriverStatus:
+        stale = self._last is None or self.clock.now() - self._last > self.stale_after_s
+        return DriverStatus(self._last, stale, self.errors.as_dict())
+
+    def close(self) -> None:
+        with contextlib.suppress(zenoh.ZError):
+            self._sub.undeclare()
+
+
+class ZenohFramePublisher:
+    """Publishes frames on keys of one vehicle."""
+
+    def __init__(self, session: zenoh.Session, vehicle: str, prefix: str = "seo") -> None:
+        self.session = session
+        self.vehicle = vehicle
+        self.prefix = prefix
+        self._pubs: dict[str, Any] = {}
+        self.published = 0
+
+    def publish(self, name: str, frame: Frame) -> None:
+        key = (
+            truth_key(self.vehicle, self.prefix)
+            if name == "truth"
+            else sensor_key(self.vehicle, name, self.prefix)
+        )
+        pub = self._pubs.get(key)
+        if pub is None:
+            pub = self._pubs[key] = self.session.declare_publisher(key)
+        pub.put(encode_frame(frame))
+        self.published += 1
+
+    def close(self) -> None:
+        for pub in self._pubs.values():
+            pub.undeclare()
+        self._pubs.clear()
+
+
+class _SharedSession:
+    def __init__(self, session: zenoh.Session) -> None:
+        self.session = session
+        self.users = 0
+
+    def release(self) -> None:
+        self.users -= 1
+        if self.users <= 0:
+            self.session.close()
+
+
+class _OwnedSource(ZenohFrameSource):
+    owner: _SharedSession | None = None
+
+    def close(self) -> None:
+        super().close()
+        if self.owner is not None:
+            self.owner.release()
+            self.owner = None
+
+
+def _create(stream: str, context: DriverContext) -> ZenohFrameSource:
+    opts = context.options
+    path = Path(opts.get("zenoh_config", PEER_CONFIG))
+    connect = opts.get("connect")
+    connect_list = [connect] if isinstance(connect, str) else connect
+    shared_key = f"zenoh_frames:{path}:{connect_list}"
+    owner = context.shared.get(shared_key)
+    if not isinstance(owner, _SharedSession):
+        owner = _SharedSession(zenoh.open(zenoh_config(path, connect=connect_list)))
+        context.shared[shared_key] = owner
+    prefix = context.config.offload.key_prefix
+    vehicle = context.config.vehicle
+    key = opts.get("key") or (
+        truth_key(vehicle, prefix) if stream == "truth" else sensor_key(vehicle, stream, prefix)
+    )
+    default_stale = max(context.config.runtime.stale_after_ms, 200.0)
+    stale_s = float(opts.get("stale_after_ms", default_stale)) / 1000.0
+    source = _OwnedSource(owner.session, key, context.clock, stale_s)
+    owner.users += 1
+    source.owner = owner
+    return source
+
+
+def create_camera(context: DriverContext) -> ZenohFrameSource:
+    return _create("camera", context)
+
+
+def create_lidar(context: DriverContext) -> ZenohFrameSource:
+    return _create("lidar", context)
+
+
+def create_truth(context: DriverContext) -> ZenohFrameSource:
+    return _create("truth", context)
