@@ -344,6 +344,22 @@ class CanConfig:
 
 
 @dataclass(frozen=True)
+class DriverRef:
+    """A driver that is not a sensor pipeline: the actuator sink, the plant's ground truth."""
+
+    driver: str = field(metadata=meta(doc="name in the driver registry"))
+    driver_options: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class TelemetryConfig:
+    """Rerun recording of the run (seod.telemetry)."""
+
+    rrd: Path | None = field(default=None, metadata=meta(doc="default .rrd file; --rrd overrides"))
+    image_every: int = field(default=5, metadata=meta(check=positive, doc="log every N-th camera image"))
+
+
+@dataclass(frozen=True)
 class OffloadConfig:
     """Offloading to seo-edge over Zenoh (SEO.md §7). Owned by seod.offload."""
 
@@ -377,13 +393,13 @@ class ControllerConfig:
     max_steering_rad: float = field(default=0.5, metadata=meta(check=in_range(0.0, math.pi / 2)))
     preview_time_s: float = field(default=1.2, metadata=meta(check=positive))
     min_preview_m: float = field(default=6.0, metadata=meta(check=positive))
-    half_width_m: float = field(default=3.5, metadata=meta(check=positive, doc="usable lateral range"))
+    half_width_m: float = field(default=3.9, metadata=meta(check=positive, doc="usable lateral range"))
     profile_bins: int = field(default=29, metadata=meta(check=positive, doc="lateral occupancy bins"))
-    clearance_m: float = field(default=2.5, metadata=meta(check=positive, doc="obstacle blocks ± this"))
+    clearance_m: float = field(default=4.5, metadata=meta(check=positive, doc="obstacle blocks ± this"))
     lookahead_m: float = field(default=40.0, metadata=meta(check=positive))
     block_weight: float = field(default=4.0, metadata=meta(check=non_negative))
     centre_weight: float = field(default=0.3, metadata=meta(check=non_negative))
-    stay_weight: float = field(default=0.5, metadata=meta(check=non_negative))
+    stay_weight: float = field(default=0.1, metadata=meta(check=non_negative, doc="< centre_weight"))
     presence_threshold: float = field(default=0.5, metadata=meta(check=in_range(0.0, 1.0)))
     use_radar: bool = field(default=True, metadata=meta(doc="also avoid the radar's objects"))
 
@@ -403,6 +419,11 @@ class Config:
     offload: OffloadConfig = field(default_factory=OffloadConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     scenario: Path | None = field(default=None, metadata=meta(doc="scenario file for the simulator"))
+    actuator: DriverRef = field(default_factory=lambda: DriverRef("sim_actuator"))
+    ground_truth: DriverRef | None = field(
+        default=None, metadata=meta(doc="plant status (collisions, end of road); none on a real vehicle")
+    )
+    telemetry: TelemetryConfig = field(default_factory=TelemetryConfig)
     source: Path = field(default=Path("<memory>"), init=False, compare=False)
     platform_profile: PlatformProfile = field(init=False, compare=False, repr=False)
     sensor_sheets: SensorSheets = field(init=False, compare=False, repr=False)
