@@ -16,6 +16,7 @@ from seod.safety.expiration import (
     path_arclength,
     path_points,
     phi,
+    phi_np,
     sampled_arclength,
     table_offset_limit,
     time_from_arclength,
@@ -187,3 +188,17 @@ def test_true_delta_max_oracle() -> None:
     assert true_delta_max([(-1.0, 0.0)], 0.0, 10.0, CFG) == 0.0
     assert true_delta_max([(20.0, 0.0)], 0.0, -1.0, CFG) == 0.0
     assert true_delta_max([(20.0, 0.0)], 0.0, math.inf, CFG) == 0.0
+
+
+@pytest.mark.parametrize("method", ["path", "lipschitz"])
+def test_vectorised_phi_matches_scalar(method: str) -> None:
+    rng = np.random.default_rng(11)
+    n = 60
+    r = np.concatenate([rng.uniform(4.0, 70.0, n), [math.nan, -1.0, 10.0, 10.0]])
+    xi = np.concatenate([rng.uniform(-4.0, 4.0, n), [0.0, 0.0, math.inf, 3.0]])
+    beta = np.concatenate([rng.uniform(-BMAX, BMAX, n), [0.0, 0.0, 0.0, 0.0]])
+    v = np.concatenate([rng.uniform(0.0, 25.0, n), [1.0, 1.0, 1.0, -1.0]])
+    vec = phi_np(r, xi, beta, v, CFG, method)  # type: ignore[arg-type]
+    scalar = [true_delta_max([(r[i], xi[i])], beta[i], v[i], CFG, method) for i in range(r.size)]  # type: ignore[arg-type]
+    assert vec == pytest.approx(scalar)
+    assert list(vec[-4:]) == [0.0, 0.0, 0.0, 0.0]

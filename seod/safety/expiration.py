@@ -306,3 +306,25 @@ def true_delta_max(
             return 0.0
         best = min(best, phi(r, xi, beta, v, cfg, method))
     return best
+
+
+def phi_np(
+    r: Array, xi: Array, beta: Array, v: Array, cfg: SafetyConfig, method: Method | None = None
+) -> Array:
+    """Vectorised φ (seconds, one obstacle per element), computed directly; bad input → 0.0.
+
+    For batch evaluation (the oracle over a whole run): one certified walk for all states at once.
+    """
+    method = method or cfg.method
+    r, xi, beta, v = (np.asarray(a, dtype=np.float64).ravel() for a in np.broadcast_arrays(r, xi, beta, v))
+    ok = np.isfinite(r) & (r >= 0.0) & np.isfinite(xi) & np.isfinite(beta) & np.isfinite(v) & (v >= 0.0)
+    r, xi, beta, v = (np.where(ok, a, fill) for a, fill in ((r, 1.0), (xi, 0.0), (beta, 0.0), (v, 0.0)))
+    xi = np.arctan2(np.sin(xi), np.cos(xi))
+    below = r - r_min_np(xi, cfg) < min(cfg.bands_m)
+    if method == "path":
+        s = certified_arclength(np.where(below, 1e9, r), xi, beta, cfg, min_step=0.0005)
+        t = time_from_arclength_np(s, v, cfg)
+    else:
+        t = lipschitz_time(r, xi, beta, cfg)
+        t = np.where(v > cfg.v_max_mps, t * cfg.v_max_mps / np.maximum(v, 1e-300), t)
+    return np.where(ok & ~below, t, 0.0)
