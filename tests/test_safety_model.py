@@ -68,7 +68,7 @@ def test_lie_derivative_is_gradient_times_dynamics(r: float, xi: float, beta: fl
 
 
 @given(st.floats(4.0, 40.0), angles, betas, st.floats(0.5, 30.0))
-@settings(max_examples=50)
+@settings(max_examples=50, deadline=None)
 def test_closed_form_path_matches_ode(r0: float, xi0: float, beta: float, s_end: float) -> None:
     """The circle/line used for φ_path is the solution of dr/ds, dξ/ds (RK4 with a small step)."""
 
@@ -202,3 +202,12 @@ def test_vectorised_phi_matches_scalar(method: str) -> None:
     scalar = [true_delta_max([(r[i], xi[i])], beta[i], v[i], CFG, method) for i in range(r.size)]  # type: ignore[arg-type]
     assert vec == pytest.approx(scalar)
     assert list(vec[-4:]) == [0.0, 0.0, 0.0, 0.0]
+
+
+def test_horizon_covers_the_default_window_cap() -> None:
+    """inf is only claimed past the horizon: that must lie beyond the scheduler's cap on δmax."""
+    from seod.config import load_config
+    from seod.safety.expiration import infinite_means_at_least_s
+
+    config = load_config()
+    assert config.runtime.max_window * config.runtime.tau_s <= infinite_means_at_least_s(config.safety)

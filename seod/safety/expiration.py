@@ -328,3 +328,11 @@ def phi_np(
         t = lipschitz_time(r, xi, beta, cfg)
         t = np.where(v > cfg.v_max_mps, t * cfg.v_max_mps / np.maximum(v, 1e-300), t)
     return np.where(ok & ~below, t, 0.0)
+
+
+def infinite_means_at_least_s(cfg: SafetyConfig) -> float:
+    """Δmax = inf certifies no crossing within `horizon_m`: at least this long at any speed ≤ v_max.
+
+    A runtime cap (max_window·τ) not above this keeps the finite horizon from ever mattering.
+    """
+    return cfg.horizon_m / cfg.v_max_mps
