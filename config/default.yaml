@@ -46,6 +46,17 @@ pipelines:
     driver: sim_lidar
     model: ../models/lidar_detector.onnx
     optimization: offload
+# Drivers (seod.drivers registry; `python -c "import seod.drivers as d; print(d.available())"`):
+#   in-process simulator: sim_radar, sim_camera, sim_lidar, sim_truth, sim_actuator (world: `scenario:`)
+#   separate plant process (seo-plant): can_radar + can_actuator (bus: `can:`), zenoh_camera, zenoh_lidar,
+#   zenoh_truth (driver_options: connect: tcp/127.0.0.1:PORT); recordings: replay_radar, replay_camera,
+#   replay_lidar, replay_truth (driver_options: recording: DIR, pace: recorded | asap).
+
+can:                    # radar object frames in, actuator commands out (SEO.md §8; config/seod.dbc)
+  interface: virtual    # socketcan (vcan0 on a Linux host) | virtual (in-process) | remote (python-can-remote hub)
+  channel: seod         # vcan0 | a virtual channel name | ws://127.0.0.1:PORT/ for remote
+
+scenario: scenarios/straight_2.yaml   # the simulator's world (sim_* drivers, seo-plant): SEO.md §9
 
 offload:                # offloading to seo-edge over Zenoh (SEO.md §7; seod.offload)
   zenoh: zenoh/vehicle.json5   # loopback peer session; connects to seo-edge on tcp/127.0.0.1:7447
