@@ -229,3 +229,26 @@ def write_summary(path: Path, summary: Mapping[str, Any]) -> None:
 
 def now_id() -> str:
     return time.strftime("%Y%m%dT%H%M%S")
+
+
+def format_summary(summary: Mapping[str, Any]) -> str:
+    """The summary as a small table for a terminal."""
+    energy = summary["energy_j"]
+    gains = summary["gain"]
+    lines = [
+        f"ticks {summary['ticks']}, overruns {summary.get('overruns', 0)}, "
+        f"jitter p99 {summary.get('tick_jitter_p99_ms', 0.0):.2f} ms, "
+        f"stale critical ticks {summary['stale_critical_ticks']}, filter interventions {summary['filter_interventions']}",
+        f"offloads {summary['offloads']} (accepted {summary['accepted_offloads']}, fallbacks {summary['fallbacks']}"
+        + (f": {summary['fallback_reasons']}" if summary.get("fallback_reasons") else "")
+        + f"), collisions {summary.get('collisions', 0)}",
+        f"{'model':<10}{'baseline J':>12}{'SEO J':>10}{'gain':>8}",
+    ]
+    for name, account in energy["per_model"].items():
+        lines.append(
+            f"{name:<10}{account['baseline']:>12.3f}{account['seo']:>10.3f}{gains['per_model'][name]:>8.1%}"
+        )
+    lines.append(
+        f"{'combined':<10}{energy['baseline']:>12.3f}{energy['seo']:>10.3f}{gains['combined']:>8.1%}"
+    )
+    return "\n".join(lines)

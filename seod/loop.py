@@ -76,26 +76,29 @@ class DetectorPort(Protocol):
 
 
 class OffloadPort(Protocol):
-    """The edge client (SEO.md §7). Nothing here blocks the loop."""
+    """The edge client (SEO.md §7; seod.offload.client.OffloadClient). Nothing here blocks the loop.
+
+    The client charges the radio energy of each exchange to the loop's ledger itself.
+    """
 
     def eta_ticks(self, name: str) -> int | None:
         """δ̂ for `name` in ticks (rounded up); None when offloading is impossible now."""
         ...
 
-    def start(self, name: str, window: int, feeds: Tensors, stamp_s: float, deadline_s: float) -> None:
+    def ready_now(self) -> frozenset[str]:
+        """Models whose reply for their current window has arrived (valid, in time)."""
+        ...
+
+    def start(self, name: str, window: int, feeds: Tensors, deadline_s: float) -> None:
         """Send `feeds` for `window`; the reply is useful only until `deadline_s` (clock time)."""
         ...
 
-    def ready(self, window: int) -> set[str]:
-        """Models whose reply for `window` has arrived (valid, in time)."""
+    def accept(self, name: str) -> Tensors:
+        """The edge's outputs for `name`'s current window (at ACCEPT_OFFLOAD)."""
         ...
 
-    def take(self, name: str, window: int) -> tuple[Tensors, float, float] | None:
-        """The reply for (`name`, `window`): (outputs, stamp of the frame sent, round trip ms)."""
-        ...
-
-    def drain_energy(self) -> list[tuple[str, float, float, float, float]]:
-        """Radio exchanges since the last call: (model, tx_bits, uplink_bps, rx_bits, downlink_bps)."""
+    def fallback(self, name: str) -> str:
+        """Conclude `name`'s offload without a usable reply (at FALLBACK); returns the reason."""
         ...
 
 
@@ -111,6 +114,7 @@ class LoopCounters:
     offloads: int = 0
     accepted_offloads: int = 0
     fallbacks: int = 0
+    fallback_reasons: Counter[str] = field(default_factory=Counter)
 
 
 class SeoLoop:
@@ -125,6 +129,7 @@ class SeoLoop:
         controller: ControllerPort,
         detectors: Mapping[str, DetectorPort],
         offload: OffloadPort | None = None,
+        ledger: EnergyLedger | None = None,
     ) -> None:
         self.config = config
         self.clock = clock
@@ -133,7 +138,7 @@ class SeoLoop:
         self.detectors = dict(detectors)
         self.offload = offload
         self.scheduler = Scheduler.from_config(config)
-        self.ledger = EnergyLedger.from_config(config)
+        self.ledger = ledger if ledger is not None else EnergyLedger.from_config(config)
         self.aggregate = Aggregate([m.name for m in self.scheduler.models])
         self.counters = LoopCounters()
         missing = [m.name for m in self.scheduler.models if m.name not in self.detectors]
@@ -149,6 +154,7 @@ class SeoLoop:
         self._shielded = Shielded(0.0, False, [])
         self._t0 = clock.now()
         self._was_stale = False
+        self._offloaded: dict[str, tuple[float, float]] = {}  # name → (frame stamp, send time)
 
     # -- phase 1 ------------------------------------------------------------------------------------
 
@@ -220,8 +226,6 @@ class SeoLoop:
         if self._stale:
             self.counters.stale_critical_ticks += 1
         offload = self.offload
-        # Replies are for the window in progress; a window starting now has no offload in flight.
-        window = self.scheduler.window
         sampled: list[float] = []
 
         def delta_max() -> float:
@@ -232,7 +236,7 @@ class SeoLoop:
         plan = self.scheduler.step(
             delta_max,
             offload_eta_ticks=offload.eta_ticks if offload is not None else (lambda _: None),
-            offload_ready=offload.ready(window) if offload is not None else (),
+            offload_ready=offload.ready_now() if offload is not None else (),
             critical_stale=self._stale,
         )
         inference_ms: dict[str, float] = {}
@@ -241,9 +245,6 @@ class SeoLoop:
             if decision is not Decision.IDLE:
                 self._execute(name, decision, plan, now, inference_ms, offload_ms)
             self.ledger.record(name, decision)
-        if offload is not None:
-            for model, tx_bits, up_bps, rx_bits, down_bps in offload.drain_energy():
-                self.ledger.record_offload(model, tx_bits, up_bps, rx_bits, down_bps)
         record = TickRecord(
             tick=plan.tick,
             time_s=now - self._t0,
@@ -280,12 +281,16 @@ class SeoLoop:
             return
         if decision is Decision.ACCEPT_OFFLOAD:
             assert self.offload is not None
-            reply = self.offload.take(name, plan.window)
-            if reply is not None and self._accept(name, reply[0], reply[1]):
-                offload_ms[name] = reply[2]
+            stamp, sent = self._offloaded.pop(name)
+            if self._accept(name, self.offload.accept(name), stamp):
+                offload_ms[name] = (now - sent) * 1000.0  # send → accepted, on tick resolution
                 self.counters.accepted_offloads += 1
                 return
-            decision = Decision.FALLBACK  # the reply vanished or was bad: run locally after all
+            decision = Decision.FALLBACK  # the reply did not fit Θ: run locally after all
+        elif decision is Decision.FALLBACK:
+            assert self.offload is not None
+            self._offloaded.pop(name, None)
+            self.counters.fallback_reasons[self.offload.fallback(name)] += 1
         frame = self._frames.get(name)
         if frame is None:
             self.counters.missing_frames[name] += 1
@@ -297,7 +302,8 @@ class SeoLoop:
             last = plan.last_ticks[name]
             assert last is not None  # offloading only happens for optimized models
             deadline = now + (last - plan.window_tick) * self.scheduler.tau_s
-            self.offload.start(name, plan.window, feeds, frame.timestamp, deadline)
+            self.offload.start(name, plan.window, feeds, deadline)
+            self._offloaded[name] = (frame.timestamp, now)
             self.counters.offloads += 1
             return
         if decision is Decision.FALLBACK:
@@ -328,6 +334,7 @@ class SeoLoop:
             "offloads": self.counters.offloads,
             "accepted_offloads": self.counters.accepted_offloads,
             "fallbacks": self.counters.fallbacks,
+            "fallback_reasons": dict(self.counters.fallback_reasons),
             "filter_interventions": self.counters.filter_interventions,
             "stale_critical_ticks": self.counters.stale_critical_ticks,
             "missing_frames": dict(self.counters.missing_frames),

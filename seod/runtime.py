@@ -1,0 +1,166 @@
+"""Assemble the loop's ports from a config: the same assembly for the daemon, replay and evaluation.
+
+Only the clock, the drivers and (for offloading) the Zenoh session differ between those callers.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from seod.clock import Clock
+from seod.config import Config, SafetyConfig
+from seod.controller import make_controller
+from seod.detectors import OnnxDetector
+from seod.drivers import (
+    ActuatorSink,
+    DriverContext,
+    SensorSource,
+    create_driver,
+)
+from seod.energy import EnergyLedger, WifiRadio
+from seod.loop import Obstacles, OffloadPort, SeoLoop, Shielded
+from seod.safety.expiration import true_delta_max
+from seod.safety.filter import SafetyFilter
+from seod.safety.model import beta_from_steering
+from seod.safety.table import ExpirationTable, default_table, load_table
+
+log = logging.getLogger(__name__)
+
+
+class TableSafety:
+    """The runtime safety port: Ψ in closed form and Δmax from the table T (an O(1) probe)."""
+
+    def __init__(self, cfg: SafetyConfig, table: ExpirationTable | None = None) -> None:
+        self.cfg = cfg
+        self.filter = SafetyFilter(cfg)
+        self.table = (
+            table if table is not None else (load_table(cfg.lut, cfg) if cfg.lut else default_table(cfg))
+        )
+
+    def shield(self, obstacles: Obstacles, steering_rad: float) -> Shielded:
+        try:
+            steering, result = self.filter.filter_steering(obstacles, steering_rad)
+        except ValueError as exc:  # a bad critical state: keep the command, the fail-safe handles Δmax
+            log.warning("safety filter skipped: %s", exc)
+            return Shielded(steering_rad, False, [])
+        return Shielded(steering, result.intervened, list(result.h))
+
+    def expiration_s(self, obstacles: Obstacles, steering_rad: float, speed_mps: float) -> float:
+        if not math.isfinite(steering_rad):
+            return 0.0
+        return self.table.delta_max(obstacles, beta_from_steering(steering_rad), speed_mps)
+
+
+class OracleSafety(TableSafety):
+    """Δmax computed directly (φ, not the table): the limit SEO can approach. For evaluation only."""
+
+    def expiration_s(self, obstacles: Obstacles, steering_rad: float, speed_mps: float) -> float:
+        if not math.isfinite(steering_rad):
+            return 0.0
+        return true_delta_max(obstacles, beta_from_steering(steering_rad), speed_mps, self.cfg)
+
+
+def build_detectors(config: Config, threads: int = 1) -> dict[str, OnnxDetector]:
+    detectors = {}
+    for p in config.optimizable:
+        if p.model is None:
+            raise ValueError(f"{config.source}: pipeline {p.name} has no model")
+        detectors[p.name] = OnnxDetector(p.model, name=p.name, threads=threads)
+    return detectors
+
+
+def build_loop(
+    config: Config,
+    clock: Clock,
+    *,
+    offload_factory: Any = None,
+    oracle: bool = False,
+    detectors: Mapping[str, OnnxDetector] | None = None,
+    table: ExpirationTable | None = None,
+) -> SeoLoop:
+    """The loop for `config`. `offload_factory(ledger, detectors) -> OffloadPort` makes the edge client
+    (it charges radio energy to the loop's ledger); None: no offloading (offload models are gated)."""
+    detectors = dict(detectors) if detectors is not None else build_detectors(config)
+    safety = OracleSafety(config.safety, table) if oracle else TableSafety(config.safety, table)
+    ledger = EnergyLedger.from_config(config)
+    offload: OffloadPort | None = offload_factory(ledger, detectors) if offload_factory is not None else None
+    return SeoLoop(
+        config,
+        clock=clock,
+        safety=safety,
+        controller=make_controller(config.controller),
+        detectors=detectors,
+        offload=offload,
+        ledger=ledger,
+    )
+
+
+def zenoh_offload_factory(config: Config, clock: Clock, session: Any) -> Any:
+    """An OffloadClient over an open Zenoh session, for `build_loop(offload_factory=...)`."""
+    from seod.offload.client import OffloadClient
+
+    def make(ledger: EnergyLedger, detectors: Mapping[str, OnnxDetector]) -> OffloadPort:
+        offloaded = {
+            n: d.runner for n, d in detectors.items() if config.pipeline(n).optimization == "offload"
+        }
+        return OffloadClient(
+            session,
+            vehicle=config.vehicle,
+            tau_s=config.runtime.tau_s,
+            clock=clock,
+            models=offloaded,
+            config=config.offload,
+            radio=WifiRadio.from_config(config.radio),
+            ledger=ledger,
+        )
+
+    return make
+
+
+@dataclass
+class Drivers:
+    """The drivers of one vehicle, made from the config's driver names."""
+
+    radar: SensorSource
+    sources: dict[str, SensorSource]
+    actuator: ActuatorSink
+    ground_truth: SensorSource | None = None
+    context: DriverContext | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def close(self) -> None:
+        for driver in (self.radar, *self.sources.values(), self.actuator, self.ground_truth):
+            if driver is not None:
+                driver.close()
+
+
+def build_drivers(config: Config, clock: Clock, shared: dict[str, Any] | None = None) -> Drivers:
+    """Create every driver the config names; `shared` holds per-process resources (one bus, one sim)."""
+    context = DriverContext(config, clock, shared=shared if shared is not None else {})
+    critical = config.critical
+    if len(critical) != 1:
+        raise ValueError(
+            f"{config.source}: expected exactly one critical pipeline (the radar), got {len(critical)}"
+        )
+    radar = create_driver(critical[0].driver, context.for_pipeline(critical[0]))
+    sources = {p.name: create_driver(p.driver, context.for_pipeline(p)) for p in config.optimizable}
+    actuator_context = DriverContext(
+        config, clock, None, dict(config.actuator.driver_options), context.shared
+    )
+    actuator = create_driver(config.actuator.driver, actuator_context)
+    truth = None
+    if config.ground_truth is not None:
+        truth_context = DriverContext(
+            config, clock, None, dict(config.ground_truth.driver_options), context.shared
+        )
+        truth = create_driver(config.ground_truth.driver, truth_context)
+    for name, driver in [("radar", radar), *sources.items(), ("ground truth", truth)]:
+        if driver is not None and not isinstance(driver, SensorSource):
+            raise TypeError(f"driver for {name} is not a sensor source: {type(driver).__name__}")
+    if not isinstance(actuator, ActuatorSink):
+        raise TypeError(f"actuator driver {config.actuator.driver!r} is not an actuator sink")
+    return Drivers(radar, sources, actuator, truth, context)  # type: ignore[arg-type]
