@@ -33,7 +33,7 @@ from seod.safety.model import (
 )
 
 _NUDGES = (0.0, 1e-13, 1e-11, 1e-9, 1e-7)
-_FALLBACK_GRID = 1001
+_FALLBACK_GRID = 257  # then golden-section refinement; keeps the infeasible case ~1 ms
 
 Interval = tuple[float, float]
 
@@ -79,15 +79,19 @@ class SafetyFilter:
             return False
         return all(cbf_condition(r, xi, beta, self.cfg) >= 0.0 for r, xi in obstacles)
 
-    def _arc(self, r: float, xi: float) -> list[Interval]:
-        """Admissible β of one obstacle inside [−β_max, β_max], as sorted disjoint intervals."""
-        b = self.beta_max
+    def _coefficients(self, r: float, xi: float) -> tuple[float, float, float]:
+        """(A, B, C) of g(β) = A·cos β + B·sin β + C for one obstacle (module doc)."""
         xi = math.atan2(math.sin(xi), math.cos(xi))
         s = self._half_sigma_over_rbar * math.sin(0.5 * xi)
         sx, cx = math.sin(xi), math.cos(xi)
         a_ = cx / (r * r) + s * sx / r
         b_ = sx / (r * r) - s * cx / r + s * self._inv_lr
-        c_ = self._k * barrier(r, xi, self.cfg)
+        return a_, b_, self._k * barrier(r, xi, self.cfg)
+
+    def _arc(self, r: float, xi: float) -> list[Interval]:
+        """Admissible β of one obstacle inside [−β_max, β_max], as sorted disjoint intervals."""
+        b = self.beta_max
+        a_, b_, c_ = self._coefficients(r, xi)
         radius = math.hypot(a_, b_)
         if radius <= 1e-300:
             return [(-b, b)] if c_ >= 0.0 else []
@@ -139,10 +143,12 @@ class SafetyFilter:
         return None
 
     def _least_unsafe(self, obstacles: Sequence[tuple[float, float]]) -> float:
-        cfg, b = self.cfg, self.beta_max
+        b = self.beta_max
+        coefficients = [self._coefficients(r, xi) for r, xi in obstacles]
 
         def worst(beta: float) -> float:
-            return min(cbf_condition(r, xi, beta, cfg) for r, xi in obstacles)
+            c, s = math.cos(beta), math.sin(beta)
+            return min(a_ * c + b_ * s + c_ for a_, b_, c_ in coefficients)
 
         step = 2.0 * b / (_FALLBACK_GRID - 1)
         best = max((-b + i * step for i in range(_FALLBACK_GRID)), key=worst)
