@@ -90,6 +90,7 @@ GOOD_PAYLOAD = np.zeros((2, 2), np.float32).tobytes()
         (b"\xff\xfe", GOOD_PAYLOAD, "bad_header"),
         (b"[1, 2]", GOOD_PAYLOAD, "bad_header"),
         (_header(seod=2), GOOD_PAYLOAD, "bad_version"),
+        (_header(seod=True), GOOD_PAYLOAD, "bad_version"),  # found by the fuzz test: True == 1
         (_header(kind="reply"), GOOD_PAYLOAD, "bad_header"),
         (_header(encoding="gzip"), GOOD_PAYLOAD, "bad_encoding"),
         (_header(window=-1), GOOD_PAYLOAD, "bad_header"),

@@ -458,7 +458,7 @@ class OffloadClient:
                 zenoh.handlers.Callback(
                     lambda reply: self._on_reply(request, message, reply),
                     lambda: self._on_done(request),
-                    indirect=False,
+                    indirect=False,  # runs on Zenoh's thread: the callback is short and never blocks
                 ),
                 payload=message.payload,
                 attachment=message.attachment,

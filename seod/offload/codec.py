@@ -187,7 +187,7 @@ def parse_header(attachment: bytes | None, *, max_bytes: int = DEFAULT_MAX_BYTES
         raise CodecError("bad_header", f"not JSON: {exc}") from None
     if not isinstance(body, dict):
         raise CodecError("bad_header", "not a JSON object")
-    if body.get("seod") != VERSION:
+    if type(body.get("seod")) is not int or body["seod"] != VERSION:  # (True == 1 in Python)
         raise CodecError("bad_version", f"expected seod version {VERSION}, got {body.get('seod')!r}")
     kind = body.get("kind")
     if kind not in ("request", "reply"):

@@ -141,7 +141,7 @@ class EdgeServer:
         )
 
     def stop(self) -> None:
-        """Undeclare the queryables, answer what is still queued with "shutting_down", join workers."""
+        """Undeclare the queryables; requests in service finish, queued ones get "shutting_down"."""
         if not self._running:
             return
         self._running = False
@@ -206,6 +206,9 @@ class EdgeServer:
             if item is _STOP:
                 return
             query, received = item
+            if not self._running:  # stopping: refuse at once what is still queued (the vehicle falls back)
+                self._reply_error(query, name, None, "shutting_down", "the server is stopping")
+                continue
             try:
                 self._serve(name, runner, query, received)
             except Exception as exc:  # never die on a request: answer it and keep serving
