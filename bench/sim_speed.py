@@ -56,7 +56,7 @@ def naive_camera(r: CameraRenderer, pose, obstacles) -> np.ndarray:  # type: ign
         marking = (
             on_road
             and abs(gy + half - k * lane_w) <= lh
-            and (k in (0, s.lanes) or (gx % (2 * DASH_M)) < DASH_M)
+            and (k in (0, s.lanes) or gx - 2 * DASH_M * math.floor(gx * (0.5 / DASH_M)) < DASH_M)
         )
         cls = 1 if on_road else 0
         if marking:

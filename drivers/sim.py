@@ -41,7 +41,6 @@ from collections.abc import Collection
 from dataclasses import dataclass, field
 
 import numpy as np
-import numpy.typing as npt
 from seod_drivers.scenario import Scenario
 from seod_drivers.sim_render import CameraRenderer, LidarRenderer, Pose, radar_detections
 
@@ -217,9 +216,9 @@ class Simulator:
     def _integrate(self, command: ActuatorCommand, h: float) -> None:
         spec = self.scenario.vehicle
         st = self.vehicle
-        steer = float(np.clip(_finite(command.steering_rad), -spec.max_steer_rad, spec.max_steer_rad))
-        throttle = float(np.clip(_finite(command.throttle), 0.0, 1.0))
-        brake = float(np.clip(_finite(command.brake), 0.0, 1.0))
+        steer = min(max(_finite(command.steering_rad), -spec.max_steer_rad), spec.max_steer_rad)
+        throttle = min(max(_finite(command.throttle), 0.0), 1.0)
+        brake = min(max(_finite(command.brake), 0.0), 1.0)
         st.steering_rad = steer
         a = throttle * spec.max_accel_mps2 - brake * spec.max_brake_mps2
         v0 = st.speed_mps
@@ -247,30 +246,21 @@ class Simulator:
         st.yaw_rad = wrap_angle(st.yaw_rad + dpsi)
         st.speed_mps = v1
 
-    def _corners(self) -> npt.NDArray[np.float64]:
+    def _check_events(self) -> None:
+        # Plain floats: a handful of obstacles is faster without numpy.
         spec = self.scenario.vehicle
         st = self.vehicle
         c, s = math.cos(st.yaw_rad), math.sin(st.yaw_rad)
         hl, hw = spec.length_m / 2, spec.width_m / 2
-        local = np.array([[hl, hw], [hl, -hw], [-hl, -hw], [-hl, hw]])
-        return np.column_stack(
-            (st.x_m + local[:, 0] * c - local[:, 1] * s, st.y_m + local[:, 0] * s + local[:, 1] * c)
-        )
-
-    def _check_events(self) -> None:
-        spec = self.scenario.vehicle
-        st = self.vehicle
-        if len(self._obs):
-            c, s = math.cos(st.yaw_rad), math.sin(st.yaw_rad)
-            dx = self._obs[:, 0] - st.x_m
-            dy = self._obs[:, 1] - st.y_m
-            lx = np.abs(dx * c + dy * s)
-            ly = np.abs(-dx * s + dy * c)
-            ex = np.maximum(lx - spec.length_m / 2, 0.0)
-            ey = np.maximum(ly - spec.width_m / 2, 0.0)
-            if np.any(ex * ex + ey * ey <= self._obs[:, 2] ** 2):
+        for o in self.obstacles:
+            dx, dy = o.x_m - st.x_m, o.y_m - st.y_m
+            ex = max(abs(dx * c + dy * s) - hl, 0.0)  # distance outside the body, along and across it
+            ey = max(abs(-dx * s + dy * c) - hw, 0.0)
+            if ex * ex + ey * ey <= o.radius_m * o.radius_m:
                 self.collided = True
-        if np.any(np.abs(self._corners()[:, 1]) > self.scenario.road_width_m / 2):
+        # The corner farthest from the centre line: |y| + half extents projected on y.
+        reach = abs(st.y_m) + hl * abs(s) + hw * abs(c)
+        if reach > self.scenario.road_width_m / 2:
             self.off_road = True
         if st.x_m >= self.scenario.road_length_m:
             self.finished = True
