@@ -211,3 +211,16 @@ def test_horizon_covers_the_default_window_cap() -> None:
 
     config = load_config()
     assert config.runtime.max_window * config.runtime.tau_s <= infinite_means_at_least_s(config.safety)
+
+
+def test_scalar_walk_agrees_with_vectorised_walk() -> None:
+    from seod.safety.expiration import certified_arclength_scalar
+
+    rng = np.random.default_rng(12)
+    xi = rng.uniform(-math.pi, math.pi, 300)
+    r = np.array([r_min(x, CFG) for x in xi]) + rng.uniform(1.0, 55.0, 300)
+    beta = rng.uniform(-BMAX, BMAX, 300)
+    vec = certified_arclength(r, xi, beta, CFG, min_step=0.0005)
+    scalar = [certified_arclength_scalar(r[i], xi[i], beta[i], CFG, 0.0005) for i in range(300)]
+    assert np.isfinite(vec).sum() > 30
+    assert list(vec) == scalar

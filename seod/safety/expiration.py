@@ -267,14 +267,62 @@ def lipschitz_time(r: Array, xi: Array, beta: Array, cfg: SafetyConfig) -> Array
 # --- φ for one state and the oracle ---------------------------------------------------------------------
 
 
+def _inflated_barrier_scalar(r: float, xi: float, d: float, e: float, cfg: SafetyConfig) -> float:
+    gap = r - d
+    if gap <= 0.0:
+        return -math.inf
+    theta = min(abs(xi) + math.asin(min(d / r, 1.0)) + e, math.pi)
+    return (cfg.sigma * math.cos(0.5 * theta) + 1.0 - cfg.sigma) / cfg.r_bar_m - 1.0 / gap
+
+
+def certified_arclength_scalar(
+    r0: float, xi0: float, beta: float, cfg: SafetyConfig, min_step: float
+) -> float:
+    """`certified_arclength` for one state without slack, in plain floats (the oracle's per-tick use).
+
+    Same walk and candidate steps; the largest certified step is found by bisection over the
+    candidates (H falls as the step grows), so it agrees with the vectorised walk.
+    """
+    kappa = math.sin(beta) / cfg.l_r_m
+    abs_kappa = abs(kappa)
+    px0, py0 = r0 * math.cos(xi0), r0 * math.sin(xi0)
+    steps = [min_step * 2.0**k for k in range(_LEVELS)]
+    s = 0.0
+    for _ in range(_MAX_ITERATIONS):
+        half = 0.5 * kappa * s
+        chord = s * (math.sin(half) / half if half != 0.0 else 1.0)
+        direction = beta + half
+        x, y = px0 + chord * math.cos(direction), py0 + chord * math.sin(direction)
+        r = math.hypot(x, y)
+        xi = math.atan2(y, x) - kappa * s
+        xi = math.atan2(math.sin(xi), math.cos(xi))
+
+        def certified(k: int, r: float = r, xi: float = xi) -> bool:
+            return _inflated_barrier_scalar(r, xi, steps[k], abs_kappa * steps[k], cfg) >= 0.0
+
+        if not certified(0):
+            return s
+        lo, hi = 0, _LEVELS - 1  # invariant: lo certified; find the largest certified index
+        if certified(hi):
+            lo = hi
+        while hi - lo > 1:
+            mid = (lo + hi) // 2
+            if certified(mid):
+                lo = mid
+            else:
+                hi = mid
+        s += steps[lo]
+        if s >= cfg.horizon_m:
+            return math.inf
+    return s
+
+
 def path_arclength(r: float, xi: float, beta: float, cfg: SafetyConfig, *, min_step: float = 0.0005) -> float:
     """Certified s* for one state (no table), 0 below the smallest band, inf beyond the horizon."""
     xi = wrap_angle(xi)
     if r - r_min(xi, cfg) < min(cfg.bands_m):
         return 0.0
-    return float(
-        certified_arclength(np.array([r]), np.array([xi]), np.array([beta]), cfg, min_step=min_step)[0]
-    )
+    return certified_arclength_scalar(r, xi, beta, cfg, min_step)
 
 
 def phi(r: float, xi: float, beta: float, v: float, cfg: SafetyConfig, method: Method | None = None) -> float:
