@@ -213,6 +213,13 @@ class Simulator:
             setattr(out, name, self._sample(name))
         return out
 
+    def render(self, name: str) -> CameraFrame | LidarFrame | RadarScan:
+        """Render one sensor now, whether or not it is enabled or due (on-demand frames: a caller that
+        gates a sensor never pays for rendering it). Uses the sensor's own noise generator."""
+        if name not in SENSORS:
+            raise ValueError(f"unknown sensor {name!r}; known: {', '.join(SENSORS)}")
+        return self._sample(name)
+
     def _integrate(self, command: ActuatorCommand, h: float) -> None:
         spec = self.scenario.vehicle
         st = self.vehicle
