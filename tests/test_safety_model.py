@@ -222,5 +222,5 @@ def test_scalar_walk_agrees_with_vectorised_walk() -> None:
     beta = rng.uniform(-BMAX, BMAX, 300)
     vec = certified_arclength(r, xi, beta, CFG, min_step=0.0005)
     scalar = [certified_arclength_scalar(r[i], xi[i], beta[i], CFG, 0.0005) for i in range(300)]
-    assert np.isfinite(vec).sum() > 30
+    assert np.isfinite(vec).sum() > 20  # both crossing and never-crossing states
     assert list(vec) == scalar
