@@ -22,6 +22,7 @@ import tempfile
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import zenoh
@@ -64,14 +65,14 @@ def stand_in_model(path: Path, side: int = 64, classes: int = 10) -> Path:
     return path
 
 
-def camera_frame(shape: tuple[int, ...]) -> np.ndarray:
-    """A camera-like frame: smooth content quantised to 8-bit levels (real frames compress; noise does not)."""
+def camera_frame(shape: tuple[int, ...], dtype: np.dtype[Any]) -> np.ndarray:
+    """A sensor-like frame: smooth content, 8-bit levels, a little noise (real frames compress; noise does not)."""
     rng = np.random.default_rng(1)
-    side_y, side_x = shape[-2], shape[-1]
-    yy, xx = np.mgrid[0:side_y, 0:side_x]
-    base = np.stack([np.sin(xx / (7 + c)) * np.cos(yy / (5 + c)) for c in range(shape[-3])])
-    frame = 0.5 + 0.45 * base + 0.02 * rng.standard_normal(base.shape)
-    return (np.round(np.clip(frame, 0, 1) * 255) / 255).astype(np.float32).reshape(shape)
+    index = np.indices(shape, dtype=np.float64)
+    smooth = sum(np.sin(index[d] / (5.0 + 2 * d)) for d in range(len(shape)))
+    frame = np.clip(0.5 + 0.45 * smooth / len(shape) + 0.02 * rng.standard_normal(shape), 0.0, 1.0)
+    levels = np.round(frame * 255)
+    return levels.astype(dtype) if np.issubdtype(dtype, np.integer) else (levels / 255).astype(dtype)
 
 
 def pct(values: list[float], q: float) -> float:
@@ -86,7 +87,7 @@ def main() -> int:
             model_path = stand_in_model(Path(tmp) / "camera_stand_in.onnx")
         runner = OnnxRunner(model_path, name="camera")
         spec = runner.inputs[0]
-        frame = camera_frame(spec.concrete_shape())
+        frame = camera_frame(spec.concrete_shape(), spec.dtype)
         feeds = {spec.name: frame}
         print(f"model {model_path.name}: {runner}; request {frame.nbytes} bytes raw")
 

@@ -309,8 +309,10 @@ def test_protocol_misuse_is_an_error(session_to: Any, runners: dict[str, OnnxRun
             client.start("radar", 0, {}, 0.0)
         with pytest.raises(OffloadError, match="no offload in flight"):
             client.accept("camera")
-        with pytest.raises(OffloadError, match="no offload in flight"):
-            client.fallback("camera")
+        assert client.fallback("camera") == "not_sent"  # the daemon had no frame to send: never raises
+        assert client.counters()["fallbacks"] == {"not_sent": 1}
+        with pytest.raises(OffloadError, match="not an offloadable model"):
+            client.fallback("radar")
         with pytest.raises(OffloadError, match="done at once"):
             fallback_deadline(0.0, 0, None, TAU)
         assert client.eta_ticks("radar") is None

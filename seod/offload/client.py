@@ -62,6 +62,7 @@ FALLBACK_REASONS = (
     "channel_too_slow",  # the emulated transmission would end after the deadline: not sent
     "send_failed",  # session.get raised
     "closed",  # the client was closed
+    "not_sent",  # fallback() with nothing in flight (start() was never called for this window)
 )
 
 
@@ -266,9 +267,19 @@ class OffloadClient:
             return request.outputs
 
     def fallback(self, name: str) -> str:
-        """Conclude `name`'s offload without a usable reply (call at FALLBACK); returns the reason."""
+        """Conclude `name`'s offload without a usable reply (call at FALLBACK); returns the reason.
+
+        Never raises for a known model: with nothing in flight (the daemon had no frame to send at
+        OFFLOAD_START) the reason is "not_sent".
+        """
         with self._lock:
-            request = self._current(name)
+            model = self._models.get(name)
+            if model is None:
+                raise OffloadError(f"{name}: not an offloadable model of this client")
+            request = model.current
+            if request is None or request.concluded:
+                self.stats.fallbacks["not_sent"] += 1
+                return "not_sent"
             if request.state == "accepted":
                 reason = "late"  # arrived after the scheduler looked: too late for this tick
                 self.stats.late_replies += 1

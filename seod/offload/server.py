@@ -134,7 +134,9 @@ class EdgeServer:
                 t.start()
                 self._threads.append(t)
             key = f"{self.prefix}/*/offload/{name}"
-            self._declared.append(self.session.declare_queryable(key, self._enqueuer(name)))
+            # The callback only queues (microseconds): let Zenoh's thread run it directly.
+            handler = zenoh.handlers.Callback(self._enqueuer(name), indirect=False)
+            self._declared.append(self.session.declare_queryable(key, handler))
             log.info("serving %s on %s (%s)", name, key, runner)
         self._declared.append(
             self.session.declare_queryable(health_key(self.prefix, self.edge_id), self._health)
