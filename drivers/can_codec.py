@@ -133,8 +133,8 @@ class ErrorCounts:
         self.counts: Counter[str] = Counter()
         self.logger = logger
 
-    def add(self, kind: str, detail: str) -> None:
-        self.counts[kind] += 1
+    def add(self, kind: str, detail: str, n: int = 1) -> None:
+        self.counts[kind] += n
         n = self.counts[kind]
         if n <= 5 or n % 1000 == 0:
             self.logger.warning("dropped CAN frame (%s, #%d): %s", kind, n, detail)

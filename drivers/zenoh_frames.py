@@ -90,17 +90,25 @@ class ZenohFrameSource:
         self._lock = threading.Lock()
         self._last: float | None = None
         self.received = 0
+        self._overflow = 0
         self._sub = session.declare_subscriber(key, self._on_sample)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         data = sample.payload.to_bytes()
         with self._lock:
+            if len(self._queue) == self._queue.maxlen:
+                self._overflow += 1  # the oldest frame is pushed out: read() is too slow
             self._queue.append(data)
 
     def read(self) -> list[Frame]:
         with self._lock:
             payloads = list(self._queue)
             self._queue.clear()
+            overflow, self._overflow = self._overflow, 0
+        if overflow:
+            self.errors.add(
+                "queue_overflow", f"{self.key}: {overflow} frames dropped before read()", overflow
+            )
         frames: list[Frame] = []
         for p in payloads:
             try:

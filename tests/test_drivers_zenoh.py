@@ -92,6 +92,24 @@ def test_bad_payloads_are_counted_and_dropped(sessions: tuple[zenoh.Session, zen
     assert src.status().errors == {"bad_payload": 2}
 
 
+def test_a_slow_reader_loses_the_oldest_frames_and_counts_them(
+    sessions: tuple[zenoh.Session, zenoh.Session, int],
+) -> None:
+    pub_s, sub_s, _ = sessions
+    src = ZenohFrameSource(sub_s, sensor_key("ego1", "lidar"), MonotonicClock(), 0.2, maxlen=8)
+    time.sleep(0.3)
+    sim = Simulator(load_scenario("straight_0"), sensors=("lidar",))
+    publisher = ZenohFramePublisher(pub_s, "ego1")
+    for _ in range(40):
+        out = sim.step(ActuatorCommand(), 0.02)
+        if out.lidar is not None:
+            publisher.publish("lidar", out.lidar)  # 20 frames
+    time.sleep(0.5)
+    got = src.read()
+    assert [f.seq for f in got] == list(range(12, 20))  # the newest 8
+    assert src.status().errors == {"queue_overflow": 12}
+
+
 def test_zenoh_drivers_from_the_registry(sessions: tuple[zenoh.Session, zenoh.Session, int]) -> None:
     pub_s, _, port = sessions
     ctx = DriverContext(load_config(), VirtualClock(), options={"connect": f"tcp/127.0.0.1:{port}"})
