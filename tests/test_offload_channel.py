@@ -18,7 +18,7 @@ from seod.clock import MonotonicClock
 from seod.config import ConfigError, OffloadConfig, RadioConfig, build, load_config
 from seod.energy import EnergyLedger, ModelEnergy, WifiRadio
 from seod.inference import OnnxRunner
-from seod.offload.channel import EmulatedChannel, MeasuredChannel, MovingAverage, ResponseEstimator
+from seod.offload.channel import EmulatedChannel, MovingAverage, ResponseEstimator
 from seod.offload.client import OffloadClient
 from seod.offload.process import EdgeProcess, free_port
 from seod.offload.session import EDGE_ZENOH, VEHICLE_ZENOH, ZenohConfigError, load_zenoh_config, open_session
@@ -153,6 +153,7 @@ def test_the_emulated_transmission_delays_the_request(tmp_path: Path, camera: On
                 client.start("camera", 0, {"image": smooth_image(32)}, client.clock.now() + 2.0)
                 assert client.wait_ready("camera", 3.0)
                 elapsed = time.monotonic() - start
+                assert client.ready("camera") and client.ready_now() == {"camera"}
                 client.accept("camera")
                 counters = client.counters()
             finally:
@@ -169,9 +170,36 @@ def test_the_emulated_transmission_delays_the_request(tmp_path: Path, camera: On
     assert counters["tx_j"] + counters["rx_j"] == pytest.approx(expected)
 
 
-def test_measured_channel_has_no_hold_back() -> None:
-    channel = MeasuredChannel(5e6)
-    assert not channel.emulated and channel.draw_rate_bps() == 5e6
+def test_measured_channel_sends_at_once_and_learns_the_effective_rate(camera: OnnxRunner) -> None:
+    with EdgeProcess({"camera": camera.path}) as edge:
+        session = open_session(VEHICLE_ZENOH, connect=[edge.endpoint])
+        try:
+            edge.wait_reachable(session)
+            radio = WifiRadio.from_config(RadioConfig())
+            client = OffloadClient(
+                session,
+                vehicle="ego1",
+                tau_s=0.02,
+                clock=MonotonicClock(),
+                models={"camera": camera},
+                config=OffloadConfig(channel="measured", rayleigh_scale_mbps=0.01),  # a 10 kbps prior
+                radio=radio,
+            )
+            try:
+                assert client.estimate("camera")["rate_bps"] == pytest.approx(1e4)
+                for window in range(5):
+                    client.start("camera", window, {"image": smooth_image(32)}, client.clock.now() + 2.0)
+                    assert client.wait_ready("camera", 3.0)  # at 10 kbps the request alone would take ~4 s
+                    client.accept("camera")
+                estimate = client.estimate("camera")
+                counters = client.counters()
+            finally:
+                client.close()
+        finally:
+            session.close()
+    assert estimate["transmit_s"] == 0.0  # the transmission is inside the measured round trip
+    assert estimate["rate_bps"] > 1e6  # loopback: far faster than the prior
+    assert counters["accepted"] == 5 and counters["tx_j"] > 0
 
 
 def test_zenoh_version_has_the_callback_api_the_client_uses() -> None:

@@ -255,6 +255,10 @@ class OffloadClient:
             heapq.heappush(self._heap, (now, request.seq, request))
             self._wake.notify()
 
+    def ready(self, name: str) -> bool:
+        """Whether `name`'s reply for its current window has been accepted (see `ready_now`)."""
+        return name in self.ready_now()
+
     def accept(self, name: str) -> dict[str, np.ndarray]:
         """The edge's outputs for `name`'s current window (call at ACCEPT_OFFLOAD)."""
         with self._lock:
@@ -420,8 +424,13 @@ class OffloadClient:
                 self._warn("encode", f"{request.name}: cannot encode the request: {exc}")
                 self._fail(request, "send_failed")
             return
-        rate = self.channel.draw_rate_bps()
-        hold = transmit_time_s(message.wire_bits, rate) if self.channel.emulated else 0.0
+        if self.channel.emulated:
+            rate = self.channel.draw_rate_bps()
+            hold = transmit_time_s(message.wire_bits, rate)
+        else:  # a real link: no hold-back; E_tx at the effective rate measured from recent round trips
+            with self._lock:
+                rate = self._models[request.name].estimator.rate.value
+            hold = 0.0
         now = self.clock.now()
         # The server drops a request that waited in its queue past the time the vehicle still waits.
         message = codec.with_budget(message, max(0.0, (request.deadline - now - hold) * 1000.0))

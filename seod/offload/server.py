@@ -238,9 +238,9 @@ class EdgeServer:
         zbytes = query.payload
         if zbytes is None:
             raise CodecError("no_payload", "the request carries no payload")
+        if len(zbytes) > self.limits.max_bytes:  # before copying it out of Zenoh's buffers
+            raise CodecError("too_large", f"payload of {len(zbytes)} bytes exceeds {self.limits.max_bytes}")
         payload = zbytes.to_bytes()
-        if len(payload) > self.limits.max_bytes:
-            raise CodecError("too_large", f"payload of {len(payload)} bytes exceeds {self.limits.max_bytes}")
         attachment = query.attachment.to_bytes() if query.attachment is not None else None
         header = codec.parse_header(attachment, max_bytes=self.limits.max_bytes)
         if header.kind != "request":
