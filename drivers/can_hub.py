@@ -24,7 +24,9 @@ def free_port() -> int:
 
 
 class CanHub:
-    def __init__(self, port: int | None = None, channel: str = "vbus", startup_timeout_s: float = 10.0) -> None:
+    def __init__(
+        self, port: int | None = None, channel: str = "vbus", startup_timeout_s: float = 10.0
+    ) -> None:
         self.port = port or free_port()
         self.channel = channel
         self.startup_timeout_s = startup_timeout_s
@@ -50,7 +52,9 @@ class CanHub:
             except OSError:
                 time.sleep(0.05)
         self.stop()
-        raise RuntimeError(f"CAN hub did not listen on 127.0.0.1:{self.port} within {self.startup_timeout_s} s")
+        raise RuntimeError(
+            f"CAN hub did not listen on 127.0.0.1:{self.port} within {self.startup_timeout_s} s"
+        )
 
     def stop(self) -> None:
         if self.process is None:

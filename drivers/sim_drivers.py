@@ -20,11 +20,12 @@ from collections import deque
 from collections.abc import Callable
 from typing import Any
 
-from seod.clock import Clock
-from seod.drivers import ActuatorCommand, DriverContext, DriverStatus, Frame
 from seod_drivers.policy import GroundTruthPolicy
 from seod_drivers.scenario import load_scenario
 from seod_drivers.sim import SENSORS, Simulator
+
+from seod.clock import Clock
+from seod.drivers import ActuatorCommand, DriverContext, DriverStatus, Frame
 
 WORLD_KEY = "sim_world"
 STREAMS = (*SENSORS, "truth")
