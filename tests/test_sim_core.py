@@ -274,3 +274,26 @@ def test_shipped_scenarios_load() -> None:
 
 def test_obstacle_type_is_plain() -> None:
     assert Obstacle(0, 1.0, 2.0, 0.5) == Obstacle(0, 1.0, 2.0, 0.5)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    seed=st.integers(0, 2**31),
+    commands=st.lists(
+        st.tuples(
+            st.floats(-1, 1), st.floats(0, 1), st.floats(0, 1), st.sampled_from([0.005, 0.01, 0.02, 0.025])
+        ),
+        min_size=1,
+        max_size=30,
+    ),
+)
+def test_same_seed_and_commands_give_the_same_run(
+    seed: int, commands: list[tuple[float, float, float, float]]
+) -> None:
+    runs = []
+    for _ in range(2):
+        sim = Simulator(load_scenario("straight_4"), seed=seed)
+        runs.append([sim.step(ActuatorCommand(s, t, b), dt) for s, t, b, dt in commands])
+    for a, b in zip(*runs, strict=True):
+        assert a.truth == b.truth and a.camera == b.camera and a.lidar == b.lidar and a.radar == b.radar
+        assert -math.pi <= a.truth.yaw_rad <= math.pi and a.truth.speed_mps >= 0.0
