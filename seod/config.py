@@ -428,6 +428,13 @@ class Config:
     platform_profile: PlatformProfile = field(init=False, compare=False, repr=False)
     sensor_sheets: SensorSheets = field(init=False, compare=False, repr=False)
 
+    def replace(self, **changes: Any) -> Config:
+        """A copy with `changes` (e.g. for an experiment's variant); derived fields carry over."""
+        copy = dataclasses.replace(self, **changes)
+        for name in ("source", "platform_profile", "sensor_sheets"):
+            _set(copy, name, getattr(self, name))
+        return copy
+
     def pipeline(self, name: str) -> PipelineConfig:
         for p in self.pipelines:
             if p.name == name:

@@ -95,3 +95,19 @@ def _diff(tick: int, key: str, a: Any, b: Any, rel_tol: float) -> Iterator[Diffe
             yield Difference(tick, key, a, b)
     elif a != b:
         yield Difference(tick, key, a, b)
+
+
+class DecisionLogTelemetry:
+    """A Telemetry sink that writes each tick's record to a decision log (seo-replay)."""
+
+    def __init__(self, path: Path, meta: dict[str, Any] | None = None) -> None:
+        self.writer = DecisionLogWriter(path, meta)
+
+    def log_tick(self, record: TickRecord, scene: Any = None, image: Any = None) -> None:
+        self.writer.write(record)
+
+    def event(self, tick: int, text: str, level: str = "WARN") -> None:
+        pass
+
+    def close(self) -> None:
+        self.writer.close()

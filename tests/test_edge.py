@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import json
-import signal
+import os
+import socket
 import subprocess
 import sys
 import threading
@@ -252,9 +253,7 @@ def test_sigterm_stops_it_cleanly_and_answers_what_was_queued(model_files: dict[
         for t in askers:
             t.start()
         time.sleep(0.15)  # the first is being served (held 300 ms), the others are queued
-        assert edge._proc is not None
-        edge._proc.send_signal(signal.SIGTERM)
-        code = edge._proc.wait(10)
+        code = edge.terminate()
         for t in askers:
             t.join(5)
         s.close()
@@ -293,3 +292,28 @@ def test_models_come_from_the_vehicle_config_and_model_args(model_files: dict[st
         parse_args(["--config", "config/default.yaml", "--model", f"camera={model_files['camera']}"])
     )
     assert both["camera"] == model_files["camera"] and both["lidar"].name == "lidar_detector.onnx"
+
+
+def test_under_systemd_it_notifies_ready_pets_the_watchdog_and_says_stopping(
+    tmp_path: Path, model_files: dict[str, Path]
+) -> None:
+    address = str(tmp_path / "notify.sock")
+    listener = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    listener.bind(address)
+    listener.settimeout(5.0)
+    env = dict(os.environ, NOTIFY_SOCKET=address, WATCHDOG_USEC="200000")  # pet every 0.1 s
+    messages: list[str] = []
+    try:
+        edge = EdgeProcess({"camera": model_files["camera"]}, env=env).start()
+        try:
+            while sum("WATCHDOG=1" in m for m in messages) < 3:
+                messages.append(listener.recv(4096).decode())
+            assert edge.terminate() == 0
+            while not any("STOPPING=1" in m for m in messages):
+                messages.append(listener.recv(4096).decode())
+        finally:
+            edge.stop()
+    finally:
+        listener.close()
+    assert messages[0].startswith("READY=1") and "serving camera" in messages[0]
+    assert any(m.startswith("STATUS=") and "requests" in m for m in messages)

@@ -3,16 +3,17 @@
 Models served: every pipeline of the vehicle config (--config) whose optimization is `offload`, under
 the pipeline's name, plus each `--model NAME=PATH` (which wins over a pipeline of the same name).
 With neither, the default config's pipelines. Prints one line "seo-edge: ready …" once serving;
-SIGTERM or SIGINT stops it cleanly (queued requests are answered "shutting_down").
+SIGTERM or SIGINT stops it cleanly (requests in service finish, queued ones are answered "shutting_down").
+Under systemd (Type=notify, systemd/seo-edge.service) it sends READY=1, pets the watchdog while every
+worker is alive, and STOPPING=1.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
-import signal
 import sys
-import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +21,7 @@ from seod.config import DEFAULT_CONFIG, ConfigError, load_config
 from seod.inference import InferenceError, OnnxRunner
 from seod.offload.server import EdgeServer, FaultInjection, ServerLimits, health_key
 from seod.offload.session import EDGE_ZENOH, ZenohConfigError, open_session
+from seod.service import ServiceNotifier, SignalFlags
 
 
 def _model_arg(text: str) -> tuple[str, Path]:
@@ -85,9 +87,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"seo-edge: {exc}", file=sys.stderr)
         return 2
 
-    stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
+    flags = SignalFlags().install()
     server = EdgeServer(
         session,
         runners,
@@ -99,13 +99,24 @@ def main(argv: list[str] | None = None) -> int:
     )
     try:
         server.start()
-        print(
-            f"seo-edge: ready, serving {', '.join(sorted(runners))} on {', '.join(server.keys)}; "
-            f"health on {health_key(server.prefix, args.id)}",
-            flush=True,
-        )
-        while not stop.wait(0.5):
-            pass
+        notifier = ServiceNotifier()  # after the environment is final: it connects to $NOTIFY_SOCKET now
+        ready = f"serving {', '.join(sorted(runners))} on {', '.join(server.keys)}"
+        notifier.ready(ready)
+        print(f"seo-edge: ready, {ready}; health on {health_key(server.prefix, args.id)}", flush=True)
+        wait_s = min(0.5, notifier.watchdog_interval_s or 0.5)
+        while not flags.stop.wait(wait_s):
+            if flags.reload.is_set():
+                flags.reload.clear()
+                logging.getLogger("seod.offload.server").info(
+                    "SIGHUP: nothing to reload; restart to change models"
+                )
+            if server.healthy():  # a dead worker stops the pets: systemd restarts the service
+                counters = server.counters()
+                if notifier.watchdog(time.monotonic()):
+                    notifier.status(
+                        f"{counters['received']} requests, {counters['ok']} ok, {counters['errors']} errors"
+                    )
+        notifier.stopping()
     finally:
         server.stop()
         session.close()

@@ -39,12 +39,14 @@ class EdgeProcess:
         edge_id: str = "edge0",
         extra_args: Sequence[str] = (),
         startup_timeout_s: float = 20.0,
+        env: Mapping[str, str] | None = None,
     ) -> None:
         self.models = dict(models)
         self.port = port or free_port()
         self.edge_id = edge_id
         self.extra_args = list(extra_args)
         self.startup_timeout_s = startup_timeout_s
+        self.env = dict(env) if env is not None else None  # None: inherit this process's environment
         self.lines: list[str] = []
         self._ready = threading.Event()
         self._proc: subprocess.Popen[str] | None = None
@@ -68,7 +70,12 @@ class EdgeProcess:
         self._ready.clear()
         self.lines.clear()
         self._proc = subprocess.Popen(
-            self.command(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1
+            self.command(),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            bufsize=1,
+            env=self.env,
         )
         self._reader = threading.Thread(target=self._read, args=(self._proc,), daemon=True)
         self._reader.start()
@@ -106,6 +113,12 @@ class EdgeProcess:
                 body: dict[str, Any] = json.loads(reply.ok.payload.to_bytes())
                 return body
         return None
+
+    def terminate(self, timeout_s: float = 10.0) -> int:
+        """SIGTERM and wait; returns the exit code."""
+        assert self._proc is not None
+        self._proc.send_signal(signal.SIGTERM)
+        return self._proc.wait(timeout_s)
 
     def kill(self) -> None:
         """SIGKILL: the server dies without closing anything (a crash)."""

@@ -166,6 +166,10 @@ class EdgeServer:
                 if item is not _STOP:
                     self._reply_error(item[0], name, None, "shutting_down", "the server is stopping")
 
+    def healthy(self) -> bool:
+        """Serving, with every worker thread alive."""
+        return self._running and bool(self._threads) and all(t.is_alive() for t in self._threads)
+
     @property
     def keys(self) -> list[str]:
         return [f"{self.prefix}/*/offload/{m}" for m in self.models]

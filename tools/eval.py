@@ -1,0 +1,152 @@
+"""seo-eval: reproduce the experiment protocol of SEO.md §9 in virtual time; tables, plots, JSON.
+
+seo-eval --out DIR [--runs N] [--obstacles 0 2 4] [--methods offloading gating]
+         [--controls filtered unfiltered] [--tau-ms 20 25] [--seed S] [--no-oracle]
+         [--backend process|dask|serial] [--workers N] [--scheduler tcp://127.0.0.1:8786]
+seo-eval sensor-gating [--window W] [--tau-ms T] [--runs N] --json
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from seod_tools import evaluation as ev
+from tqdm import tqdm
+
+from seod.config import DEFAULT_CONFIG, ConfigError, load_config
+
+
+def _protocol_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="seo-eval", description="Reproduce the SEO experiment protocol (SEO.md §9)."
+    )
+    p.add_argument("--config", type=Path, default=DEFAULT_CONFIG)
+    p.add_argument("--out", type=Path, required=True, help="output directory")
+    p.add_argument("--runs", type=int, default=25, help="collision-free runs per cell (default 25)")
+    p.add_argument("--obstacles", type=int, nargs="+", default=list(ev.OBSTACLES))
+    p.add_argument("--methods", nargs="+", choices=ev.METHODS, default=list(ev.METHODS))
+    p.add_argument("--controls", nargs="+", choices=ev.CONTROLS, default=list(ev.CONTROLS))
+    p.add_argument("--tau-ms", type=float, nargs="+", default=list(ev.TAUS_MS))
+    p.add_argument("--seed", type=int, default=0, help="first seed; cells share seeds")
+    p.add_argument("--no-oracle", action="store_true", help="skip the oracle cells (true Δmax)")
+    p.add_argument("--backend", choices=("process", "dask", "serial"), default="process")
+    p.add_argument("--workers", type=int, default=ev.default_workers())
+    p.add_argument("--scheduler", default=None, help="Dask scheduler address (with --backend dask)")
+    return p
+
+
+def _sensor_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="seo-eval sensor-gating", description="Sensor-gating energy gains (SEO.md §6)."
+    )
+    p.add_argument("--config", type=Path, default=DEFAULT_CONFIG)
+    p.add_argument("--window", type=int, default=4, help="fixed δmax window W (ticks)")
+    p.add_argument("--tau-ms", type=float, default=20.0)
+    p.add_argument("--runs", type=int, default=None, help="also average over this many filtered gating runs")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", action="store_true", help="print JSON (default: a table)")
+    return p
+
+
+def _mapper(args: argparse.Namespace) -> ev.Mapper:
+    if args.backend == "dask":
+        if not args.scheduler:
+            raise SystemExit("seo-eval: --backend dask needs --scheduler ADDR")
+        return ev.dask_map(args.scheduler)
+    if args.backend == "process" and args.workers > 1:
+        return ev.process_map(args.workers)
+    return ev.serial_map
+
+
+def run_protocol(args: argparse.Namespace) -> int:
+    if args.runs < 1:
+        raise SystemExit("seo-eval: --runs must be at least 1")
+    load_config(args.config)  # fail early, with the config's own error
+    protocol = ev.Protocol(
+        taus_ms=args.tau_ms,
+        controls=args.controls,
+        obstacles=args.obstacles,
+        methods=args.methods,
+        runs=args.runs,
+        seed=args.seed,
+        oracle=not args.no_oracle,
+    )
+    expected = len(protocol.cells()) * args.runs
+    start = time.perf_counter()
+    with tqdm(total=expected, desc="seo-eval", unit="run", file=sys.stderr) as bar:
+
+        def progress(n: int) -> None:
+            bar.update(n)
+            if bar.n > bar.total:
+                bar.total = bar.n
+
+        results = ev.run_protocol(protocol, _mapper(args), progress)
+    wall = time.perf_counter() - start
+    cells = ev.summarise(results, args.runs)
+    args.out.mkdir(parents=True, exist_ok=True)
+    document: dict[str, Any] = {
+        "protocol": dataclasses.asdict(protocol),
+        "cells": [dataclasses.asdict(c) for c in cells],
+        "runs": [r.as_dict() for r in results],
+    }
+    (args.out / "results.json").write_text(json.dumps(document, indent=1, sort_keys=True, default=str) + "\n")
+    (args.out / "tables.md").write_text(ev.markdown_tables(cells))
+    plots = ev.plot(cells, args.out)
+    sim_s = sum(r.sim_s for r in results)
+    print(ev.markdown_tables(cells))
+    print(
+        f"{len(results)} drives ({sum(not r.valid for r in results)} discarded), {wall:.1f} s wall, "
+        f"{sim_s / wall:.1f} simulated s per wall s"
+    )
+    print(f"wrote {args.out / 'results.json'}, {args.out / 'tables.md'}, " + ", ".join(str(p) for p in plots))
+    return 0
+
+
+def run_sensor_gating(args: argparse.Namespace) -> int:
+    config = load_config(args.config)
+    config = config.replace(runtime=dataclasses.replace(config.runtime, tau_ms=args.tau_ms))
+    run_windows = None
+    if args.runs:
+        protocol = ev.Protocol(
+            taus_ms=[args.tau_ms],
+            controls=["filtered"],
+            obstacles=list(ev.OBSTACLES),
+            methods=["gating"],
+            runs=args.runs,
+            seed=args.seed,
+            oracle=False,
+        )
+        results = ev.run_protocol(protocol, ev.process_map(ev.default_workers()))
+        run_windows = [d for r in results if r.valid for d in r.window_delta_max]
+    rows = ev.sensor_gating_table(config, args.window, run_windows)
+    if args.json:
+        print(json.dumps(rows))
+    else:
+        print(f"{'sensor':<8}{'period':>8}{'window':>8}{'gain@W':>9}{'gain avg':>10}")
+        for r in rows:
+            avg = "—" if r["gain_avg"] is None else f"{r['gain_avg']:.1%}"
+            print(
+                f"{r['sensor']:<8}{r['period_ticks']:>7}τ{r['window']:>8}{r['gain_at_window']:>9.1%}{avg:>10}"
+            )
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        if argv and argv[0] == "sensor-gating":
+            return run_sensor_gating(_sensor_parser().parse_args(argv[1:]))
+        return run_protocol(_protocol_parser().parse_args(argv))
+    except ConfigError as exc:
+        print(f"seo-eval: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

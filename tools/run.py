@@ -1,0 +1,120 @@
+"""seo-run: the main job — one 100 m drive in real time across processes, on loopback only.
+
+Starts, in order: a python-can-remote hub on 127.0.0.1 (when the config's CAN interface is `remote`),
+`seo-edge` (when a pipeline offloads), `seod` — and waits for its sd_notify READY on a private
+socket, exactly as systemd would — then `seo-plant`, the simulated vehicle. When the plant ends the
+drive, seod writes OUT/run.rrd and OUT/summary.json and prints the summary; every process started
+here is stopped at the end, on error and on Ctrl-C.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import socket
+import sys
+import tempfile
+import time
+from pathlib import Path
+from urllib.parse import urlparse
+
+from seod_tools.supervise import Supervisor, bin_path, wait_for_port
+
+from seod.config import DEFAULT_CONFIG, ConfigError, load_config
+
+
+def wait_ready(sock: socket.socket, proc_alive: object, timeout_s: float) -> None:
+    """Wait for READY=1 from the daemon on its NOTIFY_SOCKET."""
+    deadline = time.monotonic() + timeout_s
+    sock.settimeout(0.2)
+    while time.monotonic() < deadline:
+        if callable(proc_alive) and not proc_alive():
+            raise RuntimeError("seod exited before it was ready")
+        try:
+            message = sock.recv(4096).decode(errors="replace")
+        except TimeoutError:
+            continue
+        if "READY=1" in message.splitlines():
+            return
+    raise TimeoutError(f"seod did not report READY within {timeout_s:g} s")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="seo-run", description=__doc__.splitlines()[0])
+    parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG)
+    parser.add_argument("--out", type=Path, default=Path("out"))
+    parser.add_argument("--max-duration-s", type=float, default=40.0, help="safety net for the whole drive")
+    parser.add_argument("--seed", type=int, default=None, help="scenario seed for the plant")
+    args = parser.parse_args(argv)
+    try:
+        config = load_config(args.config)
+    except ConfigError as exc:
+        print(f"seo-run: {exc}", file=sys.stderr)
+        return 2
+    args.out.mkdir(parents=True, exist_ok=True)
+    rrd, summary = args.out / "run.rrd", args.out / "summary.json"
+    for stale in (rrd, summary):
+        stale.unlink(missing_ok=True)
+    config_arg = ["--config", str(args.config)]
+    interrupted = False
+
+    def on_sigint(_signum: int, _frame: object) -> None:
+        nonlocal interrupted
+        interrupted = True
+
+    previous = signal.signal(signal.SIGINT, on_sigint)
+    with Supervisor(log_dir=args.out / "logs") as group, tempfile.TemporaryDirectory() as tmp:
+        try:
+            if config.can.interface == "remote":
+                url = urlparse(config.can.channel)
+                port = url.port or 54701
+                hub = group.start("can-hub", [sys.executable, "-m", "can_remote", "-i", "virtual", "-c", "seo-run",
+                                              "-H", "127.0.0.1", "-p", str(port)])  # fmt: skip
+                wait_for_port("127.0.0.1", port, proc=hub)
+            if any(p.optimization == "offload" for p in config.optimizable):
+                group.start("seo-edge", [bin_path("seo-edge"), *config_arg])
+            notify_path = os.path.join(tmp, "notify.sock")
+            notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+            notify.bind(notify_path)
+            seod = group.start(
+                "seod",
+                [bin_path("seod"), *config_arg, "--rrd", str(rrd), "--summary-json", str(summary),
+                 "--duration-s", str(args.max_duration_s)],
+                env={"NOTIFY_SOCKET": notify_path, "WATCHDOG_USEC": "2000000"},
+            )  # fmt: skip
+            wait_ready(notify, lambda: seod.poll() is None, timeout_s=60.0)
+            plant_args = [
+                bin_path("seo-plant"),
+                *config_arg,
+                "--exit-at-end",
+                "--duration-s",
+                str(args.max_duration_s),
+            ]
+            if args.seed is not None:
+                plant_args += ["--seed", str(args.seed)]
+            group.start("seo-plant", plant_args)
+            print(f"seo-run: seod, seo-plant{', seo-edge' if len(group.children) > 3 else ''} running "
+                  f"(logs in {args.out / 'logs'}); Ctrl-C stops them")  # fmt: skip
+            while seod.poll() is None and not interrupted:
+                time.sleep(0.1)
+            if interrupted and seod.poll() is None:
+                seod.send_signal(signal.SIGTERM)  # seod finishes its tick and writes the summary
+                seod.wait(10)
+        finally:
+            signal.signal(signal.SIGINT, previous)
+    log = (args.out / "logs" / "seod.log").read_text(errors="replace")
+    table = log[log.find("ticks ") :] if "ticks " in log else log[-2000:]
+    print(table.strip())
+    if not summary.exists():
+        print(
+            f"seo-run: seod wrote no summary (exit code {seod.returncode}); see {args.out / 'logs'}",
+            file=sys.stderr,
+        )
+        return 1
+    print(f"summary: {summary}\nRerun recording: {rrd}  (view: rerun {rrd})")
+    return 0 if seod.returncode == 0 else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
