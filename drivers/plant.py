@@ -23,7 +23,7 @@ import can
 from seod_drivers.can_bus import drain
 from seod_drivers.can_codec import ActuatorCodec, CanCodec, ErrorCounts, RadarScanEncoder
 from seod_drivers.policy import GroundTruthPolicy
-from seod_drivers.sim import SENSORS, Simulator
+from seod_drivers.sim import Simulator
 from seod_drivers.zenoh_frames import ZenohFramePublisher
 
 from seod.clock import Clock, Ratekeeper
@@ -41,7 +41,7 @@ class PlantStats:
     command_timeouts: int = 0
     radar_scans: int = 0
     can_frames_sent: int = 0
-    published: dict[str, int] = field(default_factory=lambda: dict.fromkeys((*SENSORS, "truth"), 0))
+    published: dict[str, int] = field(default_factory=lambda: dict.fromkeys(("camera", "lidar", "truth"), 0))
     overruns: int = 0
     errors: dict[str, int] = field(default_factory=dict)
 
