@@ -470,7 +470,7 @@ def _set(obj: Any, name: str, value: Any) -> None:
 def load_config(path: Path | str = DEFAULT_CONFIG) -> Config:
     """Read a vehicle config and the platform profile and sensor sheets it names; check references."""
     path = Path(path).resolve()
-    config = build(Config, load_yaml(path), file=path)
+    config = build(Config, _load_with_base(path), file=path)
     _set(config, "source", path)
     platform = build(PlatformProfile, load_yaml(config.platform), file=config.platform)
     sheets = build(SensorSheets, load_yaml(config.sensors), file=config.sensors)
@@ -478,6 +478,26 @@ def load_config(path: Path | str = DEFAULT_CONFIG) -> Config:
     _set(config, "sensor_sheets", sheets)
     _check_references(config, path)
     return config
+
+
+def _load_with_base(path: Path, depth: int = 0) -> Any:
+    """YAML of `path`; with `extends: BASE.yaml` (same directory), BASE deep-merged under it.
+
+    Mappings merge key by key; anything else (lists included) is replaced by the extending file.
+    """
+    data = load_yaml(path)
+    if not isinstance(data, dict) or "extends" not in data:
+        return data
+    base_name = data.pop("extends")
+    if not isinstance(base_name, str) or "/" in base_name or depth > 8:
+        raise ConfigError(path, "extends", "the name of a config file in the same directory", base_name)
+    return _merge(_load_with_base(path.parent / base_name, depth + 1), data)
+
+
+def _merge(base: Any, override: Any) -> Any:
+    if isinstance(base, dict) and isinstance(override, dict):
+        return {**base, **{k: _merge(base.get(k), v) for k, v in override.items()}}
+    return override
 
 
 def _check_references(config: Config, path: Path) -> None:

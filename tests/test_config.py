@@ -98,3 +98,18 @@ def test_yaml_syntax_error_names_line(tree: Path) -> None:
 
 def test_missing_file(tmp_path: Path) -> None:
     assert "expected a readable YAML file" in error_of(tmp_path / "nope.yaml")
+
+
+def test_extends_merges_mappings_and_replaces_lists(tree: Path) -> None:
+    variant = tree.parent / "variant.yaml"
+    variant.write_text("extends: default.yaml\nruntime: {tau_ms: 25}\ncan: {interface: socketcan, channel: vcan0}\n")
+    config = load_config(variant)
+    base = load_config(tree)
+    assert config.runtime.tau_ms == 25 and config.runtime.max_window == base.runtime.max_window
+    assert config.can.interface == "socketcan" and config.pipelines == base.pipelines
+
+
+def test_extends_outside_the_directory_is_an_error(tree: Path) -> None:
+    variant = tree.parent / "variant.yaml"
+    variant.write_text("extends: ../elsewhere/default.yaml\n")
+    assert "extends: expected the name of a config file in the same directory" in error_of(variant)
