@@ -25,7 +25,8 @@ radius R = l_r / sin β, and full braking from v stops in v²/(2·b_max).
 
 Sensors each have a period (scenario `camera/lidar/radar.period_ms`); a sensor samples at the end of
 the first step whose time reaches its next sample time k·period (k = 1, 2, …), and its frame carries
-that step's time. `observe()` renders all sensors now, regardless of their periods. Each sensor draws
+that step's time; ground truth comes with every step (its seq = steps taken; `ground_truth()` has no side
+effects). `observe()` renders all sensors now, regardless of their periods. Each sensor draws
 its noise from its own generator seeded from (seed, sensor), so enabling or disabling one sensor
 does not change another's frames.
 
@@ -159,7 +160,8 @@ class Simulator:
         self.collided = False
         self.off_road = False
         self.finished = False
-        self._seq = dict.fromkeys((*SENSORS, "truth"), 0)
+        self.steps = 0
+        self._seq = dict.fromkeys(SENSORS, 0)
         self._next_ns = dict(self._period_ns)
         for name in SENSORS:
             self._rng[name] = np.random.default_rng([self.seed, _SENSOR_STREAM[name]])
@@ -198,6 +200,7 @@ class Simulator:
                 self._check_events()
             left -= h
         self.t_ns += dt_ns
+        self.steps += 1
         out = SimOutput(self.t, self.ground_truth())
         for name in self.sensors:
             if self.t_ns >= self._next_ns[name]:
@@ -289,11 +292,9 @@ class Simulator:
             )
             for o in self.obstacles
         )
-        seq = self._seq["truth"]
-        self._seq["truth"] = seq + 1
         return GroundTruth(
             self.t,
-            seq,
+            self.steps,  # no side effect: asking twice gives the same truth
             st.x_m,
             st.y_m,
             st.yaw_rad,

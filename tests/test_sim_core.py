@@ -297,3 +297,11 @@ def test_same_seed_and_commands_give_the_same_run(
     for a, b in zip(*runs, strict=True):
         assert a.truth == b.truth and a.camera == b.camera and a.lidar == b.lidar and a.radar == b.radar
         assert -math.pi <= a.truth.yaw_rad <= math.pi and a.truth.speed_mps >= 0.0
+
+
+def test_ground_truth_has_no_side_effects_and_counts_steps() -> None:
+    sim = Simulator(load_scenario("straight_2"), seed=1)
+    assert sim.ground_truth() == sim.ground_truth()
+    assert sim.ground_truth().seq == 0
+    out = drive(sim, ActuatorCommand(), 0.1)
+    assert [o.truth.seq for o in out] == [1, 2, 3, 4, 5] and sim.ground_truth() == out[-1].truth
