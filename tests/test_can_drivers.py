@@ -239,7 +239,17 @@ def test_drivers_come_from_the_registry_and_share_one_bus() -> None:
         act.close()
 
 
-def test_remote_hub_carries_radar_frames_across_processes() -> None:
+@pytest.fixture
+def hub() -> Iterator[CanHub]:
+    """`python -m can_remote -i virtual -c vbus -H 127.0.0.1 -p PORT` on a free port."""
+    server = CanHub().start()
+    try:
+        yield server
+    finally:
+        server.stop()
+
+
+def test_remote_hub_carries_radar_frames_across_processes(hub: CanHub) -> None:
     script = textwrap.dedent(
         """
         import sys, can
@@ -253,19 +263,18 @@ def test_remote_hub_carries_radar_frames_across_processes() -> None:
         bus.shutdown()
         """
     )
-    with CanHub() as hub:
-        rx = open_bus(CanConfig(interface="remote", channel=hub.url))
-        try:
-            radar = CanRadarSource(rx, CODEC, VirtualClock(), 0.1)
-            subprocess.run([sys.executable, "-c", script, hub.url], check=True, timeout=30)
-            scans: list[RadarScan] = []
-            for _ in range(200):
-                scans += radar.read()
-                if len(scans) == 5:
-                    break
-                time.sleep(0.01)
-        finally:
-            rx.shutdown()
+    rx = open_bus(CanConfig(interface="remote", channel=hub.url))
+    try:
+        radar = CanRadarSource(rx, CODEC, VirtualClock(), 0.1)
+        subprocess.run([sys.executable, "-c", script, hub.url], check=True, timeout=30)
+        scans: list[RadarScan] = []
+        for _ in range(200):
+            scans += radar.read()
+            if len(scans) == 5:
+                break
+            time.sleep(0.01)
+    finally:
+        rx.shutdown()
     assert [s.seq for s in scans] == [0, 1, 2, 3, 4]
     assert [round(s.objects[0].x_m, 2) for s in scans] == [20.0, 19.0, 18.0, 17.0, 16.0]
 

@@ -151,8 +151,12 @@ def start_plant(hub: CanHub, zport: int, *extra: str) -> subprocess.Popen[str]:
         *extra,
     ]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    line = proc.stdout.readline()  # type: ignore[union-attr]
-    assert json.loads(line)["event"] == "ready", proc.stderr.read()  # type: ignore[union-attr]
+    try:
+        line = proc.stdout.readline()  # type: ignore[union-attr]
+        assert line and json.loads(line)["event"] == "ready", proc.stderr.read()  # type: ignore[union-attr]
+    except BaseException:
+        stop(proc)
+        raise
     return proc
 
 
@@ -167,77 +171,88 @@ def stop(proc: subprocess.Popen[str]) -> tuple[int, str]:
     return proc.returncode, out
 
 
-def test_plant_process_over_remote_can_and_zenoh() -> None:
-    with CanHub() as hub:
-        zport = free_port()
-        proc = start_plant(hub, zport, "--until-command", "coast", "--duration-s", "20")
+@pytest.fixture
+def hub() -> Iterator[CanHub]:
+    """`python -m can_remote -i virtual -c vbus -H 127.0.0.1 -p PORT` on a free port."""
+    server = CanHub().start()
+    try:
+        yield server
+    finally:
+        server.stop()
+
+
+def test_plant_process_over_remote_can_and_zenoh(hub: CanHub) -> None:
+    zport = free_port()
+    proc = start_plant(hub, zport, "--until-command", "coast", "--duration-s", "20")
+    bus = session = None
+    try:
         bus = open_bus(CanConfig(interface="remote", channel=hub.url))
         session = zenoh.open(zenoh_config(PEER_CONFIG, connect=[f"tcp/127.0.0.1:{zport}"]))
-        try:
-            clock = MonotonicClock()
-            radar = CanRadarSource(bus, CanCodec(), clock, 0.1)
-            cam = ZenohFrameSource(session, sensor_key("ego1", "camera"), clock, 0.2)
-            truth = ZenohFrameSource(session, "seo/ego1/truth", clock, 0.2)
-            # 1. It publishes: radar on CAN, camera and ground truth on Zenoh.
-            scans, images, truths = [], [], []
-            end = time.monotonic() + 5
-            while (len(scans) < 10 or len(images) < 10) and time.monotonic() < end:
-                scans += radar.read()
-                images += cam.read()
-                truths += truth.read()
-                time.sleep(0.01)
-            assert len(scans) >= 10 and len(images) >= 10, (len(scans), len(images))
-            assert images[-1].image.shape == (64, 128, 3)
-            assert radar.status().errors == {} and not radar.status().stale
-            coasting = [t for t in truths if isinstance(t, GroundTruth)]
-            assert coasting and all(abs(t.yaw_rad) < 1e-9 for t in coasting)  # coasting straight
-            # 2. It reacts to actuator frames: steer left and brake.
-            act = ActuatorCodec(CanCodec())
-            end = time.monotonic() + 1.0
-            while time.monotonic() < end:
-                bus.send(act.encode(ActuatorCommand(steering_rad=0.2, throttle=0.0, brake=0.3)))
-                truths += truth.read()
-                radar.read()
-                time.sleep(0.02)
-            last = [t for t in truths if isinstance(t, GroundTruth)][-1]
-            assert last.yaw_rad > 0.1 and last.speed_mps < coasting[0].speed_mps - 1.0
-            speeds = [s.ego_speed_mps for s in radar.read()]
-            assert not speeds or speeds[-1] < coasting[0].speed_mps - 1.0
-        finally:
+        clock = MonotonicClock()
+        radar = CanRadarSource(bus, CanCodec(), clock, 0.1)
+        cam = ZenohFrameSource(session, sensor_key("ego1", "camera"), clock, 0.2)
+        truth = ZenohFrameSource(session, "seo/ego1/truth", clock, 0.2)
+        # 1. It publishes: radar on CAN, camera and ground truth on Zenoh.
+        scans, images, truths = [], [], []
+        end = time.monotonic() + 5
+        while (len(scans) < 10 or len(images) < 10) and time.monotonic() < end:
+            scans += radar.read()
+            images += cam.read()
+            truths += truth.read()
+            time.sleep(0.01)
+        assert len(scans) >= 10 and len(images) >= 10, (len(scans), len(images))
+        assert images[-1].image.shape == (64, 128, 3)
+        assert radar.status().errors == {} and not radar.status().stale
+        coasting = [t for t in truths if isinstance(t, GroundTruth)]
+        assert coasting and all(abs(t.yaw_rad) < 1e-9 for t in coasting)  # coasting straight
+        # 2. It reacts to actuator frames: steer left and brake.
+        act = ActuatorCodec(CanCodec())
+        end = time.monotonic() + 1.0
+        while time.monotonic() < end:
+            bus.send(act.encode(ActuatorCommand(steering_rad=0.2, throttle=0.0, brake=0.3)))
+            truths += truth.read()
+            radar.read()
+            time.sleep(0.02)
+        last = [t for t in truths if isinstance(t, GroundTruth)][-1]
+        assert last.yaw_rad > 0.1 and last.speed_mps < coasting[0].speed_mps - 1.0
+        speeds = [s.ego_speed_mps for s in radar.read()]
+        assert not speeds or speeds[-1] < coasting[0].speed_mps - 1.0
+    finally:
+        code, out = stop(proc)
+        if session is not None:
             session.close()
+        if bus is not None:
             bus.shutdown()
-            code, out = stop(proc)
-        # 3. SIGTERM stops it cleanly, with a summary.
-        assert code == 0
-        summary = json.loads(out.strip().splitlines()[-1])
-        assert summary["event"] == "stopped" and summary["commands"] >= 30 and summary["errors"] == {}
+    # 3. SIGTERM stops it cleanly, with a summary.
+    assert code == 0
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert summary["event"] == "stopped" and summary["commands"] >= 30 and summary["errors"] == {}
 
 
-def test_plant_brakes_when_commands_stop() -> None:
-    with CanHub() as hub:
-        zport = free_port()
-        proc = start_plant(
-            hub,
-            zport,
-            "--until-command",
-            "coast",
-            "--duration-s",
-            "3",
-            "--no-zenoh",
-            "--command-timeout-ms",
-            "100",
-        )
+def test_plant_brakes_when_commands_stop(hub: CanHub) -> None:
+    zport = free_port()
+    proc = start_plant(
+        hub,
+        zport,
+        "--until-command",
+        "coast",
+        "--duration-s",
+        "3",
+        "--no-zenoh",
+        "--command-timeout-ms",
+        "100",
+    )
+    try:
         bus = open_bus(CanConfig(interface="remote", channel=hub.url))
-        try:
-            act = ActuatorCodec(CanCodec())
-            for _ in range(10):
-                bus.send(act.encode(ActuatorCommand(throttle=0.1)))
-                time.sleep(0.02)
-            code, out = stop_after(proc)
-        finally:
-            bus.shutdown()
-            if proc.poll() is None:
-                stop(proc)
+        act = ActuatorCodec(CanCodec())
+        for _ in range(10):
+            bus.send(act.encode(ActuatorCommand(throttle=0.1)))
+            time.sleep(0.02)
+        bus.shutdown()
+        code, out = stop_after(proc)
+    finally:
+        if proc.poll() is None:
+            stop(proc)
     assert code == 0
     summary = json.loads(out.strip().splitlines()[-1])
     assert summary["command_timeouts"] == 1 and summary["truth"]["speed_mps"] == 0.0
