@@ -232,3 +232,34 @@ def test_lidar_payloads_round_trip(ranges: list[float], angle: float, seq: int) 
 def test_radar_payload_keeps_objects() -> None:
     scan = RadarScan(2.0, 7, (RadarObject(3, 10.0, -1.0, -11.0, 0.5),), 11.0)
     assert decode_frame(encode_frame(scan)) == scan
+
+
+def test_a_daemon_style_loop_through_the_sim_drivers_reaches_the_end() -> None:
+    """Algorithm-1-shaped loop on a VirtualClock: read frames, decide, send, advance τ."""
+    from seod_drivers.policy import GroundTruthPolicy
+    from seod_drivers.sim_drivers import SimWorld
+
+    ctx = context(scenario="straight_4", seed=8, autopilot=False)
+    radar = create_driver("sim_radar", ctx)
+    camera = create_driver("sim_camera", ctx)
+    truth_src = create_driver("sim_truth", ctx)
+    act = create_driver("sim_actuator", ctx)
+    world = next(v for v in ctx.shared.values() if isinstance(v, SimWorld))
+    policy = GroundTruthPolicy.for_simulator(world.sim)
+    clock = ctx.clock
+    assert isinstance(clock, VirtualClock)
+    counts = {"radar": 0, "camera": 0}
+    truth = None
+    for _ in range(1500):
+        counts["radar"] += len(radar.read())
+        counts["camera"] += len(camera.read())
+        frames = truth_src.read()
+        truth = frames[-1] if frames else truth
+        assert isinstance(truth, GroundTruth)
+        if truth.done:
+            break
+        act.send(policy.act(truth))
+        clock.advance(0.02)
+    assert truth is not None and truth.finished and not truth.collided
+    ticks = round(truth.timestamp / 0.02)
+    assert counts["radar"] == ticks + 1 and counts["camera"] == ticks + 1  # one per tick, plus t = 0
