@@ -71,6 +71,17 @@ class RadarObject:
         """Relative angle ξ of SEO.md §3."""
         return xi_from_relative(self.x_m, self.y_m)
 
+    @property
+    def azimuth(self) -> float:
+        """Bearing from the vehicle's heading, left positive (the radar's angle)."""
+        return math.atan2(self.y_m, self.x_m)
+
+    @property
+    def range_rate(self) -> float:
+        """Radial relative speed (negative: closing)."""
+        r = self.r
+        return 0.0 if r == 0.0 else (self.x_m * self.v_rel_x_mps + self.y_m * self.v_rel_y_mps) / r
+
 
 @dataclass(frozen=True)
 class RadarScan:

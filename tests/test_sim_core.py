@@ -187,6 +187,8 @@ def test_radar_objects_are_noisy_ground_truth_within_the_field_of_view() -> None
         assert obj.r == pytest.approx(t.r, abs=0.6)
         assert wrap_angle(obj.xi - t.xi) == pytest.approx(0.0, abs=0.05)
         assert obj.v_rel_x_mps == pytest.approx(-sim.vehicle.speed_mps, abs=0.6)
+        assert obj.azimuth == pytest.approx(wrap_angle(t.xi + math.pi), abs=0.05)
+        assert obj.range_rate == pytest.approx(-sim.vehicle.speed_mps * math.cos(obj.azimuth), abs=0.6)
     # Behind the vehicle (outside ±75°): not reported.
     sim.vehicle.x_m = 99.0
     assert sim.observe().radar.objects == ()  # type: ignore[union-attr]
