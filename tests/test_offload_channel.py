@@ -21,7 +21,14 @@ from seod.inference import OnnxRunner
 from seod.offload.channel import EmulatedChannel, MovingAverage, ResponseEstimator
 from seod.offload.client import OffloadClient
 from seod.offload.process import EdgeProcess, free_port
-from seod.offload.session import EDGE_ZENOH, VEHICLE_ZENOH, ZenohConfigError, load_zenoh_config, open_session
+from seod.offload.session import (
+    EDGE_ZENOH,
+    VEHICLE_ZENOH,
+    ZenohConfigError,
+    direct_callback,
+    load_zenoh_config,
+    open_session,
+)
 
 
 def test_rayleigh_rates_are_seeded_and_have_the_rayleigh_mean() -> None:
@@ -202,6 +209,7 @@ def test_measured_channel_sends_at_once_and_learns_the_effective_rate(camera: On
     assert counters["accepted"] == 5 and counters["tx_j"] > 0
 
 
-def test_zenoh_version_has_the_callback_api_the_client_uses() -> None:
-    # The client passes indirect=False (its reply callback runs on Zenoh's thread): keep that honest.
-    zenoh.handlers.Callback(lambda _: None, lambda: None, indirect=False)
+def test_direct_callbacks_run_on_zenohs_thread_in_this_zenoh_version() -> None:
+    # indirect=False is "unstable" in eclipse-zenoh; direct_callback falls back if it goes away. Say so here.
+    handler = direct_callback(lambda _: None, lambda: None)
+    assert isinstance(handler, zenoh.handlers.Callback) and handler.indirect is False

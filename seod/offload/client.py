@@ -38,7 +38,6 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
-import zenoh
 
 from seod.clock import Clock
 from seod.config import OffloadConfig
@@ -48,6 +47,7 @@ from seod.offload import codec
 from seod.offload.channel import Channel, EmulatedChannel, MeasuredChannel, ResponseEstimator, transmit_time_s
 from seod.offload.codec import CodecError, Message
 from seod.offload.server import offload_key
+from seod.offload.session import direct_callback
 
 log = logging.getLogger("seod.offload.client")
 
@@ -475,10 +475,8 @@ class OffloadClient:
         try:
             self.session.get(
                 key,
-                zenoh.handlers.Callback(
-                    lambda reply: self._on_reply(request, message, reply),
-                    lambda: self._on_done(request),
-                    indirect=False,  # runs on Zenoh's thread: the callback is short and never blocks
+                direct_callback(  # on Zenoh's thread: the callback is short and never blocks
+                    lambda reply: self._on_reply(request, message, reply), lambda: self._on_done(request)
                 ),
                 payload=message.payload,
                 attachment=message.attachment,

@@ -33,6 +33,7 @@ import zenoh
 from seod.inference import InferenceError, OnnxRunner
 from seod.offload import codec
 from seod.offload.codec import CodecError, Header
+from seod.offload.session import direct_callback
 
 log = logging.getLogger("seod.offload.server")
 
@@ -135,7 +136,7 @@ class EdgeServer:
                 self._threads.append(t)
             key = f"{self.prefix}/*/offload/{name}"
             # The callback only queues (microseconds): let Zenoh's thread run it directly.
-            handler = zenoh.handlers.Callback(self._enqueuer(name), indirect=False)
+            handler = direct_callback(self._enqueuer(name))
             self._declared.append(self.session.declare_queryable(key, handler))
             log.info("serving %s on %s (%s)", name, key, runner)
         self._declared.append(

@@ -8,7 +8,7 @@ nothing is discovered on the network) and a wildcard listen address (0.0.0.0, [:
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -58,6 +58,20 @@ def load_zenoh_config(
                 f"{path}: listen endpoint {endpoint} binds every interface; name an address"
             )
     return config
+
+
+def direct_callback(callback: Callable[[Any], Any], drop: Callable[[], Any] | None = None) -> Any:
+    """A Zenoh callback handler run on Zenoh's own thread (indirect=False).
+
+    Measured in bench/offload_rtt.py: about 0.2 ms less per round trip and a far shorter p99 tail than
+    the default (a hop through a helper Python thread). Only for callbacks that return at once (queue,
+    decode, set a flag). `indirect` is marked unstable in eclipse-zenoh: without it, fall back to the
+    default handler rather than fail.
+    """
+    try:
+        return zenoh.handlers.Callback(callback, drop, indirect=False)
+    except TypeError:
+        return zenoh.handlers.Callback(callback, drop)
 
 
 def open_session(
