@@ -307,3 +307,12 @@ def test_ground_truth_has_no_side_effects_and_counts_steps() -> None:
     assert sim.ground_truth().seq == 0
     out = drive(sim, ActuatorCommand(), 0.1)
     assert [o.truth.seq for o in out] == [1, 2, 3, 4, 5] and sim.ground_truth() == out[-1].truth
+
+
+def test_render_on_demand_works_for_disabled_sensors() -> None:
+    sim = Simulator(load_scenario("straight_2"), seed=3, sensors=())
+    assert sim.step(ActuatorCommand(), DT).camera is None
+    frame = sim.render("camera")
+    assert isinstance(frame, CameraFrame) and frame.image.shape == (64, 128, 3) and frame.timestamp == DT
+    with pytest.raises(ValueError, match="unknown sensor"):
+        sim.render("sonar")
