@@ -9,6 +9,7 @@ the input, what was expected and what was given.
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -17,6 +18,8 @@ from typing import Any
 
 import numpy as np
 import onnxruntime as ort
+
+log = logging.getLogger(__name__)
 
 # onnxruntime's element type names ("tensor(float)") → numpy dtypes.
 _ORT_DTYPES: dict[str, np.dtype[Any]] = {
@@ -95,7 +98,15 @@ class OnnxRunner:
     `last_latency_s` is the wall time of the last `run` (session.run only, not validation).
     """
 
-    def __init__(self, path: Path | str, *, threads: int = 1, warmup_runs: int = 3, name: str | None = None):
+    def __init__(
+        self,
+        path: Path | str,
+        *,
+        threads: int = 1,
+        warmup_runs: int = 3,
+        name: str | None = None,
+        warmup_feeds: Mapping[str, np.ndarray] | None = None,
+    ) -> None:
         self.path = Path(path)
         self.name = name or self.path.stem
         if threads < 1:
@@ -119,7 +130,7 @@ class OnnxRunner:
         self._output_names = [o.name for o in self.outputs]
         self.last_latency_s: float | None = None
         self.runs = 0
-        self.warm_up(warmup_runs)
+        self.warmed_up = self.warm_up(warmup_runs, warmup_feeds)
 
     def input_spec(self, name: str) -> TensorSpec:
         for spec in self.inputs:
@@ -131,11 +142,20 @@ class OnnxRunner:
         """Inputs of the declared shapes and dtypes, all zero (dynamic dimensions set to 1)."""
         return {s.name: np.zeros(s.concrete_shape(), dtype=s.dtype) for s in self.inputs}
 
-    def warm_up(self, runs: int = 3) -> None:
-        """Run the model on zeros `runs` times; not counted in `runs`, latency not kept."""
-        feeds = self.zeros()
-        for _ in range(runs):
-            self._session.run(self._output_names, feeds)
+    def warm_up(self, runs: int = 3, feeds: Mapping[str, np.ndarray] | None = None) -> bool:
+        """Run the model `runs` times on `feeds` (default: zeros); not counted in `runs`.
+
+        Best effort: a model whose dynamic dimensions cannot be 1 may reject the zeros; that is logged
+        and the runner still loads (the first real run then pays the warm-up). Returns whether it ran.
+        """
+        checked = self.validate(feeds) if feeds is not None else self.zeros()
+        try:
+            for _ in range(runs):
+                self._session.run(self._output_names, checked)
+        except Exception as exc:  # onnxruntime's own exception types
+            log.warning("%s: warm-up failed, continuing without it: %s", self.path, exc)
+            return False
+        return runs > 0
 
     def validate(self, feeds: Mapping[str, np.ndarray] | np.ndarray) -> dict[str, np.ndarray]:
         """Check `feeds` against the declared inputs; a bare array is accepted for a one-input model."""

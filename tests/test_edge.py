@@ -317,3 +317,65 @@ def test_under_systemd_it_notifies_ready_pets_the_watchdog_and_says_stopping(
         listener.close()
     assert messages[0].startswith("READY=1") and "serving camera" in messages[0]
     assert any(m.startswith("STATUS=") and "requests" in m for m in messages)
+
+
+def _reshape_model(path: Path) -> Path:
+    """x: float32[N] → reshaped to [2, N/2]: valid for every declared shape, fails at run time for odd N."""
+    import onnx
+    from onnx import TensorProto, helper, numpy_helper
+
+    graph = helper.make_graph(
+        [helper.make_node("Reshape", ["x", "shape"], ["y"])],
+        "reshape",
+        [helper.make_tensor_value_info("x", TensorProto.FLOAT, ["N"])],
+        [helper.make_tensor_value_info("y", TensorProto.FLOAT, [2, None])],
+        [numpy_helper.from_array(np.array([2, -1], dtype=np.int64), "shape")],
+    )
+    onnx.save(helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)], ir_version=8), str(path))
+    return path
+
+
+def test_in_process_server_survives_a_model_that_fails_at_run_time(tmp_path: Path) -> None:
+    from seod.inference import OnnxRunner
+    from seod.offload.server import EdgeServer
+    from seod.offload.session import EDGE_ZENOH
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    server_session = open_session(EDGE_ZENOH, listen=[endpoint])
+    server = EdgeServer(
+        server_session, {"split": OnnxRunner(_reshape_model(tmp_path / "r.onnx"), name="split")}
+    )
+    client = open_session(VEHICLE_ZENOH, connect=[endpoint])
+    try:
+        assert not server.healthy()
+        server.start()
+        assert server.healthy()
+        key = offload_key("seo", "ego1", "split")
+
+        def ask(n: int) -> Any:
+            m = codec.encode(
+                "request",
+                {"x": np.arange(n, dtype=np.float32)},
+                vehicle="ego1",
+                model="split",
+                window=0,
+                seq=n,
+            )
+            deadline = time.monotonic() + 5
+            while time.monotonic() < deadline:  # the queryable may take a moment to be seen
+                replies = list(client.get(key, payload=m.payload, attachment=m.attachment, timeout=2.0))
+                if replies:
+                    return replies[0]
+                time.sleep(0.05)
+            raise AssertionError("no reply")
+
+        assert _error_code(ask(5)) == "inference_failed"
+        ok = ask(6)
+        _, out = codec.decode(ok.ok.attachment.to_bytes(), ok.ok.payload.to_bytes(), kind="reply")
+        np.testing.assert_array_equal(out["y"], np.arange(6, dtype=np.float32).reshape(2, 3))
+        assert server.healthy() and server.counters()["errors_by_code"] == {"inference_failed": 1}
+    finally:
+        server.stop()
+        assert not server.healthy()
+        client.close()
+        server_session.close()
