@@ -14,6 +14,8 @@ from typing import Any
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from test_inference_models import detector_model, detector_reference, smooth_image
 
 from seod.clock import MonotonicClock, Ratekeeper
@@ -316,3 +318,52 @@ def test_protocol_misuse_is_an_error(session_to: Any, runners: dict[str, OnnxRun
         with pytest.raises(OffloadError, match="done at once"):
             fallback_deadline(0.0, 0, None, TAU)
         assert client.eta_ticks("radar") is None
+
+
+@pytest.fixture(scope="module")
+def in_process_edge(runners: dict[str, OnnxRunner]) -> Iterator[tuple[Any, Any]]:
+    """An EdgeServer in this process (its fault injection can be changed per example) and a vehicle session."""
+    from seod.offload.server import EdgeServer
+    from seod.offload.session import EDGE_ZENOH
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    server_session = open_session(EDGE_ZENOH, listen=[endpoint])
+    server = EdgeServer(server_session, runners, workers=2)
+    server.start()
+    vehicle = open_session(VEHICLE_ZENOH, connect=[endpoint])
+    try:
+        deadline = time.monotonic() + 10
+        while not list(vehicle.get("seo/edge/edge0/health", timeout=0.5)):
+            assert time.monotonic() < deadline, "in-process edge not reachable"
+        yield server, vehicle
+    finally:
+        server.stop()
+        vehicle.close()
+        server_session.close()
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(delay_ms=st.sampled_from([0.0, 5.0, 30.0, 60.0]), budget_ms=st.sampled_from([10.0, 40.0, 80.0]))
+def test_property_a_reply_is_used_only_if_it_arrived_by_the_deadline(
+    in_process_edge: tuple[Any, Any], runners: dict[str, OnnxRunner], delay_ms: float, budget_ms: float
+) -> None:
+    from seod.offload.server import FaultInjection
+
+    server, vehicle = in_process_edge
+    server.faults = FaultInjection(delay_ms=delay_ms)
+    with make_client(vehicle, runners, channel="measured", late_grace_ms=200.0) as client:
+        deadline = client.clock.now() + budget_ms / 1000.0
+        client.start("camera", 0, {"image": FRAMES["camera"]}, deadline)
+        client.clock.sleep_until(deadline)  # the loop reaches the fallback tick
+        ready = client.ready_now()
+        if "camera" in ready:
+            outputs = client.accept("camera")
+            np.testing.assert_allclose(outputs["scores"], EXPECTED["camera"], rtol=1e-4, atol=1e-5)
+            assert delay_ms < budget_ms  # a reply held back past the deadline can never be used
+        else:
+            assert client.fallback("camera") in ("timeout", "late")
+        client.clock.sleep_until(deadline + 0.15)  # let a late reply come in: it must not change anything
+        counters = client.counters()
+    assert counters["accepted"] + sum(counters["fallbacks"].values()) == 1
+    if "camera" not in ready:  # every reply comes ≤ 60 ms + processing after the request: within the grace
+        assert counters["late_replies"] == 1  # seen, counted, dropped
