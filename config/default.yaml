@@ -26,35 +26,42 @@ safety:                 # Ψ and the expiration table T (SEO.md §3–§4); a ta
   horizon_m: 50.0       # arc length checked; no crossing within it ⇒ Δmax = inf (capped by max_window)
   bands_m: [1, 2, 4, 6, 8, 16]   # offset bands above r_min; Δmax = 0 below the first
 
-pipelines:
+pipelines:             # the main job: seod talks to a separate plant (seo-plant) over CAN and Zenoh
   - name: radar
     subset: critical
     period_ms: 20
     sensor: navtech_cts350x
-    driver: sim_radar
+    driver: can_radar     # object-list frames on `can:` (config/seod.dbc)
   - name: camera
     subset: optimizable
     period_ms: 20
     sensor: zed
-    driver: sim_camera
+    driver: zenoh_camera
+    driver_options: {connect: "tcp/127.0.0.1:7450"}   # seo-plant's Zenoh endpoint
     model: ../models/camera_detector.onnx
     optimization: offload
   - name: lidar
     subset: optimizable
     period_ms: 40
     sensor: velodyne_hdl32e
-    driver: sim_lidar
+    driver: zenoh_lidar
+    driver_options: {connect: "tcp/127.0.0.1:7450"}
     model: ../models/lidar_detector.onnx
     optimization: offload
+
+actuator: {driver: can_actuator}      # steering/throttle/brake command frame every tick
+ground_truth:                         # the plant's status (collisions, end of road); omit on a vehicle
+  driver: zenoh_truth
+  driver_options: {connect: "tcp/127.0.0.1:7450"}
 # Drivers (seod.drivers registry; `python -c "import seod.drivers as d; print(d.available())"`):
-#   in-process simulator: sim_radar, sim_camera, sim_lidar, sim_truth, sim_actuator (world: `scenario:`)
+#   in-process simulator: sim_radar, sim_camera, sim_lidar, sim_truth, sim_actuator (config/inprocess.yaml)
 #   separate plant process (seo-plant): can_radar + can_actuator (bus: `can:`), zenoh_camera, zenoh_lidar,
 #   zenoh_truth (driver_options: connect: tcp/127.0.0.1:PORT); recordings: replay_radar, replay_camera,
 #   replay_lidar, replay_truth (driver_options: recording: DIR, pace: recorded | asap).
 
 can:                    # radar object frames in, actuator commands out (SEO.md §8; config/seod.dbc)
-  interface: virtual    # socketcan (vcan0 on a Linux host) | virtual (in-process) | remote (python-can-remote hub)
-  channel: seod         # vcan0 | a virtual channel name | ws://127.0.0.1:PORT/ for remote
+  interface: remote     # socketcan (vcan0: config/vcan.yaml) | virtual (in-process) | remote (python-can-remote hub)
+  channel: ws://127.0.0.1:54701/   # vcan0 | a virtual channel name | ws://127.0.0.1:PORT/ for remote
 
 scenario: scenarios/straight_2.yaml   # the simulator's world (sim_* drivers, seo-plant): SEO.md §9
 

@@ -10,6 +10,7 @@ here is stopped at the end, on error and on Ctrl-C.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import signal
 import socket
@@ -21,7 +22,26 @@ from urllib.parse import urlparse
 
 from seod_tools.supervise import Supervisor, bin_path, wait_for_port
 
-from seod.config import DEFAULT_CONFIG, ConfigError, load_config
+from seod.config import DEFAULT_CONFIG, Config, ConfigError, load_config
+
+
+def plant_endpoint(config: Config) -> str | None:
+    """Where seo-plant must listen: the endpoint the Zenoh frame drivers connect to."""
+    for p in config.pipelines:
+        if p.driver.startswith("zenoh_") and "connect" in p.driver_options:
+            return str(p.driver_options["connect"])
+    return None
+
+
+def edge_endpoints(config: Config) -> list[str]:
+    """Where seo-edge must listen: the endpoints the vehicle's offload session connects to."""
+    if config.offload.zenoh is None:
+        return []
+    import zenoh
+
+    zconf = zenoh.Config.from_json5(config.offload.zenoh.read_text())
+    endpoints = json.loads(zconf.get_json("connect/endpoints")) or []
+    return [str(e) for e in endpoints] if isinstance(endpoints, list) else []
 
 
 def wait_ready(sock: socket.socket, proc_alive: object, timeout_s: float) -> None:
@@ -73,7 +93,8 @@ def main(argv: list[str] | None = None) -> int:
                                               "-H", "127.0.0.1", "-p", str(port)])  # fmt: skip
                 wait_for_port("127.0.0.1", port, proc=hub)
             if any(p.optimization == "offload" for p in config.optimizable):
-                group.start("seo-edge", [bin_path("seo-edge"), *config_arg])
+                listen = [a for e in edge_endpoints(config) for a in ("--listen", e)]
+                group.start("seo-edge", [bin_path("seo-edge"), *config_arg, *listen])
             notify_path = os.path.join(tmp, "notify.sock")
             notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
             notify.bind(notify_path)
@@ -93,6 +114,8 @@ def main(argv: list[str] | None = None) -> int:
             ]
             if args.seed is not None:
                 plant_args += ["--seed", str(args.seed)]
+            endpoint = plant_endpoint(config)
+            plant_args += ["--zenoh-listen", endpoint] if endpoint else ["--no-zenoh"]
             group.start("seo-plant", plant_args)
             print(f"seo-run: seod, seo-plant{', seo-edge' if len(group.children) > 3 else ''} running "
                   f"(logs in {args.out / 'logs'}); Ctrl-C stops them")  # fmt: skip
