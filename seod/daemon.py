@@ -80,6 +80,11 @@ class Seod:
         self._radar_errors_seen = 0
         self._was_stale = False
 
+    @property
+    def record(self) -> TickRecord | None:
+        """What the last tick did."""
+        return self._record
+
     # -- the four steps ------------------------------------------------------------------------------
 
     def state_update(self) -> None:
