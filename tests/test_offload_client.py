@@ -213,6 +213,8 @@ def test_healthy_edge_serves_every_offload(
     with make_client(session, runners, ledger) as client:
         run = drive(client, runners, 60, ledger=ledger)
         counters = client.counters()
+        health = client.edge_health()
+    assert health is not None and health["ok"] == counters["accepted"] and health["pid"] == edge.pid
     check_invariant(run)
     assert counters["offloads"] == run.decisions["offload_start"] > 0
     assert counters["accepted"] == run.decisions["accept_offload"] == counters["offloads"]
@@ -230,6 +232,7 @@ def test_server_not_started_falls_back_and_backs_off(session_to: Any, runners: d
     with make_client(session, runners, retry_after_ms=300.0) as client:
         run = drive(client, runners, 60)
         counters = client.counters()
+        assert client.edge_health(timeout_s=0.2) is None
     check_invariant(run)
     assert counters["accepted"] == 0 and counters["offloads"] > 0
     assert counters["fallbacks"] == {"no_server": counters["offloads"]}

@@ -46,7 +46,7 @@ from seod.inference import TensorSpec
 from seod.offload import codec
 from seod.offload.channel import Channel, EmulatedChannel, MeasuredChannel, ResponseEstimator, transmit_time_s
 from seod.offload.codec import CodecError, Message
-from seod.offload.server import offload_key
+from seod.offload.server import health_key, offload_key
 from seod.offload.session import direct_callback
 
 log = logging.getLogger("seod.offload.client")
@@ -306,6 +306,21 @@ class OffloadClient:
             request = self._current(name)
             self._settled.wait_for(lambda: request.state in ("accepted", "failed"), timeout_s)
             return request.state == "accepted"
+
+    def edge_health(self, timeout_s: float = 0.5) -> dict[str, Any] | None:
+        """The edge's health counters (`<prefix>/edge/<edge_id>/health`), None if it does not answer.
+
+        Blocking (up to `timeout_s`): for start-up checks and status pages, never inside the loop.
+        """
+        key = health_key(self.config.key_prefix, self.config.edge_id)
+        try:
+            for reply in self.session.get(key, timeout=timeout_s):
+                if reply.ok is not None:
+                    body = json.loads(reply.ok.payload.to_bytes())
+                    return body if isinstance(body, dict) else None
+        except Exception as exc:  # a closed session or a garbled answer: no health to report
+            log.warning("edge health query on %s failed: %s", key, exc)
+        return None
 
     def counters(self) -> dict[str, Any]:
         with self._lock:
