@@ -257,7 +257,7 @@ def test_server_killed_mid_run_then_restarted(
                 phases["killed"] = client.counters()
                 edge_factory(port=edge.port)  # back on the same endpoint: the session reconnects
 
-        run = drive(client, runners, 200, between=between)
+        run = drive(client, runners, 260, between=between)  # reconnects within ~2.5 s
         counters = client.counters()
     check_invariant(run)
     before, killed = phases["before_kill"], phases["killed"]
