@@ -18,6 +18,7 @@ from seod.detectors import OnnxDetector
 from seod.drivers import (
     ActuatorSink,
     DriverContext,
+    DriverError,
     SensorSource,
     create_driver,
 )
@@ -138,6 +139,17 @@ class Drivers:
                 driver.close()
 
 
+def _create(name: str, role: str, context: DriverContext) -> Any:
+    try:
+        return create_driver(name, context)
+    except DriverError:
+        raise
+    except Exception as exc:  # a bus or session that cannot be opened: say which driver, for what
+        raise DriverError(
+            f"{context.config.source}: driver {name!r} for {role} failed to start: {exc}"
+        ) from exc
+
+
 def build_drivers(config: Config, clock: Clock, shared: dict[str, Any] | None = None) -> Drivers:
     """Create every driver the config names; `shared` holds per-process resources (one bus, one sim)."""
     context = DriverContext(config, clock, shared=shared if shared is not None else {})
@@ -146,21 +158,21 @@ def build_drivers(config: Config, clock: Clock, shared: dict[str, Any] | None = 
         raise ValueError(
             f"{config.source}: expected exactly one critical pipeline (the radar), got {len(critical)}"
         )
-    radar = create_driver(critical[0].driver, context.for_pipeline(critical[0]))
-    sources = {p.name: create_driver(p.driver, context.for_pipeline(p)) for p in config.optimizable}
+    radar = _create(critical[0].driver, critical[0].name, context.for_pipeline(critical[0]))
+    sources = {p.name: _create(p.driver, p.name, context.for_pipeline(p)) for p in config.optimizable}
     actuator_context = DriverContext(
         config, clock, None, dict(config.actuator.driver_options), context.shared
     )
-    actuator = create_driver(config.actuator.driver, actuator_context)
+    actuator = _create(config.actuator.driver, "the actuators", actuator_context)
     truth = None
     if config.ground_truth is not None:
         truth_context = DriverContext(
             config, clock, None, dict(config.ground_truth.driver_options), context.shared
         )
-        truth = create_driver(config.ground_truth.driver, truth_context)
+        truth = _create(config.ground_truth.driver, "the ground truth", truth_context)
     for name, driver in [("radar", radar), *sources.items(), ("ground truth", truth)]:
         if driver is not None and not isinstance(driver, SensorSource):
             raise TypeError(f"driver for {name} is not a sensor source: {type(driver).__name__}")
     if not isinstance(actuator, ActuatorSink):
         raise TypeError(f"actuator driver {config.actuator.driver!r} is not an actuator sink")
-    return Drivers(radar, sources, actuator, truth, context)  # type: ignore[arg-type]
+    return Drivers(radar, sources, actuator, truth, context)

@@ -12,6 +12,7 @@ from typing import Any
 from seod.clock import MonotonicClock
 from seod.config import DEFAULT_CONFIG, ConfigError, load_config
 from seod.daemon import Seod, format_summary, now_id, write_summary
+from seod.drivers import DriverError
 from seod.runtime import build_drivers, build_loop, zenoh_offload_factory
 from seod.service import ServiceNotifier, SignalFlags
 from seod.telemetry import NullTelemetry, RerunTelemetry, Telemetry
@@ -55,7 +56,11 @@ def main(argv: list[str] | None = None) -> int:
         loop = build_loop(config, clock, offload_factory=offload_factory)
         if loop.offload is not None and hasattr(loop.offload, "close"):
             stack.callback(loop.offload.close)
-        drivers = build_drivers(config, clock)
+        try:
+            drivers = build_drivers(config, clock)
+        except DriverError as exc:
+            print(f"seod: {exc}", file=sys.stderr)
+            return 3
         rrd = args.rrd or config.telemetry.rrd
         telemetry: Telemetry = (
             RerunTelemetry(rrd, recording_id=f"{config.vehicle}-{now_id()}") if rrd else NullTelemetry()

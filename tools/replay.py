@@ -23,7 +23,7 @@ from seod.clock import VirtualClock
 from seod.config import DEFAULT_CONFIG, Config, ConfigError, DriverRef, load_config
 from seod.daemon import Seod
 from seod.decisions import DecisionLogTelemetry, compare, read_decisions
-from seod.drivers import ActuatorCommand, DriverStatus
+from seod.drivers import ActuatorCommand, DriverStatus, register
 from seod.energy import EnergyLedger
 from seod.offload.virtual_edge import VirtualEdge
 from seod.runtime import build_drivers, build_loop
@@ -47,13 +47,20 @@ class CommandLog:
         pass
 
 
+register("replay_commands", lambda _context: CommandLog())
+
+
 def replay_config(base: Config, recording: Path) -> Config:
     """`base` with every sensor read from the recording."""
     options = {"recording": str(recording), "pace": "recorded"}
     pipelines = [
         dataclasses.replace(p, driver=f"replay_{p.name}", driver_options=options) for p in base.pipelines
     ]
-    return base.replace(pipelines=pipelines, ground_truth=DriverRef("replay_truth", options))
+    return base.replace(
+        pipelines=pipelines,
+        actuator=DriverRef("replay_commands"),
+        ground_truth=DriverRef("replay_truth", options),
+    )
 
 
 def replay(recording: Path, out: Path, config_path: Path = DEFAULT_CONFIG) -> dict[str, object]:
@@ -76,7 +83,7 @@ def replay(recording: Path, out: Path, config_path: Path = DEFAULT_CONFIG) -> di
         loop,
         radar=drivers.radar,
         sources=drivers.sources,
-        actuator=CommandLog(),
+        actuator=drivers.actuator,
         clock=clock,
         telemetry=telemetry,
         ground_truth=drivers.ground_truth,
@@ -84,11 +91,12 @@ def replay(recording: Path, out: Path, config_path: Path = DEFAULT_CONFIG) -> di
     try:
         daemon.run(duration_s=duration)
         summary = daemon.summary()
+        sources = [drivers.radar, *drivers.sources.values(), drivers.ground_truth]
+        damage = {s.status().detail for s in sources if s is not None and "damaged_log" in s.status().errors}
     finally:
         daemon.close()
-    damage = drivers.radar.status().detail or ""
-    if "offset" in damage or reader.damage:
-        summary["damage"] = [str(d) for d in reader.damage] or [damage]
+    if damage:
+        summary["damage"] = sorted(damage)
     return summary
 
 
