@@ -27,7 +27,9 @@ class ServiceNotifier:
         self._last_pet = float("-inf")
 
     def notify(self, message: str) -> None:
-        self._notifier.notify(message)
+        # sdnotify encodes with latin-1 and silently drops what does not fit (a "τ" in STATUS lost
+        # READY); the protocol is UTF-8, so hand it the UTF-8 bytes spelled as latin-1 characters.
+        self._notifier.notify(message.encode("utf-8").decode("latin-1"))
 
     def ready(self, status: str = "") -> None:
         self.notify("READY=1" + (f"\nSTATUS={status}" if status else ""))

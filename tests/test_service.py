@@ -43,6 +43,11 @@ def test_ready_watchdog_status_stopping_reach_the_socket(notify_socket: socket.s
     assert notify_socket.recv(1024) == b"STOPPING=1"
 
 
+def test_non_ascii_status_is_sent_as_utf8(notify_socket: socket.socket) -> None:
+    ServiceNotifier().ready("τ = 20 ms")
+    assert notify_socket.recv(1024).decode("utf-8").splitlines() == ["READY=1", "STATUS=τ = 20 ms"]
+
+
 def test_without_notify_socket_every_call_is_a_no_op(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.delenv("NOTIFY_SOCKET", raising=False)
     notifier = ServiceNotifier()
