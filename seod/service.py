@@ -22,6 +22,10 @@ class ServiceNotifier:
 
     def __init__(self) -> None:
         self._notifier = sdnotify.SystemdNotifier()
+        sock = getattr(self._notifier, "socket", None)
+        if sock is not None:
+            # A full receive buffer must never stall the loop: a message that cannot go now is dropped.
+            sock.setblocking(False)
         usec = os.environ.get("WATCHDOG_USEC", "")
         self.watchdog_interval_s = int(usec) / 2e6 if usec.isdigit() and int(usec) > 0 else None
         self._last_pet = float("-inf")

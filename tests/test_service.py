@@ -7,6 +7,7 @@ import shutil
 import socket
 import subprocess
 import sys
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -46,6 +47,20 @@ def test_ready_watchdog_status_stopping_reach_the_socket(notify_socket: socket.s
 def test_non_ascii_status_is_sent_as_utf8(notify_socket: socket.socket) -> None:
     ServiceNotifier().ready("τ = 20 ms")
     assert notify_socket.recv(1024).decode("utf-8").splitlines() == ["READY=1", "STATUS=τ = 20 ms"]
+
+
+def test_a_reader_that_stops_reading_never_blocks_the_sender(notify_socket: socket.socket) -> None:
+    notifier = ServiceNotifier()
+
+    def flood() -> None:
+        for i in range(20_000):  # far beyond a datagram socket's buffer
+            notifier.watchdog(float(i))
+
+    sender = threading.Thread(target=flood, daemon=True)
+    sender.start()
+    sender.join(10.0)
+    assert not sender.is_alive(), "the notifier blocked on a full socket"
+    assert notify_socket.recv(1024) == b"WATCHDOG=1"
 
 
 def test_without_notify_socket_every_call_is_a_no_op(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -105,6 +105,7 @@ def main(argv: list[str] | None = None) -> int:
                 env={"NOTIFY_SOCKET": notify_path, "WATCHDOG_USEC": "2000000"},
             )  # fmt: skip
             wait_ready(notify, lambda: seod.poll() is None, timeout_s=60.0)
+            notify.close()  # nothing reads it from now on; seod drops further messages
             plant_args = [
                 bin_path("seo-plant"),
                 *config_arg,
