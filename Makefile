@@ -32,5 +32,13 @@ luts: $(STAMP)
 	$(BIN)/seo-lut build --config config/default.yaml --method path --out models/luts/path.npz
 	$(BIN)/seo-lut build --config config/default.yaml --method lipschitz --out models/luts/lipschitz.npz
 
+# The project's own ONNX models (detectors, neural policy), trained on simulator data with torch (CPU,
+# the `train` extra; ~10 min on 2 cores). The .onnx files and their cards are committed.
+models: $(STAMP)
+	$(BIN)/pip install --quiet --disable-pip-version-check 'torch==2.13.0'
+	$(BIN)/python -m models.train_detectors
+	$(BIN)/python -m models.train_policy
+	$(BIN)/python -m models.model_cards
+
 clean:
 	rm -rf $(VENV) out build *.egg-info .mypy_cache .ruff_cache .pytest_cache

@@ -46,7 +46,7 @@ def train(
             loss.backward()
             optimiser.step()
             schedule.step()
-            total += float(loss) * len(index)
+            total += float(loss.detach()) * len(index)
             count += len(index)
         print(
             f"{label}: epoch {epoch + 1}/{epochs} loss {total / max(count, 1):.5f} ({time.perf_counter() - start:.0f} s)"

@@ -3,8 +3,9 @@
 Data: seeded random situations in the lane frame — 0 to 4 obstacles ahead or just behind, anywhere
 across the usable width, the ego anywhere across it at a heading of up to ±0.35 rad and 6–16 m/s —
 turned into the controller's features by seod.controller.occupancy_profile and labelled with
-seod.controller.classical_command. Optionally, states recorded in closed loop in the simulator
-(`--sim-states FILE.npy`, written by models/train_detectors.py's driving runs) are added.
+seod.controller.classical_command (models/policy_data.py); then one DAgger round: the states the
+exported policy visits in closed loop on the §9 scenarios (with the detectors and Ψ, half the runs
+with steering perturbations), labelled by the classical law, are added and the policy fine-tuned.
 
     .venv/bin/python -m models.train_policy [--samples N] [--epochs E] [--out models/policy.onnx]
 """
@@ -22,8 +23,9 @@ import torch
 from torch import nn
 
 from models.common import MODELS_DIR, export, seed_all, train
+from models.policy_data import labels, synthetic_features
 from seod.config import DEFAULT_CONFIG, ControllerConfig, load_config
-from seod.controller import EXTRA_FEATURES, classical_command, feature_count, occupancy_profile
+from seod.controller import EXTRA_FEATURES, feature_count
 
 HIDDEN = 96
 
@@ -47,31 +49,6 @@ class Policy(nn.Module):
         return self.net(features)
 
 
-def synthetic_features(n: int, config: ControllerConfig, seed: int) -> np.ndarray:
-    """n random situations as feature vectors (see the module docstring)."""
-    rng = np.random.default_rng(seed)
-    w = config.half_width_m
-    out = np.empty((n, feature_count(config)), dtype=np.float32)
-    for i in range(n):
-        k = int(rng.integers(0, 5))
-        points = np.stack(
-            [rng.uniform(-3.0, config.lookahead_m + 8.0, k), rng.uniform(-w - 1.0, w + 1.0, k)], 1
-        )
-        profile = occupancy_profile(points.reshape(-1, 2), config)
-        offset = rng.uniform(-w, w)
-        heading = rng.normal(0.0, 0.12) if rng.random() < 0.7 else rng.uniform(-0.35, 0.35)
-        speed = rng.uniform(6.0, 16.0)
-        out[i, : config.profile_bins] = profile
-        out[i, config.profile_bins :] = [offset / w, heading, speed / config.target_speed_mps]
-    return out
-
-
-def labels(features: np.ndarray, config: ControllerConfig) -> np.ndarray:
-    return np.array(
-        [[c.steering_rad, c.accel] for c in map(lambda f: classical_command(f, config), features)], np.float32
-    )
-
-
 def evaluate(
     model: nn.Module, features: np.ndarray, target: np.ndarray, config: ControllerConfig
 ) -> dict[str, float]:
@@ -89,13 +66,48 @@ def evaluate(
     }
 
 
+def dagger_states(
+    policy_path: Path, detector_dir: Path, config: ControllerConfig, runs: int, seed: int
+) -> np.ndarray:
+    """Features of the states the policy visits in closed loop (with Ψ and the detectors in
+    `detector_dir`), with seeded steering perturbations so that it also sees how to recover."""
+    import dataclasses
+
+    from seod_drivers.scenario import load_scenario
+
+    from models.closed_loop import drive, safety_shield
+    from seod.controller import NeuralController
+    from seod.detectors import OnnxDetector
+
+    detectors = {n: OnnxDetector(detector_dir / f"{n}_detector.onnx", name=n) for n in ("camera", "lidar")}
+    policy = NeuralController(dataclasses.replace(config, kind="neural", model=policy_path))
+    rng = np.random.default_rng([seed, 77])
+    states: list[np.ndarray] = []
+    for i in range(runs):
+        scenario = load_scenario(("straight_0", "straight_2", "straight_4", "straight_4")[i % 4])
+        kicks = rng.normal(0.0, 0.15, 64)  # a steering offset held for 0.5 s, every 0.5 s, on half the runs
+        noise = (lambda tick, k=kicks: float(k[(tick // 25) % 64])) if i % 2 else None
+        result = drive(
+            scenario,
+            1000 + i,
+            policy,
+            detectors,
+            shield=safety_shield(),
+            steering_noise=noise,
+            record_features=True,
+        )
+        states.extend(result.features)
+    return np.array(states, dtype=np.float32)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG)
     parser.add_argument("--samples", type=int, default=120_000)
     parser.add_argument("--epochs", type=int, default=30)
     parser.add_argument("--seed", type=int, default=5)
-    parser.add_argument("--sim-states", type=Path, default=None)
+    parser.add_argument("--dagger-runs", type=int, default=24, help="closed-loop runs for one DAgger round")
+    parser.add_argument("--detectors", type=Path, default=MODELS_DIR, help="directory of the detector models")
     parser.add_argument("--out", type=Path, default=MODELS_DIR / "policy.onnx")
     args = parser.parse_args(argv)
     torch.set_num_threads(2)
@@ -103,10 +115,6 @@ def main(argv: list[str] | None = None) -> int:
     config = load_config(args.config).controller
 
     x = synthetic_features(args.samples, config, args.seed)
-    if args.sim_states is not None and args.sim_states.is_file():
-        sim = np.load(args.sim_states).astype(np.float32)
-        print(f"policy: adding {len(sim)} closed-loop states from {args.sim_states}")
-        x = np.concatenate([x, sim, sim])  # twice: they are the states that matter
     y = labels(x, config)
     held_x = synthetic_features(5_000, config, args.seed + 1000)
     held_y = labels(held_x, config)
@@ -119,14 +127,33 @@ def main(argv: list[str] | None = None) -> int:
 
     model = Policy(feature_count(config))
     train(model, inputs, loss_fn, epochs=args.epochs, batch=256, lr=3e-3, label="policy")
+    export(model, (torch.zeros(1, feature_count(config)),), args.out, ["features"], ["command"])
+    dagger = 0
+    if args.dagger_runs > 0:
+        visited = dagger_states(args.out, args.detectors, config, args.dagger_runs, args.seed)
+        dagger = len(visited)
+        print(f"policy: DAgger round, {dagger} closed-loop states labelled by the classical law")
+        x = np.concatenate([x, visited, visited])  # twice: they are the states that matter
+        y = np.concatenate([y, labels(visited, config), labels(visited, config)])
+        inputs, targets = torch.from_numpy(x), torch.from_numpy(y)
+        train(
+            model,
+            inputs,
+            loss_fn,
+            epochs=max(1, args.epochs // 3),
+            batch=256,
+            lr=1e-3,
+            label="policy (DAgger)",
+        )
+        export(model, (torch.zeros(1, feature_count(config)),), args.out, ["features"], ["command"])
     metrics = evaluate(model, held_x, held_y, config)
     print("policy held-out:", json.dumps(metrics))
-    export(model, (torch.zeros(1, feature_count(config)),), args.out, ["features"], ["command"])
     card = {
         "features": feature_count(config),
         "profile_bins": config.profile_bins,
         "extra_features": EXTRA_FEATURES,
         "samples": len(x),
+        "dagger_states": dagger,
         "epochs": args.epochs,
         "seed": args.seed,
         "held_out": metrics,

@@ -37,6 +37,15 @@ V = TypeVar("V")
 PRESENCE_THRESHOLD = 0.5
 
 
+def kinematic_yaw_rate(
+    speed_mps: float, steering_rad: float, l_f_m: float = 2.0, l_r_m: float = 2.0
+) -> float:
+    """ψ̇ = v·sin β / l_r with β = atan(l_r/(l_f+l_r)·tan δ_f): odometry from the commanded steering
+    when the vehicle reports no gyro yaw rate (the kinematic bicycle of SEO.md §3)."""
+    beta = math.atan(l_r_m / (l_f_m + l_r_m) * math.tan(steering_rad))
+    return speed_mps * math.sin(beta) / l_r_m
+
+
 class AggregateError(ValueError):
     """A model output or state update that cannot enter Θ (wrong shape, non-finite, unknown model)."""
 

@@ -17,9 +17,10 @@ lane centre and its heading relative to the lane (output `lane`), propagated to 
 the camera has delivered once, the car is taken to be centred and aligned.
 
 Features (`features()`, shared by both so that the neural policy can learn the classical one exactly):
-    profile[j], j < bins   the nearest obstacle ahead (X ∈ [−behind, lookahead] m, lane frame) that
-                           blocks a car centred at lane position b_j (|Y − b_j| < clearance), as
-                           X/lookahead in [0, 1]; 1 = free. b_j = linspace(−half_width, half_width, bins)
+    profile[j], j < bins   how free lane position b_j is: 1 − max over obstacles ahead (X ∈ [−behind,
+                           lookahead] m, lane frame) of nearness·overlap, nearness = 1 − max(X, 0)/lookahead,
+                           overlap = max(0, 1 − |Y − b_j|/clearance); in [0, 1], 1 = free.
+                           b_j = linspace(−half_width, half_width, bins)
     offset / half_width    lane offset now
     heading                rad, relative to the lane, now
     speed / target_speed
@@ -36,6 +37,7 @@ import numpy.typing as npt
 
 from seod.aggregate import Lane, Theta
 from seod.config import PROJECT_ROOT, ControllerConfig
+from seod.drivers import ActuatorCommand
 
 DEFAULT_POLICY = PROJECT_ROOT / "models" / "policy.onnx"
 BEHIND_M = 2.0  # an obstacle is still avoided until it is this far behind the reference point
@@ -65,6 +67,20 @@ class Controller(Protocol):
     config: ControllerConfig
 
     def act(self, theta: Theta) -> Command: ...
+
+    def control(self, theta: Theta) -> ActuatorCommand: ...
+
+
+class _Base:
+    config: ControllerConfig
+
+    def act(self, theta: Theta) -> Command:
+        raise NotImplementedError
+
+    def control(self, theta: Theta) -> ActuatorCommand:
+        """The loop's ControllerPort: π(Θ) as the actuator command (before Ψ)."""
+        u = self.act(theta)
+        return ActuatorCommand(u.steering_rad, u.throttle, u.brake)
 
 
 def feature_count(config: ControllerConfig) -> int:
@@ -106,8 +122,9 @@ def occupancy_profile(
         return profile
     ahead = points_lane[(points_lane[:, 0] >= -BEHIND_M) & (points_lane[:, 0] <= config.lookahead_m)]
     for x, y in ahead:
-        blocked = np.abs(positions - y) < config.clearance_m
-        profile[blocked] = np.minimum(profile[blocked], max(0.0, x) / config.lookahead_m)
+        nearness = 1.0 - max(0.0, x) / config.lookahead_m
+        overlap = np.clip(1.0 - np.abs(positions - y) / config.clearance_m, 0.0, 1.0)
+        profile = np.minimum(profile, 1.0 - nearness * overlap)
     return profile
 
 
@@ -154,7 +171,7 @@ def classical_command(f: npt.NDArray[np.floating], config: ControllerConfig) -> 
     return Command.from_accel(steering, accel)
 
 
-class ClassicalController:
+class ClassicalController(_Base):
     def __init__(self, config: ControllerConfig) -> None:
         self.config = config
 
@@ -162,7 +179,7 @@ class ClassicalController:
         return classical_command(features(theta, self.config), self.config)
 
 
-class NeuralController:
+class NeuralController(_Base):
     """The ONNX policy: input `features` float32[1, F], output `command` float32[1, 2] = (steering, accel)."""
 
     def __init__(self, config: ControllerConfig, *, threads: int = 1) -> None:
