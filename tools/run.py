@@ -10,10 +10,12 @@ here is stopped at the end, on error and on Ctrl-C.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import signal
 import socket
+import subprocess
 import sys
 import tempfile
 import time
@@ -124,7 +126,8 @@ def main(argv: list[str] | None = None) -> int:
                 time.sleep(0.1)
             if interrupted and seod.poll() is None:
                 seod.send_signal(signal.SIGTERM)  # seod finishes its tick and writes the summary
-                seod.wait(10)
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    seod.wait(10)  # else the supervisor kills it
         finally:
             signal.signal(signal.SIGINT, previous)
     log = (args.out / "logs" / "seod.log").read_text(errors="replace")
@@ -136,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 1
-    print(f"summary: {summary}\nRerun recording: {rrd}  (view: rerun {rrd})")
+    print(f"summary: {summary}")
     return 0 if seod.returncode == 0 else 1
 
 
