@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from seod.aggregate import Aggregate, RadarState
 from seod.config import ControllerConfig, load_config
@@ -20,6 +22,7 @@ from seod.controller import (
     feature_count,
     features,
     make_controller,
+    occupancy_profile,
 )
 from seod.inference import InputMismatch
 
@@ -152,3 +155,35 @@ def test_config_picks_the_implementation() -> None:
     config = load_config().controller
     assert isinstance(make_controller(dataclasses.replace(config, kind="classical")), ClassicalController)
     assert isinstance(make_controller(dataclasses.replace(config, kind="neural")), NeuralController)
+
+
+# --- invariants ------------------------------------------------------------------------------------------
+
+obstacle_points = st.lists(st.tuples(st.floats(-10.0, 60.0), st.floats(-8.0, 8.0)), min_size=0, max_size=6)
+
+
+@settings(max_examples=80, deadline=None)
+@given(points=obstacle_points, extra=st.tuples(st.floats(-10.0, 60.0), st.floats(-8.0, 8.0)))
+def test_profile_is_in_unit_range_and_an_extra_obstacle_never_frees_a_position(
+    points: list[tuple[float, float]], extra: tuple[float, float]
+) -> None:
+    base = occupancy_profile(np.array(points, dtype=np.float64).reshape(-1, 2), CONFIG)
+    more = occupancy_profile(np.array([*points, extra], dtype=np.float64).reshape(-1, 2), CONFIG)
+    assert np.all((base >= 0.0) & (base <= 1.0))
+    assert np.all(more <= base + 1e-12)
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    profile=st.lists(st.floats(0.0, 1.0), min_size=CONFIG.profile_bins, max_size=CONFIG.profile_bins),
+    offset=st.floats(-1.5, 1.5),
+    heading=st.floats(-1.0, 1.0),
+    speed=st.floats(0.0, 2.0),
+)
+def test_classical_command_is_always_within_limits(
+    profile: list[float], offset: float, heading: float, speed: float
+) -> None:
+    u = classical_command(np.array([*profile, offset, heading, speed]), CONFIG)
+    assert abs(u.steering_rad) <= CONFIG.max_steering_rad
+    assert 0.0 <= u.throttle <= 1.0 and 0.0 <= u.brake <= 1.0
+    assert u.throttle == 0.0 or u.brake == 0.0
