@@ -4,15 +4,16 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test lint typecheck pytest bench models luts clean
+.PHONY: run test lint typecheck pytest bench models luts replay-ref clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --disable-pip-version-check -e '.[dev,eval]'
 	touch $(STAMP)
 
+# The main job: seo-edge, seo-plant and seod across processes on loopback, one 100 m drive in real time.
 run: $(STAMP)
-	$(BIN)/seo-demo --config config/default.yaml
+	$(BIN)/seo-run --config config/default.yaml --out out
 
 test: lint typecheck pytest
 
@@ -39,6 +40,13 @@ models: $(STAMP)
 	$(BIN)/python -m models.train_detectors
 	$(BIN)/python -m models.train_policy
 	$(BIN)/python -m models.model_cards
+
+# The replay reference (tests/data): a short recorded drive and seod's decisions on it. Re-run after
+# changing the models, the table or the loop on purpose, and review the diff of the decisions.
+replay-ref: $(STAMP)
+	rm -rf tests/data/drive
+	$(BIN)/seo-record --scenario tests/data/short_drive.yaml --out tests/data/drive --seed 5
+	$(BIN)/seo-replay tests/data/drive --out tests/data/drive.decisions.jsonl
 
 clean:
 	rm -rf $(VENV) out build *.egg-info .mypy_cache .ruff_cache .pytest_cache

@@ -15,6 +15,7 @@ scouting and gossip are switched off and only loopback endpoints are accepted.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import logging
 import threading
@@ -77,7 +78,12 @@ def zenoh_config(
 
 
 class ZenohFrameSource:
-    """Subscribes to one key; frames are queued by Zenoh's callback thread and drained by `read()`."""
+    """Subscribes to one key; frames are queued by Zenoh's callback thread and drained by `read()`.
+
+    Frames are restamped with the driver clock's time of arrival, like the CAN radar's scans: the
+    sender's clock (the plant's simulated time, another host's monotonic clock) means nothing here,
+    and an age computed across clocks would be garbage.
+    """
 
     def __init__(
         self, session: zenoh.Session, key: str, clock: Clock, stale_after_s: float, maxlen: int = 64
@@ -86,7 +92,7 @@ class ZenohFrameSource:
         self.clock = clock
         self.stale_after_s = stale_after_s
         self.errors = ErrorCounts(log)
-        self._queue: deque[bytes] = deque(maxlen=maxlen)
+        self._queue: deque[tuple[float, bytes]] = deque(maxlen=maxlen)
         self._lock = threading.Lock()
         self._last: float | None = None
         self.received = 0
@@ -98,7 +104,7 @@ class ZenohFrameSource:
         with self._lock:
             if len(self._queue) == self._queue.maxlen:
                 self._overflow += 1  # the oldest frame is pushed out: read() is too slow
-            self._queue.append(data)
+            self._queue.append((self.clock.now(), data))
 
     def read(self) -> list[Frame]:
         with self._lock:
@@ -110,9 +116,9 @@ class ZenohFrameSource:
                 "queue_overflow", f"{self.key}: {overflow} frames dropped before read()", overflow
             )
         frames: list[Frame] = []
-        for p in payloads:
+        for arrived, p in payloads:
             try:
-                frames.append(decode_frame(p))
+                frames.append(dataclasses.replace(decode_frame(p), timestamp=arrived))
             except FrameFormatError as exc:
                 self.errors.add("bad_payload", f"{self.key}: {exc}")
         if frames:

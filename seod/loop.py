@@ -22,7 +22,7 @@ from typing import Protocol
 
 import numpy as np
 
-from seod.aggregate import Aggregate, AggregateError, RadarState, Theta
+from seod.aggregate import Aggregate, AggregateError, RadarState, Theta, kinematic_yaw_rate
 from seod.clock import Clock
 from seod.config import Config
 from seod.drivers import ActuatorCommand, Frame, RadarScan
@@ -177,6 +177,12 @@ class SeoLoop:
             except AggregateError as exc:
                 log.warning("radar scan %d rejected: %s", radar.seq, exc)
                 critical_fault = True
+        # Odometry for the motion compensation of aged outputs: the ego speed and the yaw rate of the
+        # command last sent (kinematic bicycle, l_f = l_r; a vehicle with a gyro would feed that).
+        if self._radar is not None:
+            l_r = self.config.safety.l_r_m
+            yaw_rate = kinematic_yaw_rate(self._radar.ego_speed_mps, self._command.steering_rad, l_r, l_r)
+            self.aggregate.update_odometry(self._radar.ego_speed_mps, yaw_rate, now)
         self._frames = frames
         self._critical_fault = critical_fault
         age = math.inf if self._radar is None else now - self._radar.timestamp

@@ -16,6 +16,7 @@ Entity paths (all scalars are `rr.Scalars`, on the timelines `tick` (sequence) a
     safety/h/<j>                  barrier value h per obstacle j (radar order)
     safety/intervention           1 when Ψ changed the controller's steering
     control/steering_rad          Ψ's output;  control/steering_desired_rad: the controller's
+    control/throttle, control/brake   the command sent
     scene/road, scene/ego, scene/obstacles   the 2-D scene (world frame, m), when a ground truth exists
     camera/image                  the camera frame, when one was computed or offloaded this tick
     events                        text log: stale critical state, overruns, dropped frames
@@ -155,6 +156,8 @@ class RerunTelemetry:
         self._scalar("safety/intervention", 1.0 if record.intervened else 0.0)
         self._scalar("control/steering_rad", record.steering_rad)
         self._scalar("control/steering_desired_rad", record.steering_desired_rad)
+        self._scalar("control/throttle", record.throttle)
+        self._scalar("control/brake", record.brake)
         if scene is not None:
             self._log_scene(scene)
         if image is not None:

@@ -63,6 +63,7 @@ def test_frames_cross_a_zenoh_session_unchanged(sessions: tuple[zenoh.Session, z
     sim = Simulator(load_scenario("straight_4"), seed=2)
     sent = []
     time.sleep(0.3)  # subscriptions propagate
+    before = clock.now()
     for _ in range(4):
         out = sim.step(ActuatorCommand(), 0.02)
         for name in ("camera", "lidar"):
@@ -71,9 +72,12 @@ def test_frames_cross_a_zenoh_session_unchanged(sessions: tuple[zenoh.Session, z
                 publisher.publish(name, frame)
                 sent.append(frame)
     got = wait_for(cam, 4) + wait_for(lidar, 2)
-    assert got == [f for f in sent if isinstance(f, CameraFrame)] + [
-        f for f in sent if isinstance(f, LidarFrame)
-    ]
+    after = clock.now()
+    # Content unchanged; the stamp is the arrival time on the receiver's clock (the sender's is sim time).
+    assert all(before <= f.timestamp <= after for f in got)
+    assert [dataclasses.replace(f, timestamp=0.0) for f in got] == [
+        dataclasses.replace(f, timestamp=0.0) for f in sent if isinstance(f, CameraFrame)
+    ] + [dataclasses.replace(f, timestamp=0.0) for f in sent if isinstance(f, LidarFrame)]
     assert not cam.status().stale
     publisher.close()
 
@@ -88,7 +92,9 @@ def test_bad_payloads_are_counted_and_dropped(sessions: tuple[zenoh.Session, zen
     frame = Simulator(load_scenario("straight_0")).observe().camera
     assert frame is not None
     ZenohFramePublisher(pub_s, "ego1").publish("camera", frame)
-    assert wait_for(src, 1) == [frame]
+    assert [dataclasses.replace(f, timestamp=0.0) for f in wait_for(src, 1)] == [
+        dataclasses.replace(frame, timestamp=0.0)
+    ]
     assert src.status().errors == {"bad_payload": 2}
 
 
