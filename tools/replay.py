@@ -52,7 +52,7 @@ register("replay_commands", lambda _context: CommandLog())
 
 def replay_config(base: Config, recording: Path) -> Config:
     """`base` with every sensor read from the recording."""
-    options = {"recording": str(recording), "pace": "recorded"}
+    options = {"recording": str(recording.resolve()), "pace": "recorded"}
     pipelines = [
         dataclasses.replace(p, driver=f"replay_{p.name}", driver_options=options) for p in base.pipelines
     ]
