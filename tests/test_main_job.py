@@ -1,0 +1,160 @@
+"""The main job across processes (CAN hub + seo-edge + seo-plant + seod on loopback), and seod as a service.
+
+Real processes, real buses and sessions on free ports of 127.0.0.1; each test stops what it started.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from seod_tools import run as run_cli
+from seod_tools.supervise import free_port
+
+from seod.config import PROJECT_ROOT
+from seod.telemetry import read_scalars
+
+BIN = Path(sys.executable).parent
+
+
+def config_tree(tmp: Path) -> tuple[Path, list[int]]:
+    """A config tree on free ports: the shipped files, models linked, a variant naming the ports."""
+    config = tmp / "config"
+    config.mkdir()
+    for item in (PROJECT_ROOT / "config").iterdir():
+        target = config / item.name
+        target.symlink_to(item, target_is_directory=item.is_dir())
+    (tmp / "models").symlink_to(PROJECT_ROOT / "models", target_is_directory=True)
+    plant, edge, hub = free_port(), free_port(), free_port()
+    (config / "test_vehicle.json5").write_text(
+        json.dumps(
+            {
+                "mode": "peer",
+                "listen": {"endpoints": ["tcp/127.0.0.1:0"]},
+                "connect": {"endpoints": [f"tcp/127.0.0.1:{edge}"]},
+                "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+            }
+        )
+    )
+    connect = {"connect": f"tcp/127.0.0.1:{plant}"}
+    variant = {
+        "extends": "default.yaml",
+        "pipelines": [
+            {
+                "name": "radar",
+                "subset": "critical",
+                "period_ms": 20,
+                "sensor": "navtech_cts350x",
+                "driver": "can_radar",
+            },
+            {
+                "name": "camera",
+                "subset": "optimizable",
+                "period_ms": 20,
+                "sensor": "zed",
+                "driver": "zenoh_camera",
+                "driver_options": connect,
+                "model": "../models/camera_detector.onnx",
+                "optimization": "offload",
+            },
+            {
+                "name": "lidar",
+                "subset": "optimizable",
+                "period_ms": 40,
+                "sensor": "velodyne_hdl32e",
+                "driver": "zenoh_lidar",
+                "driver_options": connect,
+                "model": "../models/lidar_detector.onnx",
+                "optimization": "offload",
+            },
+        ],
+        "ground_truth": {"driver": "zenoh_truth", "driver_options": connect},
+        "can": {"interface": "remote", "channel": f"ws://127.0.0.1:{hub}/"},
+        "offload": {"zenoh": "test_vehicle.json5"},
+    }
+    path = config / "test.yaml"
+    path.write_text(json.dumps(variant))  # JSON is YAML
+    return path, [plant, edge, hub]
+
+
+def check_summary(summary: dict[str, object], rrd: Path) -> None:
+    energy = summary["energy_j"]
+    assert isinstance(energy, dict)
+    per_model = energy["per_model"]
+    assert energy["seo"] == pytest.approx(sum(m["seo"] for m in per_model.values()))
+    assert energy["baseline"] == pytest.approx(sum(m["baseline"] for m in per_model.values()))
+    gains = summary["gain"]
+    assert isinstance(gains, dict)
+    assert 0.0 < gains["combined"] < 1.0
+    for name, gain in gains["per_model"].items():
+        assert 0.0 < gain < 1.0, name
+    ticks = summary["ticks"]
+    assert isinstance(ticks, int) and ticks > 50
+    delta_max = read_scalars(rrd, "seo/delta_max_ticks")
+    assert len(delta_max) >= ticks - 1
+    total = read_scalars(rrd, "energy/total/seo")
+    assert total[max(total)] == pytest.approx(energy["seo"], rel=1e-6)
+
+
+@pytest.mark.integration
+def test_main_job_across_processes(tmp_path: Path) -> None:
+    config, ports = config_tree(tmp_path)
+    out = tmp_path / "out"
+    assert run_cli.main(["--config", str(config), "--out", str(out), "--max-duration-s", "4"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    check_summary(summary, out / "run.rrd")
+    assert summary["collisions"] == 0
+    assert summary["offloads"] > 0, "the camera and LiDAR offload to the real seo-edge"
+    assert summary["accepted_offloads"] + summary["fallbacks"] <= summary["offloads"]
+    assert summary["ticks"] == pytest.approx(4.0 / 0.02, rel=0.1), "the loop keeps τ = 20 ms in real time"
+    for port in ports:  # every process seo-run started is gone: nothing listens on its ports
+        with socket.socket() as s:
+            assert s.connect_ex(("127.0.0.1", port)) != 0, port
+
+
+@pytest.mark.integration
+def test_seod_notifies_systemd_and_stops_cleanly_on_sigterm(tmp_path: Path) -> None:
+    notify_path = tmp_path / "notify.sock"
+    notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    notify.bind(str(notify_path))
+    notify.settimeout(30.0)
+    rrd, summary_path = tmp_path / "run.rrd", tmp_path / "summary.json"
+    proc = subprocess.Popen(
+        [
+            str(BIN / "seod"),
+            "--config",
+            str(PROJECT_ROOT / "config" / "inprocess.yaml"),
+            "--no-offload",
+            "--rrd",
+            str(rrd),
+            "--summary-json",
+            str(summary_path),
+        ],
+        env={**os.environ, "NOTIFY_SOCKET": str(notify_path), "WATCHDOG_USEC": "400000"},
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    try:
+        messages: list[str] = []
+        deadline = time.monotonic() + 30
+        while "WATCHDOG=1" not in messages and time.monotonic() < deadline:
+            messages += notify.recv(4096).decode().splitlines()
+        assert "READY=1" in messages and "WATCHDOG=1" in messages
+        assert messages.index("READY=1") < messages.index("WATCHDOG=1")
+        time.sleep(1.0)  # mid-run: the in-process drive takes ~9 s
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(20) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        notify.close()
+    summary = json.loads(summary_path.read_text())
+    check_summary(summary, rrd)
+    assert summary["finished"] is False, "stopped mid-run, before the end of the road"
