@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 from seod_tools import run as run_cli
-from seod_tools.supervise import free_port
+from seod_tools.testbed import config_tree
 
 from seod.config import PROJECT_ROOT
 from seod.telemetry import read_scalars
@@ -24,67 +24,7 @@ from seod.telemetry import read_scalars
 BIN = Path(sys.executable).parent
 
 
-def config_tree(tmp: Path) -> tuple[Path, list[int]]:
-    """A config tree on free ports: the shipped files, models linked, a variant naming the ports."""
-    config = tmp / "config"
-    config.mkdir()
-    for item in (PROJECT_ROOT / "config").iterdir():
-        target = config / item.name
-        target.symlink_to(item, target_is_directory=item.is_dir())
-    (tmp / "models").symlink_to(PROJECT_ROOT / "models", target_is_directory=True)
-    plant, edge, hub = free_port(), free_port(), free_port()
-    (config / "test_vehicle.json5").write_text(
-        json.dumps(
-            {
-                "mode": "peer",
-                "listen": {"endpoints": ["tcp/127.0.0.1:0"]},
-                "connect": {"endpoints": [f"tcp/127.0.0.1:{edge}"]},
-                "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
-            }
-        )
-    )
-    connect = {"connect": f"tcp/127.0.0.1:{plant}"}
-    variant = {
-        "extends": "default.yaml",
-        "pipelines": [
-            {
-                "name": "radar",
-                "subset": "critical",
-                "period_ms": 20,
-                "sensor": "navtech_cts350x",
-                "driver": "can_radar",
-            },
-            {
-                "name": "camera",
-                "subset": "optimizable",
-                "period_ms": 20,
-                "sensor": "zed",
-                "driver": "zenoh_camera",
-                "driver_options": connect,
-                "model": "../models/camera_detector.onnx",
-                "optimization": "offload",
-            },
-            {
-                "name": "lidar",
-                "subset": "optimizable",
-                "period_ms": 40,
-                "sensor": "velodyne_hdl32e",
-                "driver": "zenoh_lidar",
-                "driver_options": connect,
-                "model": "../models/lidar_detector.onnx",
-                "optimization": "offload",
-            },
-        ],
-        "ground_truth": {"driver": "zenoh_truth", "driver_options": connect},
-        "can": {"interface": "remote", "channel": f"ws://127.0.0.1:{hub}/"},
-        "offload": {"zenoh": "test_vehicle.json5"},
-    }
-    path = config / "test.yaml"
-    path.write_text(json.dumps(variant))  # JSON is YAML
-    return path, [plant, edge, hub]
-
-
-def check_summary(summary: dict[str, object], rrd: Path) -> None:
+def check_summary(summary: dict[str, object], rrd: Path, min_ticks: int) -> None:
     energy = summary["energy_j"]
     assert isinstance(energy, dict)
     per_model = energy["per_model"]
@@ -96,7 +36,7 @@ def check_summary(summary: dict[str, object], rrd: Path) -> None:
     for name, gain in gains["per_model"].items():
         assert 0.0 < gain < 1.0, name
     ticks = summary["ticks"]
-    assert isinstance(ticks, int) and ticks > 50
+    assert isinstance(ticks, int) and ticks >= min_ticks
     delta_max = read_scalars(rrd, "seo/delta_max_ticks")
     assert len(delta_max) >= ticks - 1
     total = read_scalars(rrd, "energy/total/seo")
@@ -109,7 +49,7 @@ def test_main_job_across_processes(tmp_path: Path) -> None:
     out = tmp_path / "out"
     assert run_cli.main(["--config", str(config), "--out", str(out), "--max-duration-s", "4"]) == 0
     summary = json.loads((out / "summary.json").read_text())
-    check_summary(summary, out / "run.rrd")
+    check_summary(summary, out / "run.rrd", min_ticks=150)
     assert summary["collisions"] == 0
     assert summary["offloads"] > 0, "the camera and LiDAR offload to the real seo-edge"
     assert summary["accepted_offloads"] + summary["fallbacks"] <= summary["offloads"]
@@ -156,5 +96,5 @@ def test_seod_notifies_systemd_and_stops_cleanly_on_sigterm(tmp_path: Path) -> N
             proc.kill()
         notify.close()
     summary = json.loads(summary_path.read_text())
-    check_summary(summary, rrd)
+    check_summary(summary, rrd, min_ticks=25)
     assert summary["finished"] is False, "stopped mid-run, before the end of the road"

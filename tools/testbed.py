@@ -1,0 +1,63 @@
+"""A config tree on free loopback ports, for tests and benchmarks that run the main job side by side."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from seod_tools.supervise import free_port
+
+from seod.config import PROJECT_ROOT
+
+
+def config_tree(tmp: Path, **overrides: Any) -> tuple[Path, list[int]]:
+    """Link the shipped config files and models under `tmp`; write `test.yaml`, the default config
+    with every endpoint (plant, edge, CAN hub) on a free port of 127.0.0.1. Returns it and the ports.
+    `overrides` are more top-level keys of the variant (e.g. ``scenario=...``)."""
+    config = tmp / "config"
+    config.mkdir(parents=True)
+    for item in (PROJECT_ROOT / "config").iterdir():
+        (config / item.name).symlink_to(item, target_is_directory=item.is_dir())
+    (tmp / "models").symlink_to(PROJECT_ROOT / "models", target_is_directory=True)
+    plant, edge, hub = free_port(), free_port(), free_port()
+    (config / "test_vehicle.json5").write_text(
+        json.dumps(
+            {
+                "mode": "peer",
+                "listen": {"endpoints": ["tcp/127.0.0.1:0"]},
+                "connect": {"endpoints": [f"tcp/127.0.0.1:{edge}"]},
+                "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+            }
+        )
+    )
+    connect = {"connect": f"tcp/127.0.0.1:{plant}"}
+
+    def optimizable(name: str, period: int, sensor: str) -> dict[str, Any]:
+        return {
+            "name": name, "subset": "optimizable", "period_ms": period, "sensor": sensor,
+            "driver": f"zenoh_{name}", "driver_options": connect,
+            "model": f"../models/{name}_detector.onnx", "optimization": "offload",
+        }  # fmt: skip
+
+    variant = {
+        "extends": "default.yaml",
+        "pipelines": [
+            {
+                "name": "radar",
+                "subset": "critical",
+                "period_ms": 20,
+                "sensor": "navtech_cts350x",
+                "driver": "can_radar",
+            },
+            optimizable("camera", 20, "zed"),
+            optimizable("lidar", 40, "velodyne_hdl32e"),
+        ],
+        "ground_truth": {"driver": "zenoh_truth", "driver_options": connect},
+        "can": {"interface": "remote", "channel": f"ws://127.0.0.1:{hub}/"},
+        "offload": {"zenoh": "test_vehicle.json5"},
+        **overrides,
+    }
+    path = config / "test.yaml"
+    path.write_text(json.dumps(variant))  # JSON is YAML
+    return path, [plant, edge, hub]
