@@ -118,7 +118,7 @@ def test_radar_objects_are_avoided_when_configured() -> None:
 
 
 def random_features(n: int, seed: int, config: ControllerConfig) -> np.ndarray:
-    from models.train_policy import synthetic_features
+    from models.policy_data import synthetic_features  # torch-free: training is not a test dependency
 
     return synthetic_features(n, config, seed)
 
