@@ -136,6 +136,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.only not in (None, name):
             continue
         out = args.out_dir / f"{name}_detector.onnx"
+        seed_all(TRAIN_SEED)  # each model from the same seed: --only gives what a full run gives
         t0 = time.perf_counter()
         result = job(out)
         info = {
