@@ -29,6 +29,7 @@ from seod.drivers import (
     SensorSource,
 )
 from seod.loop import SeoLoop
+from seod.runtime import Drivers
 from seod.service import ServiceNotifier, SignalFlags
 from seod.telemetry import NullTelemetry, Scene, Telemetry, TickRecord
 
@@ -79,6 +80,28 @@ class Seod:
         self._tick_started = clock.now()
         self._radar_errors_seen = 0
         self._was_stale = False
+
+    @classmethod
+    def from_drivers(
+        cls,
+        loop: SeoLoop,
+        drivers: Drivers,
+        clock: Clock,
+        *,
+        telemetry: Telemetry | None = None,
+        notifier: ServiceNotifier | None = None,
+    ) -> Seod:
+        """The daemon over the drivers `seod.runtime.build_drivers` made from the config."""
+        return cls(
+            loop,
+            radar=drivers.radar,
+            sources=drivers.sources,
+            actuator=drivers.actuator,
+            clock=clock,
+            telemetry=telemetry,
+            notifier=notifier,
+            ground_truth=drivers.ground_truth,
+        )
 
     @property
     def record(self) -> TickRecord | None:

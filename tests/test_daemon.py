@@ -25,15 +25,7 @@ def test_inprocess_drive_summary_is_consistent_and_the_rrd_holds_the_series(tmp_
     loop = build_loop(config, clock)
     drivers = build_drivers(config, clock)
     rrd = tmp_path / "run.rrd"
-    daemon = Seod(
-        loop,
-        radar=drivers.radar,
-        sources=drivers.sources,
-        actuator=drivers.actuator,
-        clock=clock,
-        telemetry=RerunTelemetry(rrd, recording_id="test"),
-        ground_truth=drivers.ground_truth,
-    )
+    daemon = Seod.from_drivers(loop, drivers, clock, telemetry=RerunTelemetry(rrd, recording_id="test"))
     daemon.run(duration_s=4.0)
     summary = daemon.summary()
     daemon.close()

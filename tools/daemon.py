@@ -66,16 +66,7 @@ def main(argv: list[str] | None = None) -> int:
             RerunTelemetry(rrd, recording_id=f"{config.vehicle}-{now_id()}") if rrd else NullTelemetry()
         )
         flags = SignalFlags().install()
-        daemon = Seod(
-            loop,
-            radar=drivers.radar,
-            sources=drivers.sources,
-            actuator=drivers.actuator,
-            clock=clock,
-            telemetry=telemetry,
-            notifier=ServiceNotifier(),
-            ground_truth=drivers.ground_truth,
-        )
+        daemon = Seod.from_drivers(loop, drivers, clock, telemetry=telemetry, notifier=ServiceNotifier())
         log.info(
             "seod %s: τ = %g ms, %d optimizable models, offloading %s",
             config.vehicle,

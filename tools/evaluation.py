@@ -215,7 +215,7 @@ class Protocol:
     runs: int = 25
     seed: int = 0
     oracle: bool = True
-    max_attempts_factor: float = 2.0  # give up on a cell after this many × runs drives
+    max_attempts_factor: float = 3.0  # give up on a cell after this many × runs drives (reported)
 
     def cells(self) -> list[tuple[float, Control, int, Method, bool]]:
         oracles = (False, True) if self.oracle else (False,)

@@ -79,15 +79,7 @@ def replay(recording: Path, out: Path, config_path: Path = DEFAULT_CONFIG) -> di
     loop = build_loop(config, clock, offload_factory=edge)
     drivers = build_drivers(config, clock)
     telemetry = DecisionLogTelemetry(out, {"recording": recording.name, "config": config_path.name})
-    daemon = Seod(
-        loop,
-        radar=drivers.radar,
-        sources=drivers.sources,
-        actuator=drivers.actuator,
-        clock=clock,
-        telemetry=telemetry,
-        ground_truth=drivers.ground_truth,
-    )
+    daemon = Seod.from_drivers(loop, drivers, clock, telemetry=telemetry)
     try:
         daemon.run(duration_s=duration)
         summary = daemon.summary()
