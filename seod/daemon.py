@@ -201,7 +201,10 @@ class Seod:
                 last_status = self.clock.now()
                 self.notifier.status(self.status_line())
             if self.keeper.keep_time():
+                overruns = self.keeper.stats.overruns
                 self.telemetry.event(self.stats.ticks, f"overrun at tick {self.stats.ticks}")
+                if overruns <= 5 or overruns % 100 == 0:  # rate-limited: a slow machine must not flood the log
+                    log.warning("tick %d overran τ (%d overruns so far)", self.stats.ticks, overruns)
         if self.notifier is not None:
             self.notifier.stopping()
 
