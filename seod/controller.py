@@ -149,7 +149,8 @@ def classical_command(f: npt.NDArray[np.floating], config: ControllerConfig) -> 
     """The classical law on a feature vector: pick a target lane position, steer to it, hold the speed.
 
     Target: the lane position whose profile is freest, preferring the centre and — so that the car does
-    not hesitate between passing left and right — the side it is already on.
+    not hesitate between passing left and right — the side it is already on. Getting there must not
+    cross a position more threatened than the current one (a near obstacle between here and there).
     """
     bins = config.profile_bins
     profile = np.asarray(f[:bins], dtype=np.float64)
@@ -157,8 +158,21 @@ def classical_command(f: npt.NDArray[np.floating], config: ControllerConfig) -> 
     heading = float(f[bins + 1])
     speed = float(f[bins + 2]) * config.target_speed_mps
     positions = lane_positions(config)
+    threat = 1.0 - profile
+    here = int(
+        np.clip(np.rint((offset + config.half_width_m) / (2 * config.half_width_m) * (bins - 1)), 0, bins - 1)
+    )
+    crossing = np.zeros(bins)  # worst threat strictly between here and each position, above the current one
+    for step in (1, -1):
+        worst = threat[here]
+        j = here + step
+        while 0 <= j < bins:
+            crossing[j] = worst - threat[here]
+            worst = max(worst, threat[j])
+            j += step
     cost = (
-        config.block_weight * (1.0 - profile)
+        config.block_weight * threat
+        + config.path_weight * crossing
         + config.centre_weight * np.abs(positions) / config.half_width_m
         + config.stay_weight * np.abs(positions - offset) / config.half_width_m
     )
