@@ -414,10 +414,10 @@ def plot(cells: Sequence[CellSummary], out: Path) -> list[Path]:
                 ]
                 ax.bar([i + 0.27 * (k - 1) for i in range(len(groups))], values, width=0.27, label=model)
             ax.set_xticks(range(len(groups)), labels, fontsize=8)
-            ax.set_ylim(0, 1)
+            ax.set_ylim(0, 1.15)
             ax.set_ylabel("energy gain")
             ax.set_title(f"{control}, τ = {tau:g} ms")
-            ax.legend(fontsize=8)
+            ax.legend(fontsize=8, loc="upper center", ncols=3)
         fig.tight_layout()
         path = out / f"gains_tau{tau:g}.png"
         fig.savefig(path, dpi=100)
@@ -425,6 +425,7 @@ def plot(cells: Sequence[CellSummary], out: Path) -> list[Path]:
         written.append(path)
 
         obstacle_counts = sorted({c.obstacles for c in sel})
+        widest = max((max(c.delta_max_histogram, default=0) for c in sel), default=0)
         fig, axes = plt.subplots(
             1, len(obstacle_counts), figsize=(4 * len(obstacle_counts), 3.5), squeeze=False
         )
@@ -435,6 +436,7 @@ def plot(cells: Sequence[CellSummary], out: Path) -> list[Path]:
                     hist.update(c.delta_max_histogram)
             if hist:
                 ax.bar(list(hist), list(hist.values()), width=0.9)
+            ax.set_xlim(-1, widest + 1)
             ax.set_xlabel("δmax (ticks)")
             ax.set_ylabel("windows")
             ax.set_title(f"{n} obstacles, τ = {tau:g} ms (filtered)")
