@@ -400,7 +400,7 @@ class ControllerConfig:
     block_weight: float = field(default=4.0, metadata=meta(check=non_negative))
     centre_weight: float = field(default=0.3, metadata=meta(check=non_negative))
     stay_weight: float = field(default=0.1, metadata=meta(check=non_negative, doc="< centre_weight"))
-    path_weight: float = field(default=4.0, metadata=meta(check=non_negative, doc="crossing a worse spot"))
+    path_weight: float = field(default=0.0, metadata=meta(check=non_negative, doc="classical only; off"))
     presence_threshold: float = field(default=0.5, metadata=meta(check=in_range(0.0, 1.0)))
     use_radar: bool = field(default=True, metadata=meta(doc="also avoid the radar's objects"))
 

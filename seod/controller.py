@@ -149,8 +149,11 @@ def classical_command(f: npt.NDArray[np.floating], config: ControllerConfig) -> 
     """The classical law on a feature vector: pick a target lane position, steer to it, hold the speed.
 
     Target: the lane position whose profile is freest, preferring the centre and — so that the car does
-    not hesitate between passing left and right — the side it is already on. Getting there must not
-    cross a position more threatened than the current one (a near obstacle between here and there).
+    not hesitate between passing left and right — the side it is already on. With `path_weight` > 0,
+    reaching it must also not cross a position more threatened than the current one (a near obstacle
+    between here and there). That term is off by default: the committed policy (and the replay
+    reference in tests/data) were made without it; on the 4-obstacle scenario without Ψ it turns one
+    collision in 20 seeds into a finish (`make models` and `make replay-ref` after switching it on).
     """
     bins = config.profile_bins
     profile = np.asarray(f[:bins], dtype=np.float64)
