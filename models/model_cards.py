@@ -94,7 +94,8 @@ bearing = sector centre + half-width·tanh, lane = linear·(4 m, 0.3 rad).
 {DATA.format(**info)}
 ## Training
 AdamW (weight decay 1e-4), one-cycle learning rate up to 2e-3, batch 128, {info["epochs"]} epochs,
-{info["train_seconds"]:.0f} s on 2 CPU threads. Loss: BCE on presence (positive weight 3) + smooth-L1 on
+{info["train_seconds"]:.0f} s on 2 CPU threads (of a machine shared with other jobs; the whole `make models`
+took 8 min of wall time there). Loss: BCE on presence (positive weight 3) + smooth-L1 on
 range and |bearing error|/sector width on the labelled sectors + smooth-L1 on the lane (scaled).
 
 ## Accuracy on the held-out set
@@ -138,7 +139,8 @@ beams plus the sector's nearest return; two sector-level convolutions (48 channe
 {DATA.format(**info)}
 ## Training
 AdamW (weight decay 1e-4), one-cycle learning rate up to 2e-3, batch 128, {info["epochs"]} epochs,
-{info["train_seconds"]:.0f} s on 2 CPU threads. Loss as for the camera, without the lane term.
+{info["train_seconds"]:.0f} s on 2 CPU threads (shared machine, as for the camera). Loss as for the camera,
+without the lane term.
 
 ## Accuracy on the held-out set
 {_metrics_table(info["held_out"])}
@@ -174,10 +176,10 @@ seod/controller.py).
 
 ## Data and training
 Behaviour cloning of `seod.controller.classical_command` (the classical lane-keeping + obstacle
-avoidance law on the same features): {info["samples"]} states — seeded random situations
-(`models/policy_data.py`: 0–4 obstacles, any lateral position, heading, 6–16 m/s) plus
+avoidance law on the same features): {info["samples"] - 2 * info.get("dagger_states", 0)} seeded random situations
+(`models/policy_data.py`: 0–4 obstacles, any lateral position, heading, 6–16 m/s), then
 {info.get("dagger_states", 0)} states visited in closed loop by the policy itself with the committed detectors and Ψ on the
-§9 scenarios (one DAgger round, labelled by the classical law). MLP {info["features"]}→96→96→96→2 (ReLU),
+§9 scenarios (one DAgger round, labelled by the classical law, weighted twice; {info["samples"]} in all). MLP {info["features"]}→96→96→96→2 (ReLU),
 AdamW with one-cycle learning rate up to 3e-3, batch 256, {info["epochs"]} epochs (+ fine-tuning), seed {info["seed"]};
 smooth-L1 loss on steering/0.5 rad and accel/2.
 
