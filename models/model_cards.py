@@ -87,9 +87,12 @@ by `seod.inference.OnnxRunner` through `seod.detectors.OnnxDetector`.
 The lane output is what the controller's lane keeping uses (see seod/controller.py).
 
 ## Architecture
-Crop the sky (rows < 16), 4 strided 3×3 convolutions (8, 16, 32, 32 channels, ReLU), a 128-unit dense
-layer, then linear heads: per-sector logits (sigmoid in the graph), range = sigmoid·{RANGE_MAX_M:.0f} m,
-bearing = sector centre + half-width·tanh, lane = linear·(4 m, 0.3 rad).
+Crop the sky (rows < 16); four 3×3 convolutions (8, 16, 32, 32 channels, ReLU) that halve the rows each
+time but keep 64 feature columns; rows folded into channels and a 1-D convolution across columns (48);
+per sector a max over its feature columns (pinhole mapping column → bearing) and two sector-level
+convolutions to (logit, range, bearing) per sector: presence = sigmoid (in the graph), range =
+sigmoid·{RANGE_MAX_M:.0f} m, bearing = sector centre + half-width·tanh. Lane: the column features
+average-pooled to 16, a 64-unit dense layer, linear·(4 m, 0.3 rad).
 
 {DATA.format(**info)}
 ## Training
