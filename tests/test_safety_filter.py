@@ -56,7 +56,8 @@ def test_admissible_input_is_returned_unchanged(obs: list[tuple[float, float]], 
     if PSI.admissible(obs, beta):
         assert res.beta == beta and not res.intervened and res.feasible
     else:
-        assert res.intervened
+        # Changed, or — when no β is admissible at all — the input already was the least unsafe β.
+        assert res.intervened or not res.feasible
 
 
 @given(obstacles, st.floats(-0.8, 0.8))
