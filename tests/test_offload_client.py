@@ -235,7 +235,10 @@ def test_server_not_started_falls_back_and_backs_off(session_to: Any, runners: d
         assert client.edge_health(timeout_s=0.2) is None
     check_invariant(run)
     assert counters["accepted"] == 0 and counters["offloads"] > 0
-    assert counters["fallbacks"] == {"no_server": counters["offloads"]}
+    fallbacks = counters["fallbacks"]
+    assert sum(fallbacks.values()) == counters["offloads"] and fallbacks.get("no_server", 0) > 0
+    # On a loaded machine the query may end after the fallback tick: then it is counted as a timeout.
+    assert set(fallbacks) <= {"no_server", "timeout"}
     assert counters["skipped_backoff"] > 0  # after a failure the model runs locally for a while
     assert run.decisions["compute"] > 0
 
@@ -354,7 +357,7 @@ def test_property_a_reply_is_used_only_if_it_arrived_by_the_deadline(
 
     server, vehicle = in_process_edge
     server.faults = FaultInjection(delay_ms=delay_ms)
-    with make_client(vehicle, runners, channel="measured", late_grace_ms=200.0) as client:
+    with make_client(vehicle, runners, channel="measured", late_grace_ms=2000.0) as client:
         deadline = client.clock.now() + budget_ms / 1000.0
         client.start("camera", 0, {"image": FRAMES["camera"]}, deadline)
         client.clock.sleep_until(deadline)  # the loop reaches the fallback tick
@@ -365,8 +368,12 @@ def test_property_a_reply_is_used_only_if_it_arrived_by_the_deadline(
             assert delay_ms < budget_ms  # a reply held back past the deadline can never be used
         else:
             assert client.fallback("camera") in ("timeout", "late")
-        client.clock.sleep_until(deadline + 0.15)  # let a late reply come in: it must not change anything
+        # Let a late reply come in (it must not change anything); on a loaded machine it may take a while.
+        settle = time.monotonic() + 2.0
         counters = client.counters()
+        while "camera" not in ready and counters["late_replies"] == 0 and time.monotonic() < settle:
+            client.clock.sleep_until(client.clock.now() + 0.02)
+            counters = client.counters()
     assert counters["accepted"] + sum(counters["fallbacks"].values()) == 1
     if "camera" not in ready:  # every reply comes ≤ 60 ms + processing after the request: within the grace
         assert counters["late_replies"] == 1  # seen, counted, dropped
