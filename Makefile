@@ -8,7 +8,7 @@ STAMP := $(VENV)/.installed
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/pip install --quiet --disable-pip-version-check -e '.[dev,eval]'
+	$(BIN)/pip install --quiet --quiet --disable-pip-version-check -e '.[dev,eval]'
 	touch $(STAMP)
 
 # The main job: seo-edge, seo-plant and seod across processes on loopback, one 100 m drive in real time.
