@@ -239,16 +239,6 @@ def test_drivers_come_from_the_registry_and_share_one_bus() -> None:
         act.close()
 
 
-@pytest.fixture
-def hub() -> Iterator[CanHub]:
-    """`python -m can_remote -i virtual -c vbus -H 127.0.0.1 -p PORT` on a free port."""
-    server = CanHub().start()
-    try:
-        yield server
-    finally:
-        server.stop()
-
-
 def test_remote_hub_carries_radar_frames_across_processes(hub: CanHub) -> None:
     script = textwrap.dedent(
         """

@@ -177,16 +177,6 @@ def stop(proc: subprocess.Popen[str]) -> tuple[int, str]:
     return proc.returncode, out
 
 
-@pytest.fixture
-def hub() -> Iterator[CanHub]:
-    """`python -m can_remote -i virtual -c vbus -H 127.0.0.1 -p PORT` on a free port."""
-    server = CanHub().start()
-    try:
-        yield server
-    finally:
-        server.stop()
-
-
 def test_plant_process_over_remote_can_and_zenoh(hub: CanHub) -> None:
     zport = free_port()
     proc = start_plant(hub, zport, "--until-command", "coast", "--duration-s", "20")

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 import pytest
 from seod_tools.edge import parse_args, served_models
-from test_inference_models import detector_model, detector_reference, smooth_image
+from test_inference_models import detector_model, detector_reference, reshape_model, smooth_image
 
 from seod.offload import codec
 from seod.offload.process import EdgeProcess, free_port
@@ -319,22 +319,6 @@ def test_under_systemd_it_notifies_ready_pets_the_watchdog_and_says_stopping(
     assert any(m.startswith("STATUS=") and "requests" in m for m in messages)
 
 
-def _reshape_model(path: Path) -> Path:
-    """x: float32[N] → reshaped to [2, N/2]: valid for every declared shape, fails at run time for odd N."""
-    import onnx
-    from onnx import TensorProto, helper, numpy_helper
-
-    graph = helper.make_graph(
-        [helper.make_node("Reshape", ["x", "shape"], ["y"])],
-        "reshape",
-        [helper.make_tensor_value_info("x", TensorProto.FLOAT, ["N"])],
-        [helper.make_tensor_value_info("y", TensorProto.FLOAT, [2, None])],
-        [numpy_helper.from_array(np.array([2, -1], dtype=np.int64), "shape")],
-    )
-    onnx.save(helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)], ir_version=8), str(path))
-    return path
-
-
 def test_in_process_server_survives_a_model_that_fails_at_run_time(tmp_path: Path) -> None:
     from seod.inference import OnnxRunner
     from seod.offload.server import EdgeServer
@@ -343,7 +327,7 @@ def test_in_process_server_survives_a_model_that_fails_at_run_time(tmp_path: Pat
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     server_session = open_session(EDGE_ZENOH, listen=[endpoint])
     server = EdgeServer(
-        server_session, {"split": OnnxRunner(_reshape_model(tmp_path / "r.onnx"), name="split")}
+        server_session, {"split": OnnxRunner(reshape_model(tmp_path / "r.onnx"), name="split")}
     )
     client = open_session(VEHICLE_ZENOH, connect=[endpoint])
     try:

@@ -12,6 +12,7 @@ from test_inference_models import (
     affine_model,
     detector_model,
     detector_reference,
+    reshape_model,
     smooth_image,
     two_input_model,
 )
@@ -126,18 +127,7 @@ def test_zeros_follow_declared_inputs_and_warm_up_is_not_counted(models: dict[st
 
 def test_a_model_that_rejects_zeros_still_loads_and_can_be_warmed_with_real_feeds(tmp_path: Path) -> None:
     # x: float32[N] reshaped to [2, N/2]: the default warm-up input (N = 1) fails at run time
-    import onnx
-    from onnx import TensorProto, helper, numpy_helper
-
-    graph = helper.make_graph(
-        [helper.make_node("Reshape", ["x", "shape"], ["y"])],
-        "reshape",
-        [helper.make_tensor_value_info("x", TensorProto.FLOAT, ["N"])],
-        [helper.make_tensor_value_info("y", TensorProto.FLOAT, [2, None])],
-        [numpy_helper.from_array(np.array([2, -1], dtype=np.int64), "shape")],
-    )
-    path = tmp_path / "reshape.onnx"
-    onnx.save(helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)], ir_version=8), str(path))
+    path = reshape_model(tmp_path / "reshape.onnx")
     assert OnnxRunner(path).warmed_up is False
     runner = OnnxRunner(path, warmup_feeds={"x": np.zeros(4, np.float32)})
     assert runner.warmed_up is True

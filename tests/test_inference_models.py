@@ -92,6 +92,18 @@ def smooth_image(side: int = 64, seed: int = 0) -> np.ndarray:
     return (np.round(np.clip(image, 0, 1) * 255) / 255).astype(np.float32)
 
 
+def reshape_model(path: Path) -> Path:
+    """x: float32[N] → reshaped to [2, N/2]: valid for every declared shape, fails at run time for odd N."""
+    graph = helper.make_graph(
+        [helper.make_node("Reshape", ["x", "shape"], ["y"])],
+        "reshape",
+        [helper.make_tensor_value_info("x", TensorProto.FLOAT, ["N"])],
+        [helper.make_tensor_value_info("y", TensorProto.FLOAT, [2, None])],
+        [numpy_helper.from_array(np.array([2, -1], dtype=np.int64), "shape")],
+    )
+    return _save(graph, path)
+
+
 def _session(path: Path) -> ort.InferenceSession:
     return ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
 
