@@ -71,6 +71,7 @@ def test_frames_cross_a_zenoh_session_unchanged(sessions: tuple[zenoh.Session, z
             if frame is not None:
                 publisher.publish(name, frame)
                 sent.append(frame)
+        time.sleep(0.02)  # at the sensors' pace, as the plant publishes: a burst may be dropped under load
     got = wait_for(cam, 4) + wait_for(lidar, 2)
     after = clock.now()
     # Content unchanged; the stamp is the arrival time on the receiver's clock (the sender's is sim time).
