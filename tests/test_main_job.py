@@ -24,7 +24,7 @@ from seod.telemetry import read_scalars
 BIN = Path(sys.executable).parent
 
 
-def check_summary(summary: dict[str, object], rrd: Path, min_ticks: int) -> None:
+def check_summary(summary: dict[str, object], rrd: Path, min_ticks: int, strict_gains: bool = True) -> None:
     energy = summary["energy_j"]
     assert isinstance(energy, dict)
     per_model = energy["per_model"]
@@ -32,9 +32,10 @@ def check_summary(summary: dict[str, object], rrd: Path, min_ticks: int) -> None
     assert energy["baseline"] == pytest.approx(sum(m["baseline"] for m in per_model.values()))
     gains = summary["gain"]
     assert isinstance(gains, dict)
-    assert 0.0 < gains["combined"] < 1.0
-    for name, gain in gains["per_model"].items():
-        assert 0.0 < gain < 1.0, name
+    # A run stopped within the first window may not have computed a model yet: its gain is then exactly 1.
+    low, high = (0.0, 1.0)
+    for name, gain in [("combined", gains["combined"]), *gains["per_model"].items()]:
+        assert (low < gain < high) if strict_gains else (low <= gain <= high), name
     ticks = summary["ticks"]
     assert isinstance(ticks, int) and ticks >= min_ticks
     delta_max = read_scalars(rrd, "seo/delta_max_ticks")
@@ -96,5 +97,5 @@ def test_seod_notifies_systemd_and_stops_cleanly_on_sigterm(tmp_path: Path) -> N
             proc.kill()
         notify.close()
     summary = json.loads(summary_path.read_text())
-    check_summary(summary, rrd, min_ticks=25)
+    check_summary(summary, rrd, min_ticks=25, strict_gains=False)
     assert summary["finished"] is False, "stopped mid-run, before the end of the road"
