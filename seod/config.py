@@ -356,7 +356,6 @@ class TelemetryConfig:
     """Rerun recording of the run (seod.telemetry)."""
 
     rrd: Path | None = field(default=None, metadata=meta(doc="default .rrd file; --rrd overrides"))
-    image_every: int = field(default=5, metadata=meta(check=positive, doc="log every N-th camera image"))
 
 
 @dataclass(frozen=True)
