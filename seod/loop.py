@@ -146,6 +146,7 @@ class SeoLoop:
             raise ValueError(f"no detector for optimizable model(s): {', '.join(missing)}")
         self._stale_after_s = config.runtime.stale_after_ms / 1000.0
         self._radar: RadarScan | None = None
+        self._x: Obstacles = []
         self._frames: Mapping[str, Frame] = {}
         self._critical_fault = False
         self._stale = True
@@ -169,8 +170,9 @@ class SeoLoop:
         now = self.clock.now()
         if radar is not None:
             self._radar = radar
+            self._x = radar.state  # (r, ξ) per object, computed once per scan
             try:
-                r, xi = zip(*radar.state, strict=True) if radar.objects else ((), ())
+                r, xi = zip(*self._x, strict=True) if self._x else ((), ())
                 self.aggregate.update_radar(
                     RadarState(tuple(r), tuple(xi), radar.ego_speed_mps), radar.timestamp
                 )
@@ -200,7 +202,7 @@ class SeoLoop:
         return self._stale
 
     def _obstacles(self) -> Obstacles:
-        return self._radar.state if self._radar is not None else []
+        return self._x
 
     def _speed(self) -> float:
         return self._radar.ego_speed_mps if self._radar is not None else 0.0
@@ -211,9 +213,9 @@ class SeoLoop:
         """u ← π(Θ); u' ← Ψ(x, u). Returns u', the command to send this tick."""
         theta = self.aggregate.snapshot(self.clock.now())
         desired = self.controller.control(theta)
-        shielded = self.safety.shield(self._obstacles(), desired.steering_rad)
-        if not self.config.safety.filtered:  # "unfiltered": Ψ passes u through, Δmax still computed
-            shielded = Shielded(desired.steering_rad, False, shielded.barrier_h)
+        shielded = self.safety.shield(
+            self._obstacles(), desired.steering_rad
+        )  # passes u through if unfiltered
         if shielded.intervened:
             self.counters.filter_interventions += 1
         self._desired = desired
