@@ -249,10 +249,12 @@ class SeoLoop:
         )
         inference_ms: dict[str, float] = {}
         offload_ms: dict[str, float] = {}
+        done: dict[str, Decision] = {}  # what actually happened (a bad edge reply becomes a fallback)
         for name, decision in plan.decisions.items():
             if decision is not Decision.IDLE:
-                self._execute(name, decision, plan, now, inference_ms, offload_ms)
+                decision = self._execute(name, decision, plan, now, inference_ms, offload_ms)
             self.ledger.record(name, decision)
+            done[name] = decision
         record = TickRecord(
             tick=plan.tick,
             time_s=now - self._t0,
@@ -261,7 +263,7 @@ class SeoLoop:
             delta_max_ticks=plan.delta_max,
             new_window=plan.new_window,
             stale=plan.stale,
-            decisions={n: d.value for n, d in plan.decisions.items()},
+            decisions={n: d.value for n, d in done.items()},
             delta_max_s=sampled[0] if sampled else None,
             steering_desired_rad=self._desired.steering_rad,
             steering_rad=self._command.steering_rad,
@@ -284,25 +286,26 @@ class SeoLoop:
         now: float,
         inference_ms: dict[str, float],
         offload_ms: dict[str, float],
-    ) -> None:
+    ) -> Decision:
+        """Carry out `decision` for `name`; returns the decision that actually happened."""
         if decision in (Decision.GATE, Decision.SENSOR_GATE):
-            return
+            return decision
         if decision is Decision.ACCEPT_OFFLOAD:
             assert self.offload is not None
             stamp, sent = self._offloaded.pop(name)
             if self._accept(name, self.offload.accept(name), stamp):
                 offload_ms[name] = (now - sent) * 1000.0  # send → accepted, on tick resolution
                 self.counters.accepted_offloads += 1
-                return
+                return decision
             decision = Decision.FALLBACK  # the reply did not fit Θ: run locally after all
         elif decision is Decision.FALLBACK:
             assert self.offload is not None
             self._offloaded.pop(name, None)
             self.counters.fallback_reasons[self.offload.fallback(name)] += 1
         frame = self._frames.get(name)
-        if frame is None:
+        if frame is None:  # the sensor has delivered nothing yet: charged as planned (conservative)
             self.counters.missing_frames[name] += 1
-            return
+            return decision
         detector = self.detectors[name]
         feeds = detector.prepare(frame)
         if decision is Decision.OFFLOAD_START:
@@ -313,12 +316,13 @@ class SeoLoop:
             self.offload.start(name, plan.window, feeds, deadline)
             self._offloaded[name] = (frame.timestamp, now)
             self.counters.offloads += 1
-            return
+            return decision
         if decision is Decision.FALLBACK:
             self.counters.fallbacks += 1
         outputs = detector.infer(feeds)
         inference_ms[name] = detector.last_latency_ms
         self._accept(name, outputs, frame.timestamp)
+        return decision
 
     def _accept(self, name: str, outputs: Tensors, stamp_s: float) -> bool:
         try:
