@@ -27,7 +27,7 @@ from seod.loop import Obstacles, OffloadPort, SeoLoop, Shielded
 from seod.safety.expiration import true_delta_max
 from seod.safety.filter import SafetyFilter
 from seod.safety.model import beta_from_steering
-from seod.safety.table import ExpirationTable, default_table, load_table
+from seod.safety.table import ExpirationTable, default_table
 
 log = logging.getLogger(__name__)
 
@@ -38,9 +38,7 @@ class TableSafety:
     def __init__(self, cfg: SafetyConfig, table: ExpirationTable | None = None) -> None:
         self.cfg = cfg
         self.filter = SafetyFilter(cfg)
-        self.table = (
-            table if table is not None else (load_table(cfg.lut, cfg) if cfg.lut else default_table(cfg))
-        )
+        self.table = table if table is not None else default_table(cfg)  # cfg.lut, else the shipped one
 
     def shield(self, obstacles: Obstacles, steering_rad: float) -> Shielded:
         try:
