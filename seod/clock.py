@@ -9,6 +9,7 @@ CPU allows and gives the same results every time.
 from __future__ import annotations
 
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -62,10 +63,11 @@ class VirtualClock:
 
 @dataclass
 class LagStats:
-    """Per-tick lateness (how far past its deadline each tick woke up) and overrun count."""
+    """Per-tick lateness (how far past its deadline each tick woke up) over the most recent ticks, and
+    the overrun count since the start. Bounded: a daemon runs for days."""
 
     overruns: int = 0
-    lags_s: list[float] = field(default_factory=list)
+    lags_s: deque[float] = field(default_factory=lambda: deque(maxlen=100_000))
 
     def percentile_ms(self, q: float) -> float:
         if not self.lags_s:
@@ -89,8 +91,7 @@ class Ratekeeper:
         self.period_s = period_s
         self.clock = clock
         self.frame = 0
-        self.stats = LagStats()
-        self._max_samples = max_samples
+        self.stats = LagStats(lags_s=deque(maxlen=max_samples))
         self._next = clock.now() + period_s
         self._last_wake = clock.now()
 
@@ -117,8 +118,7 @@ class Ratekeeper:
         else:
             self.clock.sleep_until(self._next)
         woke = self.clock.now()
-        if len(self.stats.lags_s) < self._max_samples:
-            self.stats.lags_s.append(max(0.0, woke - self._next))
+        self.stats.lags_s.append(max(0.0, woke - self._next))
         self._last_wake = woke
         self._next += self.period_s
         self.frame += 1

@@ -13,7 +13,8 @@ from __future__ import annotations
 import json
 import logging
 import time
-from collections.abc import Mapping
+from collections import deque
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -39,7 +40,7 @@ log = logging.getLogger(__name__)
 @dataclass
 class DaemonStats:
     ticks: int = 0
-    tick_ms: list[float] = field(default_factory=list)
+    tick_ms: deque[float] = field(default_factory=lambda: deque(maxlen=100_000))  # the most recent ticks
     collisions: int = 0
     off_road: int = 0
     finished: bool = False
@@ -243,7 +244,7 @@ class Seod:
             self.ground_truth.close()
 
 
-def _percentile(values: list[float], q: float) -> float:
+def _percentile(values: Iterable[float], q: float) -> float:
     if not values:
         return 0.0
     ordered = sorted(values)

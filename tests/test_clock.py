@@ -45,3 +45,14 @@ def test_monotonic_clock_sleeps_until_the_deadline() -> None:
     deadline = clock.now() + 0.01
     clock.sleep_until(deadline)
     assert time.monotonic() >= deadline
+
+
+def test_lag_statistics_cover_the_most_recent_ticks_in_bounded_memory() -> None:
+    clock = VirtualClock()
+    keeper = Ratekeeper(0.02, clock, max_samples=100)
+    for _ in range(500):
+        keeper.keep_time()
+    clock.advance(0.05)  # the last tick is late
+    keeper.keep_time()
+    assert len(keeper.stats.lags_s) == 100
+    assert keeper.stats.overruns == 1  # counted since the start, whatever the window
