@@ -47,7 +47,7 @@ def test_monotonic_clock_sleeps_until_the_deadline() -> None:
     assert time.monotonic() >= deadline
 
 
-def test_lag_statistics_cover_the_most_recent_ticks_in_bounded_memory() -> None:
+def test_lag_statistics_are_bounded_and_overruns_count_from_the_start() -> None:
     clock = VirtualClock()
     keeper = Ratekeeper(0.02, clock, max_samples=100)
     for _ in range(500):
