@@ -99,3 +99,18 @@ def test_seod_notifies_systemd_and_stops_cleanly_on_sigterm(tmp_path: Path) -> N
     summary = json.loads(summary_path.read_text())
     check_summary(summary, rrd, min_ticks=25, strict_gains=False)
     assert summary["finished"] is False, "stopped mid-run, before the end of the road"
+
+
+@pytest.mark.integration
+def test_a_failed_plant_stops_the_main_job(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    config, ports = config_tree(tmp_path, scenario=str(tmp_path / "no_such_scenario.yaml"))
+    start = time.monotonic()
+    code = run_cli.main(["--config", str(config), "--out", str(tmp_path / "out"), "--max-duration-s", "30"])
+    assert code == 1
+    assert "seo-plant exited with code" in capsys.readouterr().err
+    assert time.monotonic() - start < 25, "seod was stopped, not left to drive on stale radar"
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["stale_critical_ticks"] == summary["ticks"]  # never a radar scan: full rate throughout
+    for port in ports:
+        with socket.socket() as s:
+            assert s.connect_ex(("127.0.0.1", port)) != 0, port

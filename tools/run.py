@@ -25,6 +25,7 @@ from urllib.parse import urlparse
 from seod_tools.supervise import Supervisor, bin_path, wait_for_port
 
 from seod.config import DEFAULT_CONFIG, Config, ConfigError, load_config
+from seod.daemon import format_summary
 
 
 def plant_endpoint(config: Config) -> str | None:
@@ -80,6 +81,7 @@ def main(argv: list[str] | None = None) -> int:
         stale.unlink(missing_ok=True)
     config_arg = ["--config", str(args.config)]
     interrupted = False
+    plant_failed = False
 
     def on_sigint(_signum: int, _frame: object) -> None:
         nonlocal interrupted
@@ -119,28 +121,33 @@ def main(argv: list[str] | None = None) -> int:
                 plant_args += ["--seed", str(args.seed)]
             endpoint = plant_endpoint(config)
             plant_args += ["--zenoh-listen", endpoint] if endpoint else ["--no-zenoh"]
-            group.start("seo-plant", plant_args)
-            print(f"seo-run: seod, seo-plant{', seo-edge' if len(group.children) > 3 else ''} running "
-                  f"(logs in {args.out / 'logs'}); Ctrl-C stops them")  # fmt: skip
+            plant = group.start("seo-plant", plant_args)
+            names = ", ".join(name for name, _ in group.children)
+            print(f"seo-run: {names} running (logs in {args.out / 'logs'}); Ctrl-C stops them")
             while seod.poll() is None and not interrupted:
                 time.sleep(0.1)
-            if interrupted and seod.poll() is None:
+                if plant.poll() not in (None, 0):
+                    plant_failed = True  # the vehicle is gone: no point driving on stale radar
+                    print(
+                        f"seo-run: seo-plant exited with code {plant.returncode}; stopping seod",
+                        file=sys.stderr,
+                    )
+                    break
+            if (interrupted or plant_failed) and seod.poll() is None:
                 seod.send_signal(signal.SIGTERM)  # seod finishes its tick and writes the summary
                 with contextlib.suppress(subprocess.TimeoutExpired):
                     seod.wait(10)  # else the supervisor kills it
         finally:
             signal.signal(signal.SIGINT, previous)
-    log = (args.out / "logs" / "seod.log").read_text(errors="replace")
-    table = log[log.find("ticks ") :] if "ticks " in log else log[-2000:]
-    print(table.strip())
     if not summary.exists():
         print(
             f"seo-run: seod wrote no summary (exit code {seod.returncode}); see {args.out / 'logs'}",
             file=sys.stderr,
         )
         return 1
-    print(f"summary: {summary}")
-    return 0 if seod.returncode == 0 else 1
+    print(format_summary(json.loads(summary.read_text())))
+    print(f"summary: {summary}\nRerun recording: {rrd}  (view: rerun {rrd})")
+    return 0 if seod.returncode == 0 and not plant_failed else 1
 
 
 if __name__ == "__main__":
