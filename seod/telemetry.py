@@ -110,24 +110,69 @@ class NullTelemetry:
         pass
 
 
-class RerunTelemetry:
-    """Logs each tick to a Rerun recording saved to `path` (or streamed, when `path` is None)."""
+@dataclass
+class _Series:
+    """Rows of one scalar entity not yet sent, and its flush slot among the `batch_ticks`."""
 
-    def __init__(self, path: Path | None, *, recording_id: str, app_id: str = "seod") -> None:
+    slot: int
+    ticks: list[int] = field(default_factory=list)
+    times: list[float] = field(default_factory=list)
+    values: list[float] = field(default_factory=list)
+
+
+class RerunTelemetry:
+    """Logs each tick to a Rerun recording saved to `path` (or streamed, when `path` is None).
+
+    Scalars are buffered and sent column-wise, each series every `batch_ticks` ticks on a slot of its
+    own: a per-row `log` costs ~70 µs in the loop, ~25 of them per tick; staggered column sends keep
+    the cost per tick low and flat. `close()` sends what is left.
+    """
+
+    def __init__(
+        self, path: Path | None, *, recording_id: str, app_id: str = "seod", batch_ticks: int = 10
+    ) -> None:
         self.stream = rr.RecordingStream(app_id, recording_id=recording_id)
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
             self.stream.save(str(path))
+        self.batch_ticks = max(1, batch_ticks)
+        self._series: dict[str, _Series] = {}
+        self._tick = 0
+        self._time = 0.0
         self._road_logged = False
+        self._obstacles: Sequence[tuple[float, float, float]] | None = None
 
     def _scalar(self, path: str, value: float) -> None:
-        self.stream.log(path, rr.Scalars(float(value)))
+        series = self._series.get(path)
+        if series is None:
+            series = self._series[path] = _Series(slot=len(self._series) % self.batch_ticks)
+        series.ticks.append(self._tick)
+        series.times.append(self._time)
+        series.values.append(float(value))
+
+    def _send(self, path: str, series: _Series) -> None:
+        self.stream.send_columns(
+            path,
+            indexes=[
+                rr.TimeColumn("tick", sequence=series.ticks),
+                rr.TimeColumn("time", duration=series.times),
+            ],
+            columns=rr.Scalars.columns(scalars=series.values),
+        )
+        series.ticks, series.times, series.values = [], [], []
+
+    def _send_due(self) -> None:
+        slot = self._tick % self.batch_ticks
+        for path, series in self._series.items():
+            if series.slot == slot and series.values:
+                self._send(path, series)
 
     def log_tick(
         self, record: TickRecord, scene: Scene | None = None, image: npt.NDArray[np.uint8] | None = None
     ) -> None:
         s = self.stream
-        s.set_time("tick", sequence=record.tick)
+        self._tick, self._time = record.tick, record.time_s
+        s.set_time("tick", sequence=record.tick)  # for the row-wise logs: scene, image
         s.set_time("time", duration=record.time_s)
         self._scalar("seo/delta_max_ticks", record.delta_max_ticks)
         self._scalar("seo/window_tick", record.window_tick)
@@ -162,6 +207,7 @@ class RerunTelemetry:
             self._log_scene(scene)
         if image is not None:
             s.log("camera/image", rr.Image(image))
+        self._send_due()
 
     def _log_scene(self, scene: Scene) -> None:
         s = self.stream
@@ -173,7 +219,8 @@ class RerunTelemetry:
             self._road_logged = True
         x, y = scene.ego_xy
         s.log("scene/ego", rr.Boxes2D(centers=[[x, y]], half_sizes=[[2.0, 0.9]]))
-        if scene.obstacles:
+        if scene.obstacles and scene.obstacles != self._obstacles:  # static: log when they change
+            self._obstacles = scene.obstacles
             s.log(
                 "scene/obstacles",
                 rr.Points2D(
@@ -186,6 +233,9 @@ class RerunTelemetry:
         self.stream.log("events", rr.TextLog(text, level=level))
 
     def close(self) -> None:
+        for path, series in self._series.items():
+            if series.values:
+                self._send(path, series)
         self.stream.flush()
         self.stream.disconnect()
 
