@@ -34,6 +34,25 @@ def bare_floor(seconds: float) -> tuple[float, float]:
     return keeper.stats.percentile_ms(50), keeper.stats.percentile_ms(99)
 
 
+def sleep_overshoot_p99_ms(fifo: bool, n: int = 500) -> float | None:
+    """p99 of how late a plain time.sleep(10 ms) wakes up: the machine's own floor (None: no SCHED_FIFO)."""
+    if fifo:
+        try:
+            previous = os.sched_getscheduler(0), os.sched_getparam(0)
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))
+        except (OSError, AttributeError):
+            return None
+    late = []
+    for _ in range(n):
+        start = time.monotonic()
+        time.sleep(0.01)
+        late.append((time.monotonic() - start - 0.01) * 1000.0)
+    if fifo:
+        os.sched_setscheduler(0, previous[0], previous[1])
+    late.sort()
+    return round(late[int(0.99 * (n - 1))], 3)
+
+
 def sample_cpu(stop: threading.Event, cpu: dict[str, float], started: dict[str, float]) -> None:
     """CPU seconds per process name, from /proc/<pid>/stat (utime + stime), sampled every 0.5 s."""
     by_pid: dict[int, tuple[str, float]] = {}
@@ -64,6 +83,7 @@ def sample_cpu(stop: threading.Event, cpu: dict[str, float], started: dict[str, 
 
 def main() -> dict[str, object]:
     floor_p50, floor_p99 = bare_floor(10.0)
+    sleep_p99, sleep_fifo_p99 = sleep_overshoot_p99_ms(False), sleep_overshoot_p99_ms(True)
     with tempfile.TemporaryDirectory() as tmp:
         scenario = Path(tmp) / "long_road.yaml"
         scenario.write_text("name: long_road\nseed: 3\nroad_length_m: 700\nobstacles: 4\n")
@@ -92,6 +112,8 @@ def main() -> dict[str, object]:
         "tick_work_p99_ms": round(summary["tick_work_p99_ms"], 3),
         "floor_jitter_p50_ms": round(floor_p50, 3),
         "floor_jitter_p99_ms": round(floor_p99, 3),
+        "sleep_10ms_overshoot_p99_ms": sleep_p99,
+        "sleep_10ms_overshoot_p99_ms_fifo": sleep_fifo_p99,
         "ratio_p99_to_floor": round(summary["tick_jitter_p99_ms"] / floor_p99, 2) if floor_p99 > 0 else None,
         "cpu_share": cpu_share,
         "combined_gain": round(summary["gain"]["combined"], 4),
@@ -101,6 +123,9 @@ def main() -> dict[str, object]:
         f"tick jitter p50 {result['jitter_p50_ms']} ms, p99 {result['jitter_p99_ms']} ms "
         f"(bare Ratekeeper floor p50 {result['floor_jitter_p50_ms']} ms, p99 {result['floor_jitter_p99_ms']} ms; "
         f"ratio {result['ratio_p99_to_floor']}×); work per tick p99 {result['tick_work_p99_ms']} ms"
+    )
+    print(
+        f"a plain time.sleep(10 ms) wakes late by {sleep_p99} ms at p99 ({sleep_fifo_p99} ms under SCHED_FIFO)"
     )
     print("CPU share of one core per process: " + ", ".join(f"{k} {v:.0%}" for k, v in cpu_share.items()))
     print(json.dumps(result))
