@@ -18,7 +18,7 @@ run: $(STAMP)
 test: lint typecheck pytest
 
 lint: $(STAMP)
-	$(BIN)/ruff check seod drivers tools tests bench models
+	$(BIN)/ruff check seod drivers sim tools tests bench models
 
 typecheck: $(STAMP)
 	$(BIN)/mypy

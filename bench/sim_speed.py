@@ -17,10 +17,10 @@ import time
 from dataclasses import replace
 
 import numpy as np
-from seod_drivers.policy import run_closed_loop
-from seod_drivers.scenario import load_scenario
-from seod_drivers.sim import Simulator
-from seod_drivers.sim_render import DASH_M, PALETTE, CameraRenderer, LidarRenderer
+from seod_sim.autopilot import run_closed_loop
+from seod_sim.render import DASH_M, PALETTE, CameraRenderer, LidarRenderer
+from seod_sim.scenario import load_scenario
+from seod_sim.world import Simulator
 
 SEEDS = range(6)
 

@@ -20,9 +20,9 @@ from collections import deque
 from collections.abc import Callable
 from typing import Any
 
-from seod_drivers.policy import GroundTruthPolicy
-from seod_drivers.scenario import load_scenario
-from seod_drivers.sim import SENSORS, Simulator
+from seod_sim.autopilot import GroundTruthPolicy
+from seod_sim.scenario import load_scenario
+from seod_sim.world import SENSORS, Simulator
 
 from seod.clock import Clock
 from seod.drivers import ActuatorCommand, DriverContext, DriverStatus, Frame

@@ -15,8 +15,8 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from seod_drivers.scenario import Scenario
-from seod_drivers.sim import Simulator
+from seod_sim.scenario import Scenario
+from seod_sim.world import Simulator
 
 from seod.aggregate import Aggregate, RadarState, kinematic_yaw_rate
 from seod.controller import Controller, features

@@ -1,4 +1,4 @@
-"""Labelled sensor frames from the project's simulator (seod_drivers.sim), seeded and reproducible.
+"""Labelled sensor frames from the project's simulator (seod_sim.world), seeded and reproducible.
 
 Two kinds of samples, mixed:
 - random poses: a scenario with 0–5 obstacles spread over the last two thirds of the road, the ego
@@ -22,9 +22,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
-from seod_drivers.policy import GroundTruthPolicy
-from seod_drivers.scenario import Scenario, load_scenario
-from seod_drivers.sim import Simulator, VehicleState
+from seod_sim.autopilot import GroundTruthPolicy
+from seod_sim.scenario import Scenario, load_scenario
+from seod_sim.world import Simulator, VehicleState
 
 RANGE_MAX_M = 40.0
 

@@ -124,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"data: {len(train_set)} training + {len(held)} held-out frames ({time.perf_counter() - start:.0f} s)"
     )
-    from seod_drivers.scenario import load_scenario
+    from seod_sim.scenario import load_scenario
 
     range_max = load_scenario("straight_0").lidar.range_max_m
     epochs = {"camera": args.epochs or 20, "lidar": args.epochs or 25}

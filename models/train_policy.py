@@ -73,7 +73,7 @@ def dagger_states(
     `detector_dir`), with seeded steering perturbations so that it also sees how to recover."""
     import dataclasses
 
-    from seod_drivers.scenario import load_scenario
+    from seod_sim.scenario import load_scenario
 
     from models.closed_loop import drive, safety_shield
     from seod.controller import NeuralController

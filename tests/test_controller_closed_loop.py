@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses
 
 import pytest
-from seod_drivers.scenario import load_scenario
+from seod_sim.scenario import load_scenario
 
 from models.closed_loop import DriveResult, drive, safety_shield
 from seod.config import load_config

@@ -14,8 +14,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from seod_drivers.frame_codec import HEADER, FrameFormatError, decode_frame, encode_frame
-from seod_drivers.scenario import load_scenario
-from seod_drivers.sim import Simulator
+from seod_sim.scenario import load_scenario
+from seod_sim.world import Simulator
 
 from seod import drivers
 from seod.clock import VirtualClock
@@ -236,8 +236,8 @@ def test_radar_payload_keeps_objects() -> None:
 
 def test_a_daemon_style_loop_through_the_sim_drivers_reaches_the_end() -> None:
     """Algorithm-1-shaped loop on a VirtualClock: read frames, decide, send, advance τ."""
-    from seod_drivers.policy import GroundTruthPolicy
     from seod_drivers.sim_drivers import SimWorld
+    from seod_sim.autopilot import GroundTruthPolicy
 
     ctx = context(scenario="straight_4", seed=8, autopilot=False)
     radar = create_driver("sim_radar", ctx)

@@ -17,8 +17,6 @@ from seod_drivers.can_bus import open_bus
 from seod_drivers.can_codec import ActuatorCodec, CanCodec
 from seod_drivers.can_hub import CanHub, free_port
 from seod_drivers.can_radar import CanRadarSource
-from seod_drivers.scenario import load_scenario
-from seod_drivers.sim import Simulator
 from seod_drivers.zenoh_frames import (
     PEER_CONFIG,
     PLANT_CONFIG,
@@ -27,6 +25,8 @@ from seod_drivers.zenoh_frames import (
     sensor_key,
     zenoh_config,
 )
+from seod_sim.scenario import load_scenario
+from seod_sim.world import Simulator
 
 from seod.clock import MonotonicClock, VirtualClock
 from seod.config import CanConfig, load_config
@@ -262,7 +262,7 @@ def stop_after(proc: subprocess.Popen[str]) -> tuple[int, str]:
 
 def test_plant_in_process_with_a_virtual_bus() -> None:
     """The Plant class itself on a VirtualClock: deterministic, no real time."""
-    from seod_drivers.plant import Plant
+    from seod_sim.plant import Plant
 
     channel = f"plant-{os.getpid()}"
     config = dataclasses.replace(load_config(), can=CanConfig(interface="virtual", channel=channel))

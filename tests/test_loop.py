@@ -8,8 +8,8 @@ import numpy as np
 import onnx
 import pytest
 from onnx import TensorProto, helper, numpy_helper
-from seod_drivers.scenario import load_scenario
-from seod_drivers.sim import Simulator
+from seod_sim.scenario import load_scenario
+from seod_sim.world import Simulator
 from seod_tools.evaluation import LazyFrames
 
 from seod.clock import VirtualClock

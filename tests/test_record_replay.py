@@ -13,11 +13,11 @@ import pytest
 import yaml
 from mcap.reader import make_reader
 from seod_drivers.can_codec import CanCodec, RadarScanDecoder, RadarScanEncoder
-from seod_drivers.policy import GroundTruthPolicy
 from seod_drivers.recording import RecordingReader
 from seod_drivers.replay import ReplaySource
-from seod_drivers.scenario import load_scenario
-from seod_drivers.sim import Simulator
+from seod_sim.autopilot import GroundTruthPolicy
+from seod_sim.scenario import load_scenario
+from seod_sim.world import Simulator
 from seod_tools.record import main as record_main
 
 from seod.clock import VirtualClock

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from seod_drivers.policy import GroundTruthPolicy, run_closed_loop
-from seod_drivers.scenario import Scenario, load_scenario
-from seod_drivers.sim import Obstacle, Simulator, slip_angle
+from seod_sim.autopilot import GroundTruthPolicy, run_closed_loop
+from seod_sim.scenario import Scenario, load_scenario
+from seod_sim.world import Obstacle, Simulator, slip_angle
 
 from seod.config import ConfigError
 from seod.drivers import ActuatorCommand, CameraFrame, LidarFrame, RadarScan, wrap_angle

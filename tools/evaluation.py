@@ -25,8 +25,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from seod_drivers.scenario import load_scenario
-from seod_drivers.sim import Simulator
+from seod_sim.scenario import load_scenario
+from seod_sim.world import Simulator
 
 from seod.clock import VirtualClock
 from seod.config import DEFAULT_CONFIG, Config, load_config

@@ -48,10 +48,10 @@ def main(argv: list[str] | None = None) -> int:
 
     import zenoh
     from seod_drivers.can_bus import open_bus
-    from seod_drivers.plant import Plant
-    from seod_drivers.scenario import load_scenario
-    from seod_drivers.sim import Simulator
     from seod_drivers.zenoh_frames import PLANT_CONFIG, ZenohFramePublisher, zenoh_config
+    from seod_sim.plant import Plant
+    from seod_sim.scenario import load_scenario
+    from seod_sim.world import Simulator
 
     try:
         config = load_config(args.config)

@@ -25,8 +25,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--max-time-s", type=float, default=60.0)
     args = parser.parse_args(argv)
 
-    from seod_drivers.recorder import record_scenario
-    from seod_drivers.scenario import load_scenario
+    from seod_sim.recorder import record_scenario
+    from seod_sim.scenario import load_scenario
 
     try:
         scenario = load_scenario(args.scenario)

@@ -12,8 +12,8 @@ import itertools
 import math
 from dataclasses import dataclass
 
-from seod_drivers.scenario import Scenario
-from seod_drivers.sim import Obstacle, RunResult, Simulator
+from seod_sim.scenario import Scenario
+from seod_sim.world import Obstacle, RunResult, Simulator
 
 from seod.drivers import ActuatorCommand, GroundTruth
 

@@ -18,10 +18,10 @@ from typing import Any
 
 import yaml
 from seod_drivers.can_codec import ActuatorCodec, CanCodec, RadarScanEncoder
-from seod_drivers.policy import GroundTruthPolicy
 from seod_drivers.recording import CAN_LOG, META, SENSORS_MCAP, RecordingWriter, asdict_scenario
-from seod_drivers.scenario import Scenario
-from seod_drivers.sim import Simulator
+from seod_sim.autopilot import GroundTruthPolicy
+from seod_sim.scenario import Scenario
+from seod_sim.world import Simulator
 
 
 @dataclass

@@ -4,8 +4,8 @@ Deterministic (same scenario and seed ⇒ the same trajectory and the same senso
 and stepped explicitly, so it runs as fast as the CPU allows on a virtual clock or is paced by a
 real one by the caller::
 
-    from seod_drivers.scenario import load_scenario
-    from seod_drivers.sim import Simulator
+    from seod_sim.scenario import load_scenario
+    from seod_sim.world import Simulator
     from seod.drivers import ActuatorCommand
 
     sim = Simulator(load_scenario("straight_2"), seed=7)
@@ -42,8 +42,8 @@ from collections.abc import Collection
 from dataclasses import dataclass, field
 
 import numpy as np
-from seod_drivers.scenario import Scenario
-from seod_drivers.sim_render import CameraRenderer, LidarRenderer, Pose, radar_detections
+from seod_sim.render import CameraRenderer, LidarRenderer, Pose, radar_detections
+from seod_sim.scenario import Scenario
 
 from seod.drivers import (
     ActuatorCommand,

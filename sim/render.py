@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
-from seod_drivers.scenario import CameraSpec, LidarSpec, RadarSpec, Scenario
+from seod_sim.scenario import CameraSpec, LidarSpec, RadarSpec, Scenario
 
 # Colour of each surface class: grass, road, marking, finish band, far haze, sky.
 PALETTE = np.array(

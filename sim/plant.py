@@ -22,9 +22,9 @@ from typing import Literal
 import can
 from seod_drivers.can_bus import drain
 from seod_drivers.can_codec import ActuatorCodec, CanCodec, ErrorCounts, RadarScanEncoder
-from seod_drivers.policy import GroundTruthPolicy
-from seod_drivers.sim import Simulator
 from seod_drivers.zenoh_frames import ZenohFramePublisher
+from seod_sim.autopilot import GroundTruthPolicy
+from seod_sim.world import Simulator
 
 from seod.clock import Clock, Ratekeeper
 from seod.drivers import ActuatorCommand, GroundTruth
