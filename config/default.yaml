@@ -78,6 +78,8 @@ offload:                # offloading to seo-edge over Zenoh (SEO.md §7; seod.of
   retry_after_ms: 1000  # after a failed offload the model runs locally this long, then probes again
   late_grace_ms: 20     # query kept open past the deadline so late replies are counted (never used)
   edge_id: edge0
+  discovery: static     # static: the edge the session reaches | liveliness: every live edge (a fleet, seo-fleet)
+  health_period_ms: 250 # liveliness: how often the edges' load figures are polled
 
 controller:             # main controller π (seod.controller); gains: see ControllerConfig
   kind: neural          # classical | neural (the behaviour-cloned ONNX policy)

@@ -378,6 +378,16 @@ class OffloadConfig:
         default=20.0, metadata=meta(check=non_negative, doc="query open past the deadline: late replies counted")
     )
     edge_id: str = field(default="edge0", metadata=meta(doc="seo-edge instance whose health key is queried"))
+    discovery: Literal["static", "liveliness"] = field(
+        default="static",
+        metadata=meta(
+            doc="static: the one edge the session reaches (plain key); liveliness: every edge whose token "
+            "is alive, each request addressed to the one expected to answer soonest (a fleet)"
+        ),
+    )
+    health_period_ms: float = field(
+        default=250.0, metadata=meta(check=positive, doc="liveliness discovery: how often edges' load is polled")
+    )
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,7 @@ from test_inference_models import detector_model, detector_reference, reshape_mo
 
 from seod.offload import codec
 from seod.offload.process import EdgeProcess, free_port
-from seod.offload.server import offload_key
+from seod.offload.server import health_key, offload_key
 from seod.offload.session import VEHICLE_ZENOH, open_session
 
 pytestmark = pytest.mark.integration
@@ -69,6 +69,13 @@ def _get(session: Any, key: str, payload: bytes, attachment: bytes | None) -> An
     replies = list(session.get(key, payload=payload, attachment=attachment, timeout=2.0))
     assert len(replies) == 1, f"expected exactly one reply on {key}, got {len(replies)}"
     return replies[0]
+
+
+def _health(session: Any, edge_id: str = "edge0") -> dict[str, Any]:
+    replies = [r for r in session.get(health_key("seo", edge_id), timeout=2.0) if r.ok is not None]
+    assert replies, "the health key did not answer"
+    body: dict[str, Any] = json.loads(replies[0].ok.payload.to_bytes())
+    return body
 
 
 def _error_code(reply: Any) -> str:
@@ -186,12 +193,15 @@ def test_health_counts_requests_and_errors_by_code(session: Any, edge: EdgeProce
     assert after["pid"] == edge.pid and after["faults"] == {"delay_ms": 0.0, "mode": "none"}
 
 
-def test_an_expired_request_is_not_run(session: Any, model_files: dict[str, Path]) -> None:
-    # budget 0 ms: by the time a worker picks it up, the vehicle has stopped waiting
+def test_a_request_the_queue_cannot_serve_in_time_is_refused_at_once(session: Any) -> None:
+    # budget 0 ms: no queue can meet it; the edge says so at once, with its backlog, and runs nothing
+    before = _health(session)
     m = _request("camera", smooth_image(CAMERA_SIDE), budget_ms=0.0)
-    assert (
-        _error_code(_get(session, offload_key("seo", "ego1", "camera"), m.payload, m.attachment)) == "expired"
-    )
+    reply = _get(session, offload_key("seo", "ego1", "camera"), m.payload, m.attachment)
+    body = json.loads(reply.err.payload.to_bytes())
+    assert body["error"] == "would_miss" and body["backlog_ms"] >= 0
+    after = _health(session)
+    assert after["would_miss"] == before["would_miss"] + 1 and after["served"] == before["served"]
 
 
 def test_several_vehicles_and_models_are_served_concurrently(model_files: dict[str, Path]) -> None:

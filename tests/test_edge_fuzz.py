@@ -25,7 +25,7 @@ pytestmark = pytest.mark.integration
 
 SIDE = 16
 MALFORMED = 10_000
-IN_FLIGHT = 32  # below the server's queue of 64: every request is validated, none refused as overloaded
+IN_FLIGHT = 32  # below the queue of 64 (and the quota, raised for this one vehicle): none refused as overloaded
 VALID_EVERY = 50
 
 # Values that are wrong for every header field (a name, a dtype, a shape, a version, an index …).
@@ -107,7 +107,7 @@ def test_fuzz_ten_thousand_malformed_requests(tmp_path: Path) -> None:
             except (ValueError, KeyError, TypeError):
                 outcomes["other_error"] += 1  # Zenoh's own "Timeout": the server did not answer
 
-    with EdgeProcess({"camera": model}) as edge:
+    with EdgeProcess({"camera": model}, extra_args=["--vehicle-quota", "64"]) as edge:  # one fuzzing vehicle
         session = open_session(VEHICLE_ZENOH, connect=[edge.endpoint])
         try:
             edge.wait_reachable(session)

@@ -282,7 +282,8 @@ def test_server_slowed_past_the_deadline(
         counters = client.counters()
     check_invariant(run)
     assert counters["accepted"] == 0 and counters["offloads"] > 0
-    assert set(counters["fallbacks"]) == {"timeout"}
+    # Mostly timeouts; a request queued behind replies held back may be refused "expired" (edge_full).
+    assert "timeout" in counters["fallbacks"] and set(counters["fallbacks"]) <= {"timeout", "edge_full"}
     assert counters["late_replies"] > 0  # seen inside the grace period, counted, never used
     assert counters["replies"] >= counters["late_replies"]
 
@@ -367,8 +368,9 @@ def test_property_a_reply_is_used_only_if_it_arrived_by_the_deadline(
             np.testing.assert_allclose(outputs["scores"], EXPECTED["camera"], rtol=1e-4, atol=1e-5)
             assert delay_ms < budget_ms  # a reply held back past the deadline can never be used
         else:
-            # "no_server": a starved machine let the query end before any reply came back.
-            assert client.fallback("camera") in ("timeout", "late", "no_server")
+            # "no_server": a starved machine let the query end before any reply came back;
+            # "edge_full": the edge's queue estimate said at once that the budget could not be met.
+            assert client.fallback("camera") in ("timeout", "late", "no_server", "edge_full")
         # Let a late reply come in (it must not change anything); on a loaded machine it may take a while.
         settle = time.monotonic() + 2.0
         counters = client.counters()
@@ -376,5 +378,5 @@ def test_property_a_reply_is_used_only_if_it_arrived_by_the_deadline(
             client.clock.sleep_until(client.clock.now() + 0.02)
             counters = client.counters()
     assert counters["accepted"] + sum(counters["fallbacks"].values()) == 1
-    if "camera" not in ready and counters["replies"] > 0:  # a reply that came after the deadline was
+    if "camera" not in ready and counters["replies"] > counters["error_replies"]:  # an output after the deadline was
         assert counters["late_replies"] == 1  # seen, counted, dropped

@@ -43,13 +43,24 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     )
     parser.add_argument("--id", default="edge0", help="instance id in the health key")
     parser.add_argument("--key-prefix", default="seo")
-    parser.add_argument("--workers", type=int, default=1, help="worker threads per model")
+    parser.add_argument(
+        "--workers", type=int, default=1, help="requests served at once, across models (the edge's servers)"
+    )
     parser.add_argument("--threads", type=int, default=1, help="onnxruntime intra-op threads per model")
     parser.add_argument(
         "--max-bytes", type=int, default=ServerLimits.max_bytes, help="largest request payload"
     )
     parser.add_argument(
-        "--queue", type=int, default=ServerLimits.queue_size, help="queued requests per model"
+        "--queue", type=int, default=ServerLimits.queue_size, help="queued requests, all vehicles and models"
+    )
+    parser.add_argument(
+        "--vehicle-quota", type=int, default=ServerLimits.vehicle_quota, help="queued requests per vehicle"
+    )
+    parser.add_argument(
+        "--service-ms",
+        type=float,
+        default=0.0,
+        help="each service lasts at least this long: emulates the edge's accelerator (e.g. the platform's T_N)",
     )
     parser.add_argument("--log-level", default="INFO")
     faults = parser.add_argument_group("fault injection (tests only; off by default)")
@@ -94,8 +105,9 @@ def main(argv: list[str] | None = None) -> int:
         edge_id=args.id,
         key_prefix=args.key_prefix,
         workers=args.workers,
-        limits=ServerLimits(max_bytes=args.max_bytes, queue_size=args.queue),
+        limits=ServerLimits(max_bytes=args.max_bytes, queue_size=args.queue, vehicle_quota=args.vehicle_quota),
         faults=FaultInjection(delay_ms=args.fault_delay_ms, mode=args.fault),
+        service_ms=args.service_ms,
     )
     try:
         server.start()

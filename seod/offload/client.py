@@ -19,6 +19,15 @@ and shapes, and arrives before the deadline; anything else is counted, logged (r
 dropped. The Zenoh query stays open `late_grace_ms` past the deadline so that late replies are seen,
 counted and feed the round-trip estimate, but they are never used.
 
+Several edges (`offload.discovery: liveliness`, a fleet behind a Zenoh router): the client follows the
+edges' liveliness tokens, polls their health keys for their load (asynchronously, every
+`health_period_ms`), keeps δ̂ per edge (seod.offload.edges.EdgeBook) and addresses each request to the
+edge expected to answer soonest (`<prefix>/<vehicle>/offload/<model>/<edge>`). An edge that answers
+`would_miss`/`overloaded`/`expired` is full until its backlog drains: the model gates meanwhile (no
+radio energy for a refused request). An edge whose token vanishes is dropped at once and its requests
+in flight fail ("edge_lost") without waiting for a timeout; the model falls back at its fallback tick.
+Each request carries its budget: the time left to the fallback tick after its transmission.
+
 Energy: E_tx (uplink, at the drawn rate) and E_rx (the reply, downlink) go to the EnergyLedger via
 `record_offload`, applied on the loop thread (the ledger is not thread-safe). The fallback's local
 compute is charged by the daemon's `ledger.record(name, Decision.FALLBACK)`, not here.
@@ -26,6 +35,7 @@ compute is charged by the daemon's `ledger.record(name, Decision.FALLBACK)`, not
 
 from __future__ import annotations
 
+import functools
 import heapq
 import itertools
 import json
@@ -38,15 +48,17 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
+import zenoh
 
 from seod.clock import Clock
 from seod.config import OffloadConfig
 from seod.energy import EnergyLedger, WifiRadio
 from seod.inference import TensorSpec
 from seod.offload import codec
-from seod.offload.channel import Channel, EmulatedChannel, MeasuredChannel, ResponseEstimator, transmit_time_s
+from seod.offload.channel import Channel, EmulatedChannel, MeasuredChannel, transmit_time_s
 from seod.offload.codec import CodecError, Message
-from seod.offload.server import health_key, offload_key
+from seod.offload.edges import FULL_CODES, Choice, EdgeBook
+from seod.offload.server import alive_key, edge_of_alive_key, health_key, offload_key
 from seod.offload.session import direct_callback
 
 log = logging.getLogger("seod.offload.client")
@@ -63,6 +75,9 @@ FALLBACK_REASONS = (
     "send_failed",  # session.get raised
     "closed",  # the client was closed
     "not_sent",  # fallback() with nothing in flight (start() was never called for this window)
+    "edge_full",  # the edge answered would_miss / overloaded / expired: it had no room in time
+    "edge_lost",  # the edge's liveliness token vanished while the request was in flight
+    "no_edge",  # no live edge to send to when the request was due
 )
 
 
@@ -94,6 +109,7 @@ class _Request:
     outputs: dict[str, np.ndarray] | None = None
     server_ms: float | None = None
     round_trip_s: float | None = None
+    edge: str | None = None  # the edge it is addressed to (None: the static edge, plain key)
 
     @property
     def tag(self) -> tuple[int, int]:
@@ -102,10 +118,9 @@ class _Request:
 
 @dataclass
 class _Model:
-    estimator: ResponseEstimator
     bits_hint: float = 0.0  # bits of the last request sent (raw input size before the first)
     current: _Request | None = None
-    retry_at: float = -math.inf  # backing off until then after a failure
+    chosen: Choice | None = None  # the edge eta_ticks picked, for the start() that follows
 
 
 @dataclass
@@ -121,6 +136,9 @@ class OffloadStats:
     late_replies: int = 0
     timeouts: int = 0
     skipped_backoff: int = 0  # eta_ticks said "not now" because the model is backing off
+    skipped_full: int = 0  # … because every live edge is full
+    skipped_no_edge: int = 0  # … because no edge is alive
+    edges_lost: int = 0  # liveliness tokens that vanished
     superseded: int = 0  # a new start() replaced an offload that was never concluded
     tx_bits: int = 0
     raw_bits: int = 0
@@ -141,6 +159,9 @@ class OffloadStats:
             "late_replies": self.late_replies,
             "timeouts": self.timeouts,
             "skipped_backoff": self.skipped_backoff,
+            "skipped_full": self.skipped_full,
+            "skipped_no_edge": self.skipped_no_edge,
+            "edges_lost": self.edges_lost,
             "superseded": self.superseded,
             "tx_bits": self.tx_bits,
             "raw_bits": self.raw_bits,
@@ -191,12 +212,15 @@ class OffloadClient:
         self._models: dict[str, _Model] = {}
         for name, io in models.items():
             raw_bits = 8 * sum(math.prod(d or 1 for d in s.shape) * s.dtype.itemsize for s in io.inputs)
-            estimator = ResponseEstimator(
-                prior_rate_bps=_mean_rate(channel),
-                window=config.estimate_window,
-                transmit_in_round_trip=not channel.emulated,
-            )
-            self._models[name] = _Model(estimator, bits_hint=float(raw_bits))
+            self._models[name] = _Model(bits_hint=float(raw_bits))
+        self.fleet = config.discovery == "liveliness"
+        self.book = EdgeBook(
+            prior_rate_bps=_mean_rate(channel),
+            window=config.estimate_window,
+            transmit_in_round_trip=not channel.emulated,
+            static=not self.fleet,
+            min_full_s=tau_s,
+        )
         self.stats = OffloadStats()
         self._lock = threading.Lock()
         self._wake = threading.Condition(self._lock)  # the sender thread waits on it
@@ -207,6 +231,13 @@ class OffloadClient:
         self._warned: Counter[str] = Counter()
         self._message_for: dict[int, Message] = {}  # seq → encoded request, between encoding and sending
         self._closed = False
+        self._next_poll = -math.inf
+        self._liveliness: Any = None
+        if self.fleet:
+            # history=True: the edges already alive are reported at once.
+            self._liveliness = session.liveliness().declare_subscriber(
+                alive_key(config.key_prefix, "*"), direct_callback(self._on_liveliness), history=True
+            )
         self._sender = threading.Thread(target=self._send_loop, name="offload-sender", daemon=True)
         self._sender.start()
 
@@ -219,11 +250,16 @@ class OffloadClient:
             return None
         now = self.clock.now()
         with self._lock:
-            if now < model.retry_at:
-                self.stats.skipped_backoff += 1
+            skipped = self.book.skipped
+            before = (skipped.backoff, skipped.full, skipped.no_edge)
+            choice = self.book.choose(name, model.bits_hint, now)
+            model.chosen = choice
+            if choice is None:
+                self.stats.skipped_backoff += skipped.backoff - before[0]
+                self.stats.skipped_full += skipped.full - before[1]
+                self.stats.skipped_no_edge += skipped.no_edge - before[2]
                 return None
-            estimate = model.estimator.estimate(model.bits_hint)
-        seconds = estimate.total_s + self.config.margin_ms / 1000.0
+        seconds = choice.eta_s + self.config.margin_ms / 1000.0
         return max(1, math.ceil(seconds / self.tau_s - 1e-9))
 
     def ready_now(self) -> frozenset[str]:
@@ -250,8 +286,16 @@ class OffloadClient:
                 self._conclude(old, "superseded")
                 self.stats.superseded += 1
             request = _Request(name, window, next(self._seq), deadline_s, now, copies)
+            chosen = model.chosen
+            if chosen is None or chosen.edge not in self.book.edges or not self.book.edges[chosen.edge].alive:
+                chosen = self.book.choose(name, model.bits_hint, now)  # eta_ticks not asked, or the edge died
+            model.chosen = None
             model.current = request
             self.stats.offloads += 1
+            if chosen is None:
+                self._fail(request, "no_edge")
+                return
+            request.edge = chosen.edge
             heapq.heappush(self._heap, (now, request.seq, request))
             self._wake.notify()
 
@@ -293,7 +337,7 @@ class OffloadClient:
                 reason = "timeout"
             self._conclude(request, reason)
             self.stats.fallbacks[reason] += 1
-            self._back_off(request.name, reason)
+            self._back_off(request, reason)
             self._flush_charges()
             return reason
 
@@ -327,19 +371,52 @@ class OffloadClient:
             self._flush_charges()
             return self.stats.as_dict()
 
-    def estimate(self, name: str) -> dict[str, float]:
-        """The current δ̂ terms of `name` in seconds (for logs and the benchmark)."""
+    def estimate(self, name: str, edge: str | None = None) -> dict[str, float]:
+        """The current δ̂ terms of `name` in seconds on `edge` (default: the static edge, else the
+        first live one), for logs and the benchmark."""
         with self._lock:
             model = self._models[name]
-            e = model.estimator.estimate(model.bits_hint)
+            if edge is None and self.fleet:
+                alive = self.book.alive()
+                edge = alive[0] if alive else None
+            if edge not in self.book.edges:
+                raise KeyError(f"no edge {edge!r}")
+            e = self.book.estimate(edge, name, model.bits_hint, self.clock.now())
             return {
-                "rate_bps": e.rate_bps,
+                "rate_bps": self.book.rate(name).value,
                 "transmit_s": e.transmit_s,
                 "server_s": e.server_s,
                 "network_s": e.network_s,
+                "backlog_s": e.backlog_s,
+            }
+
+    def in_flight(self) -> dict[str, str | None]:
+        """Models with a request still waiting for its reply → the edge it is addressed to."""
+        with self._lock:
+            return {
+                name: m.current.edge
+                for name, m in self._models.items()
+                if m.current is not None
+                and not m.current.concluded
+                and m.current.state in ("queued", "holding", "sent")
+            }
+
+    def edges(self) -> dict[str, Any]:
+        """Per-edge counters and which edges are alive and used (fleet), for summaries."""
+        with self._lock:
+            return {
+                "alive": self.book.alive(),
+                "used": sorted(self.book.used),
+                "per_edge": self.book.counters(),
             }
 
     def close(self) -> None:
+        if self._liveliness is not None:
+            try:
+                self._liveliness.undeclare()
+            except Exception:  # the session may be closed already
+                log.debug("liveliness subscriber undeclare failed", exc_info=True)
+            self._liveliness = None
         with self._wake:
             self._closed = True
             for m in self._models.values():
@@ -373,10 +450,14 @@ class OffloadClient:
         request.state = "failed"
         self._settled.notify_all()
 
-    def _back_off(self, name: str, reason: str) -> None:
-        if reason in ("late",):
-            return  # the server answered; the estimate already learned its round trip
-        self._models[name].retry_at = self.clock.now() + self.config.retry_after_ms / 1000.0
+    def _back_off(self, request: _Request, reason: str) -> None:
+        if reason in ("late", "edge_full", "edge_lost", "no_edge", "closed"):
+            # late: the estimate already learned its round trip; full: gated until the backlog
+            # drains; lost / none: the edge is out of the book anyway
+            return
+        self.book.observe_failure(
+            request.edge, request.name, self.clock.now(), self.config.retry_after_ms / 1000.0
+        )
 
     def _charge(self, name: str, tx_bits: float, up_bps: float, rx_bits: float, down_bps: float) -> None:
         if self.radio is not None:
@@ -406,17 +487,31 @@ class OffloadClient:
 
     def _send_loop(self) -> None:
         while True:
+            poll: list[str] = []
             with self._wake:
-                while not self._closed and (not self._heap or self._heap[0][0] > self.clock.now()):
-                    wait = self._heap[0][0] - self.clock.now() if self._heap else None
-                    self._wake.wait(timeout=wait)
+                while not self._closed:
+                    now = self.clock.now()
+                    if self.fleet and now >= self._next_poll:
+                        self._next_poll = now + self.config.health_period_ms / 1000.0
+                        poll = self.book.alive()
+                        break
+                    if self._heap and self._heap[0][0] <= now:
+                        break
+                    waits = [self._heap[0][0] - now] if self._heap else []
+                    if self.fleet:
+                        waits.append(self._next_poll - now)
+                    self._wake.wait(timeout=min(waits) if waits else None)
                 if self._closed:
                     return
-                _, _, request = heapq.heappop(self._heap)
-                if request.concluded or request.state not in ("queued", "holding"):
-                    self._message_for.pop(request.seq, None)
-                    continue
-                feeds, request.feeds = request.feeds, None
+                if not poll:
+                    _, _, request = heapq.heappop(self._heap)
+                    if request.concluded or request.state not in ("queued", "holding"):
+                        self._message_for.pop(request.seq, None)
+                        continue
+                    feeds, request.feeds = request.feeds, None
+            if poll:
+                self._poll_health(poll)
+                continue
             if request.state == "queued" and feeds is not None:
                 self._prepare(request, feeds)  # encode (off the lock), then hold back by T_tx
             else:
@@ -444,7 +539,7 @@ class OffloadClient:
             hold = transmit_time_s(message.wire_bits, rate)
         else:  # a real link: no hold-back; E_tx at the effective rate measured from recent round trips
             with self._lock:
-                rate = self._models[request.name].estimator.rate.value
+                rate = self.book.rate(request.name).value
             hold = 0.0
         now = self.clock.now()
         # The server drops a request that waited in its queue past the time the vehicle still waits.
@@ -453,7 +548,7 @@ class OffloadClient:
             model = self._models[request.name]
             model.bits_hint = float(message.wire_bits)
             if self.channel.emulated:
-                model.estimator.rate.add(rate)  # the rate this transmission saw: an observation
+                self.book.observe_rate(request.name, rate)  # the rate this transmission saw: an observation
             request.rate_bps = rate
             request.tx_bits = message.wire_bits
             self.stats.raw_bits += 8 * message.raw_bytes
@@ -485,8 +580,9 @@ class OffloadClient:
             request.sent_at = now
             request.state = "sent"
             self.stats.sent += 1
+            self.book.observe_sent(request.edge)
             self._charge(request.name, message.wire_bits, request.rate_bps, 0.0, request.rate_bps)
-        key = offload_key(self.config.key_prefix, self.vehicle, request.name)
+        key = offload_key(self.config.key_prefix, self.vehicle, request.name, request.edge)
         try:
             self.session.get(
                 key,
@@ -553,11 +649,19 @@ class OffloadClient:
                 return
             assert header is not None and outputs is not None
             round_trip = now - (request.sent_at or now)
-            server_s = (header.server_ms or 0.0) / 1000.0
-            self._models[request.name].estimator.observe_reply(
-                bits=sent.wire_bits, round_trip_s=round_trip, server_s=server_s
+            in_time = not (request.concluded or request.state != "sent" or now > request.deadline)
+            self.book.observe_reply(
+                request.edge,
+                request.name,
+                bits=sent.wire_bits,
+                round_trip_s=round_trip,
+                server_s=(header.server_ms or 0.0) / 1000.0,
+                queue_s=(header.queue_ms or 0.0) / 1000.0,
+                backlog_s=None if header.backlog_ms is None else header.backlog_ms / 1000.0,
+                now=now,
+                accepted=in_time,
             )
-            if request.concluded or request.state != "sent" or now > request.deadline:
+            if not in_time:
                 self.stats.late_replies += 1
                 request.problem = request.problem or "late"
                 self._warn(
@@ -586,9 +690,83 @@ class OffloadClient:
                 return
             self.stats.replies += 1
             self.stats.error_replies += 1
+            if code in FULL_CODES:  # load, not a fault: gate on this edge until its backlog drains
+                self.book.observe_full(
+                    request.edge,
+                    _seconds(body.get("backlog_ms")),
+                    self.clock.now(),
+                    request.name,
+                    _seconds(body.get("service_ms")),
+                )
+                if request.state == "sent":
+                    request.problem = "edge_full"
+                return
             self._warn("error_reply", f"{request.name}: the edge answered {code}: {body.get('detail', '')}")
             if request.state == "sent":
                 request.problem = "error_reply"
+
+    def _on_liveliness(self, sample: Any) -> None:
+        """An edge's token appeared (PUT) or vanished (DELETE): add it, or drop it and fail its requests."""
+        edge = edge_of_alive_key(self.config.key_prefix, str(sample.key_expr))
+        if edge is None:
+            return
+        with self._lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.book.add(edge)
+                log.info("edge %s is alive", edge)
+                return
+            if not self.book.remove(edge):
+                return
+            self.stats.edges_lost += 1
+            lost = 0
+            for m in self._models.values():
+                r = m.current
+                if (
+                    r is not None
+                    and r.edge == edge
+                    and not r.concluded
+                    and r.state in ("queued", "holding", "sent")
+                ):
+                    self._fail(r, "edge_lost")
+                    r.problem = "edge_lost"
+                    lost += 1
+            self.book.observe_lost(edge, lost)
+        log.warning("edge %s is gone (liveliness); %d request(s) in flight fall back", edge, lost)
+
+    def _poll_health(self, edges: Sequence[str]) -> None:
+        """Ask each live edge's health key for its load, asynchronously (the reply updates the book)."""
+        for edge in edges:
+            key = health_key(self.config.key_prefix, edge)
+            try:
+                self.session.get(
+                    key,
+                    direct_callback(functools.partial(self._on_health, edge)),
+                    timeout=self.config.health_period_ms / 1000.0,
+                )
+            except Exception as exc:  # a closing session: the next poll tries again
+                with self._lock:
+                    self._warn("health", f"health query on {key} failed: {exc}")
+
+    def _on_health(self, edge: str, reply: Any) -> None:
+        if reply.ok is None:
+            return
+        try:
+            body = json.loads(reply.ok.payload.to_bytes())
+            load = body["load"]
+            backlog_s = _seconds(load["backlog_ms"])
+            if backlog_s is None:
+                raise TypeError("backlog_ms is not a number")
+            service = load.get("service_ms", {})
+            services = {m: _seconds(v) for m, v in service.items()} if isinstance(service, dict) else {}
+        except (ValueError, TypeError, KeyError, AttributeError, UnicodeDecodeError) as exc:
+            with self._lock:
+                self._warn("health", f"edge {edge}: unreadable health answer: {exc}")
+            return
+        with self._lock:
+            self.book.observe_load(edge, backlog_s, self.clock.now())
+            for model, seconds in services.items():
+                if seconds is not None and model in self._models:
+                    self.book.observe_service(edge, model, seconds)
 
     def _on_done(self, request: _Request) -> None:
         with self._lock:
@@ -604,6 +782,13 @@ def fallback_deadline(tick_start_s: float, window_tick: int, last_tick: int | No
     if last_tick is None:
         raise OffloadError("a model that is done at once has no fallback tick")
     return tick_start_s + (last_tick - window_tick) * tau_s
+
+
+def _seconds(ms: Any) -> float | None:
+    """A non-negative finite number of milliseconds from a peer's JSON, in seconds; None otherwise."""
+    if isinstance(ms, bool) or not isinstance(ms, (int, float)) or not math.isfinite(ms) or ms < 0:
+        return None
+    return float(ms) / 1000.0
 
 
 def _mean_rate(channel: Channel) -> float:

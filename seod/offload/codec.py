@@ -4,7 +4,9 @@ Header, UTF-8 JSON, one object:
 
     {"seod": 1, "kind": "request" | "reply", "vehicle": str, "model": str, "window": int, "seq": int,
      "encoding": "raw" | "zlib", "tensors": [{"name": str, "dtype": "<f4", "shape": [1, 3, 64, 64]}, …],
-     "budget_ms": float (request: time the sender will wait), "server_ms": float (reply: processing)}
+     "budget_ms": float (request: time left until the sender's fallback tick, as a duration),
+     "server_ms": float (reply: time at the edge, received → reply), "queue_ms": float (reply: the part
+     of it spent queued), "backlog_ms": float (reply: the wait a new request would see at the edge now)}
 
 Payload: the tensors' C-order little-endian bytes, concatenated in header order; with "zlib" the
 concatenation is one zlib stream. The bits actually sent (payload + header) set the transmission
@@ -68,6 +70,8 @@ class Header:
     tensors: tuple[TensorSpec, ...] = ()
     budget_ms: float | None = None
     server_ms: float | None = None
+    queue_ms: float | None = None
+    backlog_ms: float | None = None
 
     @property
     def tag(self) -> tuple[str, str, int, int]:
@@ -87,8 +91,10 @@ class Header:
         }
         if self.budget_ms is not None:
             body["budget_ms"] = self.budget_ms
-        if self.server_ms is not None:
-            body["server_ms"] = self.server_ms
+        for key in ("server_ms", "queue_ms", "backlog_ms"):
+            value = getattr(self, key)
+            if value is not None:
+                body[key] = value
         return json.dumps(body, separators=(",", ":")).encode()
 
 
@@ -122,6 +128,8 @@ def encode(
     level: int = 1,
     budget_ms: float | None = None,
     server_ms: float | None = None,
+    queue_ms: float | None = None,
+    backlog_ms: float | None = None,
 ) -> Message:
     """Encode `tensors` (name → array) into a message; `level` is zlib's (1: fastest)."""
     if encoding not in ENCODINGS:
@@ -138,7 +146,9 @@ def encode(
         chunks.append(a.tobytes())
     data = b"".join(chunks)
     payload = zlib.compress(data, level) if encoding == "zlib" else data
-    header = Header(kind, vehicle, model, window, seq, encoding, tuple(specs), budget_ms, server_ms)
+    header = Header(
+        kind, vehicle, model, window, seq, encoding, tuple(specs), budget_ms, server_ms, queue_ms, backlog_ms
+    )
     return Message(header, header.to_json(), payload, len(data))
 
 
@@ -236,6 +246,8 @@ def parse_header(attachment: bytes | None, *, max_bytes: int = DEFAULT_MAX_BYTES
         tuple(specs),
         _optional_ms(body, "budget_ms"),
         _optional_ms(body, "server_ms"),
+        _optional_ms(body, "queue_ms"),
+        _optional_ms(body, "backlog_ms"),
     )
 
 
