@@ -25,7 +25,7 @@ pytestmark = pytest.mark.integration
 
 SIDE = 16
 MALFORMED = 10_000
-IN_FLIGHT = 32  # below the queue of 64 (and the quota, raised for this one vehicle): none refused as overloaded
+IN_FLIGHT = 32  # below the queue (64) and the quota (raised for this one vehicle): none refused
 VALID_EVERY = 50
 
 # Values that are wrong for every header field (a name, a dtype, a shape, a version, an index …).

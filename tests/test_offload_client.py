@@ -378,5 +378,5 @@ def test_property_a_reply_is_used_only_if_it_arrived_by_the_deadline(
             client.clock.sleep_until(client.clock.now() + 0.02)
             counters = client.counters()
     assert counters["accepted"] + sum(counters["fallbacks"].values()) == 1
-    if "camera" not in ready and counters["replies"] > counters["error_replies"]:  # an output after the deadline was
-        assert counters["late_replies"] == 1  # seen, counted, dropped
+    if "camera" not in ready and counters["replies"] > counters["error_replies"]:
+        assert counters["late_replies"] == 1  # an output after the deadline was seen, counted, dropped

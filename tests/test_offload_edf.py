@@ -55,14 +55,29 @@ def test_a_job_the_queue_cannot_serve_in_time_is_refused_at_once_with_the_backlo
         assert q.offer(job("a", 0.030), 0.0).admitted  # the third just fits: it finishes at 30 ms
     q.take(0.0)  # one in service until 10 ms, two queued: 30 ms of work ahead
     assert q.backlog_s(0.0) == pytest.approx(0.030)
-    refused = q.offer(job("b", 0.035), 0.0)  # 30 ms wait + 10 ms service > 35 ms
+    refused = q.offer(job("a", 0.035), 0.0)  # 30 ms wait + 10 ms service > 35 ms
     assert refused.verdict == "would_miss" and refused.backlog_s == pytest.approx(0.030)
-    assert q.offer(job("b", 0.045), 0.0).admitted
+    assert not refused.displaced and len(q) == 2  # nothing moved
+    assert q.offer(job("a", 0.045), 0.0).admitted
     # An earlier deadline goes ahead of the queued ones: it only waits for the job in service.
     # (Admitting it may push a queued job past its deadline: that one is dropped at take, never served late.)
-    early = q.offer(job("c", 0.021), 0.0)
+    early = q.offer(job("a", 0.021), 0.0)
     assert early.admitted and early.start_s == pytest.approx(0.010)
     assert q.stats.would_miss == 1
+
+
+def test_a_vehicle_served_less_takes_the_place_of_one_served_more() -> None:
+    q: EdfQueue[None] = EdfQueue(1)
+    for _ in range(3):
+        assert q.offer(job("a", 0.030), 0.0).admitted
+    q.take(0.0)  # a has been served once; two of its jobs queued until 30 ms
+    newcomer = q.offer(job("b", 0.035), 0.0)  # would miss behind a's jobs: one of them makes room
+    assert newcomer.admitted and [j.vehicle for j in newcomer.displaced] == ["a"]
+    assert sorted(j.vehicle for j in q.queued()) == ["a", "b"] and q.stats.displaced == 1
+    assert [j.vehicle for j in q.offer(job("c", 0.036), 0.0).displaced] == ["a"]
+    # a vehicle never displaces another served as little as itself: b and c stay, d is refused
+    refused = q.offer(job("d", 0.037), 0.0)
+    assert refused.verdict == "would_miss" and sorted(j.vehicle for j in q.queued()) == ["b", "c"]
 
 
 def test_capacity_and_per_vehicle_quota() -> None:
@@ -146,7 +161,7 @@ def test_property_no_job_is_ever_served_past_its_deadline(
 def test_a_flooding_vehicle_cannot_starve_the_others() -> None:
     """One vehicle keeps the queue full, three others keep one request each queued: each of the three
     gets at least half its fair share of the services."""
-    q: EdfQueue[None] = EdfQueue(1, EdfLimits(capacity=64, vehicle_quota=8, fair_window=64))
+    q: EdfQueue[None] = EdfQueue(1, EdfLimits(capacity=64, vehicle_quota=8))
     now = 0.0
     for _ in range(600):
         # the flood: tight deadlines, always at its quota

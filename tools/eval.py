@@ -4,6 +4,7 @@ seo-eval --out DIR [--runs N] [--obstacles 0 2 4] [--methods offloading gating]
          [--controls filtered unfiltered] [--tau-ms 20 25] [--seed S] [--no-oracle]
          [--backend process|dask|serial] [--workers N] [--scheduler tcp://127.0.0.1:8786]
 seo-eval sensor-gating [--window W] [--tau-ms T] [--runs N] --json
+seo-eval fleet [--vehicles 1 8 64 256] [--edges 1 4] [--json]   (seod_tools.eval_fleet)
 """
 
 from __future__ import annotations
@@ -140,6 +141,10 @@ def run_sensor_gating(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
+        if argv and argv[0] == "fleet":  # the virtual fleet: seod_tools.eval_fleet
+            from seod_tools import eval_fleet
+
+            return eval_fleet.main(argv[1:])
         if argv and argv[0] == "sensor-gating":
             return run_sensor_gating(_sensor_parser().parse_args(argv[1:]))
         return run_protocol(_protocol_parser().parse_args(argv))

@@ -739,7 +739,7 @@ class OffloadClient:
             key = health_key(self.config.key_prefix, edge)
             try:
                 self.session.get(
-                    key,
+                    f"{key}?vehicle={self.vehicle}",  # the edge's load as this vehicle will see it
                     direct_callback(functools.partial(self._on_health, edge)),
                     timeout=self.config.health_period_ms / 1000.0,
                 )

@@ -9,10 +9,13 @@ own lock) and the virtual fleet (seod.offload.fleet_sim, on a virtual clock) run
   at once as `would_miss`, so no edge time goes to a reply nobody can use and the vehicle learns that
   the edge is full before it waits. A full queue answers `overloaded`; a vehicle already holding
   `vehicle_quota` queued jobs answers `quota` (a flood fills only its own share).
-- **Order** (`take`): EDF, except that a vehicle served more than its fair share of the last
-  `fair_window` services, while other vehicles wait, goes after the vehicles below their share
-  (fair share = the window over the backlogged vehicles, plus a quarter of it as slack). Under a flood
-  every backlogged vehicle keeps at least ~3/4 of its fair share; with even load the order is EDF.
+- **Fairness**: each vehicle's *share* is its count of services, decaying with time constant
+  `fair_horizon_s`. At `take`, a vehicle whose share is above 1.25× the mean of the backlogged
+  vehicles' (+1) goes after the others: under a flood every backlogged vehicle keeps most of its fair
+  share; with even load the order is EDF. At `offer`, when the queue is full in time, a request from a
+  vehicle served less takes the place of queued requests of vehicles served more (share ≥ its own + 1);
+  those are handed back in `Admission.displaced` to be refused at once, still before their deadlines.
+  Saturated, the edge thus serves its vehicles in turn instead of whoever happens to ask first.
 - **Expiry**: a job whose deadline can no longer be met when a server frees up is handed back by
   `take` in `expired` instead of being served.
 - **Load figure** (`backlog_s`): the wait a new request would see now — what the edge advertises on its
@@ -26,10 +29,10 @@ from __future__ import annotations
 import heapq
 import itertools
 import math
-from collections import Counter, deque
+from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass, field
-from typing import Generic, Literal, TypeVar
+from typing import Any, Generic, Literal, TypeVar
 
 T = TypeVar("T")
 
@@ -40,12 +43,14 @@ Verdict = Literal["admitted", "would_miss", "overloaded", "quota"]
 class EdfLimits:
     capacity: int = 64  # queued jobs, all vehicles
     vehicle_quota: int = 8  # queued jobs per vehicle
-    fair_window: int = 64  # services over which shares are counted
+    fair_horizon_s: float = 10.0  # time constant of the decaying service counts (shares)
     reply_margin_s: float = 0.001  # the reply's trip back: it must leave this long before the deadline
 
     def __post_init__(self) -> None:
-        if self.capacity < 1 or self.vehicle_quota < 1 or self.fair_window < 1:
-            raise ValueError("capacity, vehicle_quota and fair_window must be >= 1")
+        if self.capacity < 1 or self.vehicle_quota < 1:
+            raise ValueError("capacity and vehicle_quota must be >= 1")
+        if not (self.fair_horizon_s > 0 and math.isfinite(self.fair_horizon_s)):
+            raise ValueError("fair_horizon_s must be a positive number")
         if not (self.reply_margin_s >= 0 and math.isfinite(self.reply_margin_s)):
             raise ValueError("reply_margin_s must be a finite number >= 0")
 
@@ -71,6 +76,7 @@ class Admission:
     verdict: Verdict
     backlog_s: float  # the wait a new request sees now (load figure)
     start_s: float = math.nan  # predicted wait before this job starts (admitted / would_miss)
+    displaced: list[Any] = field(default_factory=list)  # queued jobs it replaced: refuse them now
 
     @property
     def admitted(self) -> bool:
@@ -84,6 +90,7 @@ class EdfStats:
     overloaded: int = 0
     quota: int = 0
     expired: int = 0
+    displaced: int = 0
     served: int = 0
     busy_s: float = 0.0  # server time spent serving
     served_by_vehicle: Counter[str] = field(default_factory=Counter)
@@ -101,8 +108,7 @@ class EdfQueue(Generic[T]):
         self._seq = itertools.count()
         self._queued_by: Counter[str] = Counter()
         self._busy: dict[int, Job[T]] = {}  # seq → job in service
-        self._recent: deque[str] = deque(maxlen=limits.fair_window)
-        self._recent_count: Counter[str] = Counter()
+        self._share: dict[str, tuple[float, float]] = {}  # vehicle → (decayed services, as of time)
         self.stats = EdfStats()
 
     # --- state ----------------------------------------------------------------------------------------
@@ -124,49 +130,94 @@ class EdfQueue(Generic[T]):
         heapq.heapify(waits)
         return waits
 
-    def wait_s(self, now: float, deadline: float = math.inf) -> float:
+    def wait_s(self, now: float, deadline: float = math.inf, vehicle: str | None = None) -> float:
         """Predicted wait before a new job with `deadline` starts: the queued jobs EDF serves first
-        (deadline ≤ `deadline`) are list-scheduled on the servers after the jobs in service."""
+        (deadline ≤ `deadline`) are list-scheduled on the servers after the jobs in service. For
+        `vehicle`, the queued jobs it would displace (of vehicles served more) do not count."""
         free = self._free_times(now)
+        floor = self.share(vehicle, now) + 1.0 if vehicle is not None else math.inf
         for d, _, job in sorted(self._heap):
             if d > deadline:
                 break
+            if self.share(job.vehicle, now) >= floor:
+                continue
             heapq.heappush(free, heapq.heappop(free) + job.service_s)
         return free[0]
 
-    def backlog_s(self, now: float) -> float:
-        """The load figure: the wait a request with no deadline pressure would see now."""
-        return self.wait_s(now)
+    def backlog_s(self, now: float, vehicle: str | None = None) -> float:
+        """The load figure: the wait a request with no deadline pressure would see now (from
+        `vehicle`: given its fair share, see `wait_s`)."""
+        return self.wait_s(now, vehicle=vehicle)
 
     # --- admission ------------------------------------------------------------------------------------
 
     def offer(self, job: Job[T], now: float) -> Admission:
         """Admit `job` or say why not (at once; nothing is queued when the verdict is not "admitted")."""
-        if len(self._heap) >= self.limits.capacity:
-            self.stats.overloaded += 1
-            return Admission("overloaded", self.backlog_s(now))
         if self._queued_by[job.vehicle] >= self.limits.vehicle_quota:
             self.stats.quota += 1
-            return Admission("quota", self.backlog_s(now))
+            return Admission("quota", self.backlog_s(now, job.vehicle))
+        full = len(self._heap) >= self.limits.capacity
         wait = self.wait_s(now, job.deadline)
-        if now + wait + job.service_s > job.deadline:
-            self.stats.would_miss += 1
-            return Admission("would_miss", self.backlog_s(now), wait)
+        displaced: list[Job[T]] = []
+        if full or now + wait + job.service_s > job.deadline:
+            room = self._make_room(job, now)
+            if room is None:
+                if full:
+                    self.stats.overloaded += 1
+                    return Admission("overloaded", self.backlog_s(now, job.vehicle))
+                self.stats.would_miss += 1
+                return Admission("would_miss", self.backlog_s(now, job.vehicle), wait)
+            displaced = room
+            wait = self.wait_s(now, job.deadline)
         job.seq = next(self._seq)
         heapq.heappush(self._heap, (job.deadline, job.seq, job))
         self._queued_by[job.vehicle] += 1
         self.stats.admitted += 1
-        return Admission("admitted", self.backlog_s(now), wait)
+        self.stats.displaced += len(displaced)
+        return Admission("admitted", self.backlog_s(now), wait, displaced)
+
+    def _make_room(self, job: Job[T], now: float) -> list[Job[T]] | None:
+        """Queued jobs of vehicles served more than `job`'s whose removal lets `job` in (a free slot,
+        its deadline met), most served first; None if there are none such (nothing is removed then)."""
+        mine = self.share(job.vehicle, now)
+        victims = sorted(
+            (j for _, _, j in self._heap if self.share(j.vehicle, now) >= mine + 1.0),
+            key=lambda j: (-self.share(j.vehicle, now), -j.deadline),
+        )
+        if not victims:
+            return None
+        kept = list(self._heap)
+        removed: list[Job[T]] = []
+        for victim in victims:
+            removed.append(victim)
+            gone = {j.seq for j in removed}
+            self._heap = [entry for entry in kept if entry[1] not in gone]
+            heapq.heapify(self._heap)
+            fits = now + self.wait_s(now, job.deadline) + job.service_s <= job.deadline
+            if fits and len(self._heap) < self.limits.capacity:
+                for j in removed:
+                    self._queued_by[j.vehicle] -= 1
+                    if self._queued_by[j.vehicle] <= 0:
+                        del self._queued_by[j.vehicle]
+                return removed
+        self._heap = kept  # no room even so: leave the queue as it was
+        heapq.heapify(self._heap)
+        return None
+
+    def share(self, vehicle: str, now: float) -> float:
+        """The vehicle's services, decayed with time constant `fair_horizon_s`."""
+        value, at = self._share.get(vehicle, (0.0, now))
+        return value * math.exp(-max(0.0, now - at) / self.limits.fair_horizon_s)
 
     # --- service --------------------------------------------------------------------------------------
 
-    def _over_share(self) -> set[str]:
+    def _over_share(self, now: float) -> set[str]:
         backlogged = [v for v, n in self._queued_by.items() if n > 0]
-        if len(backlogged) < 2 or not self._recent:
+        if len(backlogged) < 2:
             return set()
-        fair = len(self._recent) / len(backlogged)
-        limit = fair * 1.25
-        return {v for v in backlogged if self._recent_count[v] > limit}
+        shares = {v: self.share(v, now) for v in backlogged}
+        limit = 1.25 * sum(shares.values()) / len(shares) + 1.0
+        return {v for v, x in shares.items() if x > limit}
 
     def take(self, now: float) -> tuple[Job[T] | None, list[Job[T]]]:
         """The next job to serve (None: nothing servable or every server busy), and the jobs dropped
@@ -175,7 +226,7 @@ class EdfQueue(Generic[T]):
         if len(self._busy) >= self.servers:
             return None, expired
         while self._heap:
-            over = self._over_share()
+            over = self._over_share(now)
             chosen_index = 0
             if over:
                 ordered = sorted(range(len(self._heap)), key=lambda i: self._heap[i][:2])
@@ -190,7 +241,7 @@ class EdfQueue(Generic[T]):
                 continue
             job.started = now
             self._busy[job.seq] = job
-            self._served(job.vehicle)
+            self._served(job.vehicle, now)
             return job, expired
         return None, expired
 
@@ -217,12 +268,8 @@ class EdfQueue(Generic[T]):
         if self._queued_by[job.vehicle] <= 0:
             del self._queued_by[job.vehicle]
 
-    def _served(self, vehicle: str) -> None:
-        if len(self._recent) == self._recent.maxlen:
-            old = self._recent[0]
-            self._recent_count[old] -= 1
-            if self._recent_count[old] <= 0:
-                del self._recent_count[old]
-        self._recent.append(vehicle)
-        self._recent_count[vehicle] += 1
+    def _served(self, vehicle: str, now: float) -> None:
+        self._share[vehicle] = (self.share(vehicle, now) + 1.0, now)
+        if len(self._share) > 4 * self.limits.capacity:  # forget vehicles whose share has decayed away
+            self._share = {v: (x, t) for v, (x, t) in self._share.items() if self.share(v, now) > 0.01}
         self.stats.served_by_vehicle[vehicle] += 1

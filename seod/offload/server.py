@@ -98,6 +98,15 @@ def offload_key(prefix: str, vehicle: str, model: str, edge: str | None = None) 
     return key if edge is None else f"{key}/{edge}"
 
 
+def _parameter(query: Any, name: str) -> str | None:
+    """A selector parameter of `query` (`key?name=value`), None if absent or unreadable."""
+    try:
+        value = query.parameters.get(name)
+    except Exception:  # a zenoh version without parameters: no per-vehicle figure
+        return None
+    return str(value)[:128] if value else None
+
+
 def alive_key(prefix: str, edge_id: str) -> str:
     """The edge's liveliness token."""
     return f"{prefix}/edge/{edge_id}/alive"
@@ -265,7 +274,14 @@ class EdgeServer:
                 admission = self._queue.offer(job, received)
                 if admission.admitted:
                     self._ready.notify()
-                    return
+            for old in admission.displaced:  # a vehicle served less took their place: they fall back now
+                self._reply_error(
+                    old.item.query, old.model, old.item.header, "would_miss",
+                    "displaced by a vehicle served less (fair share)",
+                    backlog_ms=admission.backlog_s * 1000.0, service_ms=old.service_s * 1000.0,
+                )  # fmt: skip
+            if admission.admitted:
+                return
             verdict = admission.verdict
             backlog_ms = admission.backlog_s * 1000.0
             if verdict == "would_miss":
@@ -304,8 +320,12 @@ class EdgeServer:
 
     def _health(self, query: Any) -> None:
         try:
+            # `?vehicle=ID`: the load figure as that vehicle sees it (its fair share counts; a hint only)
+            vehicle = _parameter(query, "vehicle")
             query.reply(
-                query.key_expr, json.dumps(self.counters()).encode(), encoding=zenoh.Encoding.APPLICATION_JSON
+                query.key_expr,
+                json.dumps(self.counters(vehicle)).encode(),
+                encoding=zenoh.Encoding.APPLICATION_JSON,
             )
         except Exception:  # the asker went away: nothing to answer
             log.debug("health reply failed", exc_info=True)
@@ -369,7 +389,7 @@ class EdgeServer:
             server_ms = (now - job.received) * 1000.0
             queue_ms = (started - job.received) * 1000.0
             with self._lock:
-                backlog_ms = self._queue.backlog_s(now) * 1000.0
+                backlog_ms = self._queue.backlog_s(now, header.vehicle) * 1000.0
             self._reply_ok(query, name, header, outputs, server_ms, queue_ms, backlog_ms)
         except CodecError as exc:
             self._reply_error(query, name, header, exc.code, exc.detail)
@@ -484,13 +504,14 @@ class EdgeServer:
             if server_ms is not None:
                 self._server_ms_total[name] += server_ms
 
-    def load(self) -> dict[str, Any]:
-        """The load figure vehicles choose by: the wait a new request sees now, and what makes it."""
+    def load(self, vehicle: str | None = None) -> dict[str, Any]:
+        """The load figure vehicles choose by: the wait a new request (of `vehicle`) sees now, and
+        what makes it."""
         with self._lock:
             now = self._clock()
             uptime = max(1e-9, now - self._started_at)
             return {
-                "backlog_ms": round(self._queue.backlog_s(now) * 1000.0, 3),
+                "backlog_ms": round(self._queue.backlog_s(now, vehicle) * 1000.0, 3),
                 "queued": len(self._queue),
                 "busy": self._queue.busy,
                 "workers": self.workers,
@@ -498,8 +519,8 @@ class EdgeServer:
                 "service_ms": {m: round(a.value * 1000.0, 3) for m, a in self._service_estimate.items()},
             }
 
-    def counters(self) -> dict[str, Any]:
-        load = self.load()
+    def counters(self, vehicle: str | None = None) -> dict[str, Any]:
+        load = self.load(vehicle)
         with self._lock:
             models = {
                 name: dict(c) | {"mean_server_ms": self._server_ms_total[name] / c["ok"] if c["ok"] else None}
