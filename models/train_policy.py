@@ -4,7 +4,7 @@ Data: seeded random situations in the lane frame — 0 to 4 obstacles ahead or j
 across the usable width, the ego anywhere across it at a heading of up to ±0.35 rad and 6–16 m/s —
 turned into the controller's features by seod.controller.occupancy_profile and labelled with
 seod.controller.classical_command (models/policy_data.py); then one DAgger round: the states the
-exported policy visits in closed loop on the §9 scenarios (with the detectors and Ψ, half the runs
+exported policy visits in closed loop (seod.closed_loop) on the §9 scenarios (with the detectors and Ψ, half the runs
 with steering perturbations), labelled by the classical law, are added and the policy fine-tuned.
 
     .venv/bin/python -m models.train_policy [--samples N] [--epochs E] [--out models/policy.onnx]
@@ -13,9 +13,11 @@ with steering perturbations), labelled by the classical law, are added and the p
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -24,8 +26,13 @@ from torch import nn
 
 from models.common import MODELS_DIR, export, seed_all, train
 from models.policy_data import labels, synthetic_features
-from seod.config import DEFAULT_CONFIG, ControllerConfig, load_config
-from seod.controller import EXTRA_FEATURES, feature_count
+from seod.aggregate import Theta
+from seod.closed_loop import simulate
+from seod.config import DEFAULT_CONFIG, Config, ControllerConfig, load_config
+from seod.controller import EXTRA_FEATURES, feature_count, features
+from seod.drivers import ActuatorCommand
+from seod.loop import ControllerPort
+from seod.runtime import build_detectors
 
 HIDDEN = 96
 
@@ -66,37 +73,57 @@ def evaluate(
     }
 
 
+class Perturbed:
+    """π with a seeded steering offset added (before Ψ), recording the features of every state it sees."""
+
+    def __init__(self, config: ControllerConfig, noise: Callable[[int], float] | None) -> None:
+        self.inner: ControllerPort | None = None
+        self.config = config
+        self.noise = noise
+        self.ticks = 0
+        self.features: list[np.ndarray] = []
+
+    def wrap(self, inner: ControllerPort) -> Perturbed:
+        """For `simulate(controller=...)`: this wrapper around the loop's own π."""
+        self.inner = inner
+        return self
+
+    def control(self, theta: Theta) -> ActuatorCommand:
+        assert self.inner is not None
+        self.features.append(features(theta, self.config))
+        u = self.inner.control(theta)
+        if self.noise is not None:
+            u = ActuatorCommand(u.steering_rad + self.noise(self.ticks), u.throttle, u.brake)
+        self.ticks += 1
+        return u
+
+
 def dagger_states(
-    policy_path: Path, detector_dir: Path, config: ControllerConfig, runs: int, seed: int
+    policy_path: Path, detector_dir: Path, base: Config, runs: int, seed: int
 ) -> np.ndarray:
-    """Features of the states the policy visits in closed loop (with Ψ and the detectors in
-    `detector_dir`), with seeded steering perturbations so that it also sees how to recover."""
-    import dataclasses
-
-    from seod_sim.scenario import load_scenario
-
-    from models.closed_loop import drive, safety_shield
-    from seod.controller import NeuralController
-    from seod.detectors import OnnxDetector
-
-    detectors = {n: OnnxDetector(detector_dir / f"{n}_detector.onnx", name=n) for n in ("camera", "lidar")}
-    policy = NeuralController(dataclasses.replace(config, kind="neural", model=policy_path))
+    """Features of the states the policy visits in closed loop (seod.closed_loop: Ψ on, the detectors
+    in `detector_dir` at full rate), with seeded steering perturbations so that it also sees how to
+    recover."""
+    config = base.replace(
+        pipelines=[
+            dataclasses.replace(p, model=detector_dir / f"{p.name}_detector.onnx", optimization="none")
+            if p.subset == "optimizable"
+            else p
+            for p in base.pipelines
+        ],
+        controller=dataclasses.replace(base.controller, kind="neural", model=policy_path),
+        safety=dataclasses.replace(base.safety, filtered=True),
+    )
+    detectors = build_detectors(config)
     rng = np.random.default_rng([seed, 77])
     states: list[np.ndarray] = []
     for i in range(runs):
-        scenario = load_scenario(("straight_0", "straight_2", "straight_4", "straight_4")[i % 4])
+        scenario = ("straight_0", "straight_2", "straight_4", "straight_4")[i % 4]
         kicks = rng.normal(0.0, 0.15, 64)  # a steering offset held for 0.5 s, every 0.5 s, on half the runs
         noise = (lambda tick, k=kicks: float(k[(tick // 25) % 64])) if i % 2 else None
-        result = drive(
-            scenario,
-            1000 + i,
-            policy,
-            detectors,
-            shield=safety_shield(),
-            steering_noise=noise,
-            record_features=True,
-        )
-        states.extend(result.features)
+        perturbed = Perturbed(config.controller, noise)
+        simulate(config, scenario, 1000 + i, detectors=detectors, controller=perturbed.wrap)
+        states.extend(perturbed.features)
     return np.array(states, dtype=np.float32)
 
 
@@ -112,7 +139,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     torch.set_num_threads(2)
     seed_all(args.seed)
-    config = load_config(args.config).controller
+    base = load_config(args.config)
+    config = base.controller
 
     x = synthetic_features(args.samples, config, args.seed)
     y = labels(x, config)
@@ -130,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
     export(model, (torch.zeros(1, feature_count(config)),), args.out, ["features"], ["command"])
     dagger = 0
     if args.dagger_runs > 0:
-        visited = dagger_states(args.out, args.detectors, config, args.dagger_runs, args.seed)
+        visited = dagger_states(args.out, args.detectors, base, args.dagger_runs, args.seed)
         dagger = len(visited)
         print(f"policy: DAgger round, {dagger} closed-loop states labelled by the classical law")
         x = np.concatenate([x, visited, visited])  # twice: they are the states that matter

@@ -1,16 +1,15 @@
 """seod, the real-time daemon: SEO.md §5 every τ against the configured drivers.
 
 A small class in the style of openpilot's car daemon: `state_update()` reads the drivers (radar,
-camera, LiDAR) into the loop, `controls_update()` runs π and Ψ and sends the command to the
-actuators, `optimize_update()` runs the window logic for Λ' (local runs, offloads, fallbacks), and
-`publish()` logs the tick and pets the watchdog; `step()` calls them in that order. Its drivers,
-telemetry, notifier and clock are constructor arguments, so tests inject real in-process buses and
-replay/evaluation inject a virtual clock.
+camera, LiDAR, ground truth), then the tick itself is `seod.closed_loop.run_tick` — the one sequence
+every closed loop runs (state update of the loop, π and Ψ with the command sent to the actuators, the
+window logic for Λ') — and `publish()` logs the tick and pets the watchdog; `step()` calls them in that
+order. Its drivers, telemetry, notifier and clock are constructor arguments, so tests inject real
+in-process buses and replay/evaluation inject a virtual clock.
 """
 
 from __future__ import annotations
 
-import json
 import logging
 import time
 from collections import deque
@@ -19,7 +18,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from seod import strict_json
 from seod.clock import Clock, Ratekeeper
+from seod.closed_loop import run_tick
 from seod.drivers import (
     ActuatorSink,
     CameraFrame,
@@ -109,9 +110,11 @@ class Seod:
         """What the last tick did."""
         return self._record
 
-    # -- the four steps ------------------------------------------------------------------------------
+    # -- the steps of a tick ------------------------------------------------------------------------------
 
-    def state_update(self) -> None:
+    def state_update(self) -> tuple[RadarScan | None, bool]:
+        """Read every driver; returns the newest radar scan (None: nothing new) and whether the
+        critical path reported an error since the last tick."""
         scans = [f for f in self.radar.read() if isinstance(f, RadarScan)]
         radar_status = self.radar.status()
         for name, source in self.sources.items():
@@ -126,13 +129,7 @@ class Seod:
         errors = radar_status.error_count
         fault = errors > self._radar_errors_seen
         self._radar_errors_seen = errors
-        self.loop.state_update(scans[-1] if scans else None, self._frames, critical_fault=fault)
-
-    def controls_update(self) -> None:
-        self.actuator.send(self.loop.controls_update())
-
-    def optimize_update(self) -> None:
-        _, self._record = self.loop.optimize_update()
+        return (scans[-1] if scans else None), fault
 
     def publish(self) -> None:
         record = self._record
@@ -166,9 +163,8 @@ class Seod:
 
     def step(self) -> None:
         self._tick_started = self.clock.now()
-        self.state_update()
-        self.controls_update()
-        self.optimize_update()
+        radar, fault = self.state_update()
+        _, self._record = run_tick(self.loop, radar, self._frames, self.actuator.send, critical_fault=fault)
         self.publish()
         self.stats.ticks += 1
 
@@ -255,7 +251,7 @@ def write_summary(path: Path, summary: Mapping[str, Any]) -> None:
     """Write atomically, so a reader never sees half a summary (SIGTERM mid-write)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(summary, indent=2, sort_keys=True, default=float) + "\n")
+    tmp.write_text(strict_json.dumps(summary, indent=2, sort_keys=True) + "\n")
     tmp.replace(path)
 
 

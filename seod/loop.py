@@ -153,6 +153,8 @@ class SeoLoop:
         self._command = ActuatorCommand()
         self._desired = ActuatorCommand()
         self._shielded = Shielded(0.0, False, [])
+        self.theta: Theta = self.aggregate.snapshot(clock.now())  # what π saw at the last controls_update
+        self.braking = False  # the last command is the braking fallback (no admissible steering)
         self._t0 = clock.now()
         self._was_stale = False
         self._offloaded: dict[str, tuple[float, float]] = {}  # name → (frame stamp, send time)
@@ -212,6 +214,7 @@ class SeoLoop:
     def controls_update(self) -> ActuatorCommand:
         """u ← π(Θ); u' ← Ψ(x, u). Returns u', the command to send this tick."""
         theta = self.aggregate.snapshot(self.clock.now())
+        self.theta = theta
         desired = self.controller.control(theta)
         shielded = self.safety.shield(
             self._obstacles(), desired.steering_rad

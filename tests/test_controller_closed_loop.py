@@ -1,21 +1,22 @@
-"""Closed loop on the simulator: the committed detectors feed Θ, the neural policy drives, Ψ filters.
+"""Closed loop on the simulator (seod.closed_loop): the committed detectors feed Θ, π drives, Ψ filters.
 
 The §9 scenarios (0, 2 and 4 obstacles) on fixed seeds must be driven to the finish line without a
-collision and without leaving the road — with Ψ active, and with Ψ active while the detectors run only
-at every 5th frame (their outputs then reach Θ up to 100 ms / 200 ms old and are used with that age).
+collision and without leaving the road — with Ψ active and the detectors at full rate, and with Ψ
+active while SEO gates the detectors (their outputs then reach Θ up to a window old and are used
+with that age).
 """
 
 from __future__ import annotations
 
 import dataclasses
+from typing import Literal
 
 import pytest
-from seod_sim.scenario import load_scenario
 
-from models.closed_loop import DriveResult, drive, safety_shield
-from seod.config import load_config
-from seod.controller import ClassicalController, NeuralController
+from seod.closed_loop import DriveResult, simulate
+from seod.config import Config, load_config
 from seod.detectors import OnnxDetector
+from seod.runtime import build_detectors
 
 SEEDS = {"straight_0": (1, 2), "straight_2": (2, 7), "straight_4": (2, 7)}
 CASES = [(name, seed) for name, seeds in SEEDS.items() for seed in seeds]
@@ -23,53 +24,60 @@ CASES = [(name, seed) for name, seeds in SEEDS.items() for seed in seeds]
 
 @pytest.fixture(scope="module")
 def detectors() -> dict[str, OnnxDetector]:
-    config = load_config()
-    return {p.name: OnnxDetector(p.model, name=p.name) for p in config.optimizable if p.model is not None}
+    return build_detectors(load_config())
 
 
-@pytest.fixture(scope="module")
-def neural() -> NeuralController:
-    return NeuralController(dataclasses.replace(load_config().controller, kind="neural"))
+def setup(
+    *,
+    optimization: Literal["none", "gating"] = "none",
+    filtered: bool = True,
+    kind: Literal["classical", "neural"] = "neural",
+) -> Config:
+    base = load_config()
+    pipelines = [
+        dataclasses.replace(p, optimization=optimization) if p.subset == "optimizable" else p
+        for p in base.pipelines
+    ]
+    return base.replace(
+        pipelines=pipelines,
+        safety=dataclasses.replace(base.safety, filtered=filtered),
+        controller=dataclasses.replace(base.controller, kind=kind),
+    )
 
 
 def assert_finished(result: DriveResult, what: str) -> None:
-    assert not result.collided, f"{what}: collision (closest approach {result.min_gap_m:.2f} m)"
-    assert not result.off_road, f"{what}: left the road"
-    assert result.finished, f"{what}: did not reach the finish in time"
+    assert result.outcome == "finished", f"{what}: {result.outcome} (closest approach {result.safety.min_distance_m:.2f} m)"
 
 
 @pytest.mark.parametrize(("scenario", "seed"), CASES)
 def test_neural_controller_with_safety_filter_finishes_without_collision(
-    scenario: str, seed: int, detectors: dict[str, OnnxDetector], neural: NeuralController
+    scenario: str, seed: int, detectors: dict[str, OnnxDetector]
 ) -> None:
-    result = drive(load_scenario(scenario), seed, neural, detectors, shield=safety_shield())
+    result, loop = simulate(setup(), scenario, seed, detectors=detectors)
     assert_finished(result, f"{scenario} seed {seed}")
+    assert set(loop.ledger.accounts["camera"].decisions) == {"compute"}, "full rate: nothing gated"
     if scenario != "straight_0":
-        assert result.min_gap_m < 15.0  # it did meet the obstacles
+        assert result.safety.min_distance_m < 15.0  # it did meet the obstacles
 
 
 @pytest.mark.parametrize(("scenario", "seed"), [("straight_2", 2), ("straight_4", 2)])
-def test_neural_controller_with_stale_detections_still_finishes(
-    scenario: str, seed: int, detectors: dict[str, OnnxDetector], neural: NeuralController
+def test_neural_controller_with_gated_detections_still_finishes(
+    scenario: str, seed: int, detectors: dict[str, OnnxDetector]
 ) -> None:
-    result = drive(
-        load_scenario(scenario),
-        seed,
-        neural,
-        detectors,
-        shield=safety_shield(),
-        detector_every={"camera": 5, "lidar": 5},
-    )
-    # The outputs really were stale: camera frames every 20 ms, LiDAR every 40 ms, 4 of 5 skipped.
-    assert result.max_age_s["camera"] >= 0.08 and result.max_age_s["lidar"] >= 0.16
-    assert_finished(result, f"{scenario} seed {seed}, detectors at 1/5 rate")
+    result, loop = simulate(setup(optimization="gating"), scenario, seed, detectors=detectors)
+    # The outputs really were stale: gated for whole windows, used with their age.
+    assert loop.ledger.accounts["camera"].decisions["gate"] > 100
+    assert result.safety.max_output_age_ms >= 200.0
+    assert result.safety.freshness_violations == 0
+    assert_finished(result, f"{scenario} seed {seed}, detectors gated by SEO")
 
 
 @pytest.mark.parametrize(("scenario", "seed"), [("straight_2", 2), ("straight_4", 2)])
 def test_controllers_alone_without_the_filter(
-    scenario: str, seed: int, detectors: dict[str, OnnxDetector], neural: NeuralController
+    scenario: str, seed: int, detectors: dict[str, OnnxDetector]
 ) -> None:
     """π alone (Ψ off): both implementations avoid the obstacles from the detectors' outputs."""
-    for controller in (neural, ClassicalController(neural.config)):
-        result = drive(load_scenario(scenario), seed, controller, detectors)
-        assert_finished(result, f"{type(controller).__name__} on {scenario} seed {seed} without Ψ")
+    for kind in ("neural", "classical"):
+        result, loop = simulate(setup(filtered=False, kind=kind), scenario, seed, detectors=detectors)
+        assert loop.counters.filter_interventions == 0
+        assert_finished(result, f"{kind} controller on {scenario} seed {seed} without Ψ")

@@ -1,17 +1,30 @@
-"""seo-eval: a small protocol subset end to end, determinism, the Dask backend, sensor gating by hand."""
+"""seo-eval: a small protocol subset end to end, every drive counted, --config honoured, the Dask
+backend, sensor gating by hand."""
 
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
+from typing import Any
 
 import pytest
 from seod_tools import eval as eval_cli
-from seod_tools import evaluation as ev
 
-from seod.config import load_config
+from seod import evaluation as ev
+from seod.config import DEFAULT_CONFIG, load_config
 
 SUBSET = ["--runs", "1", "--obstacles", "2", "--tau-ms", "20", "--controls", "filtered", "--seed", "3"]
+CELL_KEYS = {
+    "tau_ms", "control", "obstacles", "method", "expiration", "runs", "outcomes", "gain", "mean_delta_max",
+    "min_barrier_h", "max_output_age_ms",
+}
+
+
+def results_of(out: Path) -> dict[str, Any]:
+    text = (out / "results.json").read_text()
+    assert "Infinity" not in text and "NaN" not in text
+    return json.loads(text)  # type: ignore[no-any-return]
 
 
 def test_protocol_subset_writes_every_output_and_is_deterministic(tmp_path: Path) -> None:
@@ -21,30 +34,86 @@ def test_protocol_subset_writes_every_output_and_is_deterministic(tmp_path: Path
     for name in ("results.json", "tables.md", "gains_tau20.png", "delta_max_hist_tau20.png"):
         assert (a / name).stat().st_size > 0, name
     assert (a / "results.json").read_text() == (b / "results.json").read_text(), "same seed ⇒ same results"
-    results = json.loads((a / "results.json").read_text())
-    cells = {(c["method"], c["oracle"]): c for c in results["cells"]}
-    assert set(cells) == {("gating", False), ("gating", True), ("offloading", False), ("offloading", True)}
+    results = results_of(a)
+    cells = {(c["method"], c["expiration"]): c for c in results["cells"]}
+    assert set(cells) == {(m, e) for m in ("gating", "offloading") for e in ("lipschitz", "path", "oracle")}
     for cell in cells.values():
-        assert cell["runs"] == 1
+        assert set(cell) >= CELL_KEYS
+        assert cell["runs"] == 1 and sum(cell["outcomes"].values()) == 1, "every drive counted once"
+        assert set(cell["outcomes"]) >= {"finished", "stopped", "collided", "off_road"}
+        assert {"camera", "lidar", "average", "combined"} <= set(cell["gain"])
         assert 0.0 < cell["gain"]["combined"] < 1.0
         assert sum(cell["delta_max_histogram"].values()) > 0
+    # The paper's bound is far more conservative than the path method on the same drive.
+    for method in ("gating", "offloading"):
+        assert cells[(method, "lipschitz")]["mean_delta_max"] < cells[(method, "path")]["mean_delta_max"]
+        assert cells[(method, "lipschitz")]["gain"]["average"] < cells[(method, "path")]["gain"]["average"]
     runs = results["runs"]
-    assert all(r["valid"] for r in runs if r["spec"]["seed"] == runs[-1]["spec"]["seed"])
+    assert len(runs) == 6 and {r["spec"]["seed"] for r in runs} == {3}, "same seed in every cell, none replaced"
     assert any(r["offloads"] > 0 for r in runs if r["spec"]["method"] == "offloading")
     assert all(r["offloads"] == 0 for r in runs if r["spec"]["method"] == "gating")
-    assert "| filtered | 2 | gating |" in (a / "tables.md").read_text()
+    tables = (a / "tables.md").read_text()
+    assert "| filtered | 2 | gating |" in tables and "path / lipschitz" in tables
+
+
+@pytest.fixture
+def config_tree(tmp_path: Path) -> Path:
+    """A copy of config/ (models reached through a link), so variants can `extends: default.yaml`."""
+    shutil.copytree(DEFAULT_CONFIG.parent, tmp_path / "config")
+    (tmp_path / "models").symlink_to(DEFAULT_CONFIG.parent.parent / "models")
+    return tmp_path / "config"
+
+
+def one_drive(config: Path, out: Path) -> dict[str, Any]:
+    args = ["--config", str(config), "--runs", "1", "--obstacles", "2", "--tau-ms", "20", "--seed", "1"]
+    args += ["--controls", "filtered", "--methods", "gating", "--expiration", "path", "--backend", "serial"]
+    assert eval_cli.main([*args, "--out", str(out)]) == 0
+    (run,) = results_of(out)["runs"]
+    return run  # type: ignore[no-any-return]
+
+
+def test_config_max_window_caps_every_window(config_tree: Path, tmp_path: Path) -> None:
+    capped = config_tree / "capped.yaml"
+    capped.write_text("extends: default.yaml\nruntime: {max_window: 10}\n")
+    default = one_drive(config_tree / "default.yaml", tmp_path / "default")
+    assert max(default["window_delta_max"]) > 10, "the drive has windows the cap can cut"
+    run = one_drive(capped, tmp_path / "capped")
+    assert max(run["window_delta_max"]) <= 10
+    assert run["gain"]["average"] < default["gain"]["average"]
+
+
+def test_config_platform_profile_sets_the_energy(config_tree: Path, tmp_path: Path) -> None:
+    jetson = config_tree / "jetson.yaml"
+    jetson.write_text("extends: default.yaml\nplatform: platforms/jetson-orin-nano.yaml\n")
+    px2 = one_drive(config_tree / "default.yaml", tmp_path / "px2")
+    orin = one_drive(jetson, tmp_path / "orin")
+    assert orin["window_delta_max"] == px2["window_delta_max"], "same drive, other platform"
+    for model in ("camera", "lidar"):
+        ratio = orin["energy_j"][model]["baseline"] / px2["energy_j"][model]["baseline"]
+        assert ratio == pytest.approx((0.021 * 9.0) / (0.016211 * 7.0), rel=1e-9), model
+
+
+def test_a_cell_whose_table_cannot_load_is_refused_before_any_drive(
+    config_tree: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    other = config_tree / "other.yaml"
+    other.write_text("extends: default.yaml\nsafety: {sigma: 0.5}\n")  # the shipped tables are for σ = 0.48
+    assert eval_cli.main(["--config", str(other), *SUBSET, "--out", str(tmp_path / "o")]) == 2
+    assert "built for other safety parameters" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
 
 
 def test_dask_backend_gives_the_local_results() -> None:
     distributed = pytest.importorskip("distributed")
     protocol = ev.Protocol(
-        taus_ms=[20.0], controls=["filtered"], obstacles=[0], methods=["gating"], runs=1, oracle=False
+        taus_ms=[20.0], controls=["filtered"], obstacles=[0], methods=["gating"], expirations=["path"], runs=1
     )
-    local = ev.run_protocol(protocol)
+    base = load_config()
+    local = ev.run_protocol(protocol, base)
     with distributed.LocalCluster(
         n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
     ) as cluster:
-        remote = ev.run_protocol(protocol, ev.dask_map(cluster.scheduler_address))
+        remote = ev.run_protocol(protocol, base, ev.dask_map(cluster.scheduler_address))
     assert [r.as_dict() for r in remote] == [r.as_dict() for r in local]
 
 

@@ -10,9 +10,9 @@ import pytest
 from onnx import TensorProto, helper, numpy_helper
 from seod_sim.scenario import load_scenario
 from seod_sim.world import Simulator
-from seod_tools.evaluation import LazyFrames
 
 from seod.clock import VirtualClock
+from seod.closed_loop import LazyFrames
 from seod.config import load_config
 from seod.detectors import OnnxDetector
 from seod.energy import EnergyLedger

@@ -1,40 +1,51 @@
 """seo-eval: reproduce the experiment protocol of SEO.md §9 in virtual time; tables, plots, JSON.
 
-seo-eval --out DIR [--runs N] [--obstacles 0 2 4] [--methods offloading gating]
-         [--controls filtered unfiltered] [--tau-ms 20 25] [--seed S] [--no-oracle]
-         [--backend process|dask|serial] [--workers N] [--scheduler tcp://127.0.0.1:8786]
-seo-eval sensor-gating [--window W] [--tau-ms T] [--runs N] --json
+seo-eval --out DIR [--config F] [--runs N] [--obstacles 0 2 4] [--methods offloading gating]
+         [--controls filtered unfiltered] [--expiration lipschitz path oracle] [--tau-ms 20 25]
+         [--seed S] [--backend process|dask|serial] [--workers N] [--scheduler tcp://127.0.0.1:8786]
+seo-eval sensor-gating [--config F] [--window W] [--tau-ms T] [--runs N] --json
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 import time
 from pathlib import Path
-from typing import Any
 
-from seod_tools import evaluation as ev
 from tqdm import tqdm
 
-from seod.config import DEFAULT_CONFIG, ConfigError, load_config
+from seod import evaluation as ev
+from seod import strict_json
+from seod.config import DEFAULT_CONFIG, Config, ConfigError, load_config
+from seod.safety.table import LutError
+
+CELL_OVERRIDES = (
+    "A protocol cell runs on --config F with these fields overridden: runtime.tau_ms (--tau-ms); the "
+    "optimizable pipelines' period_ms, scaled with τ (p = k·τ in F stays k·τ); their optimization "
+    "(--methods: gating | offload); safety.filtered (--controls); safety.method (--expiration; oracle: "
+    "Δmax computed directly, no table). Everything else in F is used as it is: max_window, safety "
+    "parameters, platform profile, sensor sheets, radio, controller, models, offload settings."
+)
 
 
 def _protocol_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog="seo-eval", description="Reproduce the SEO experiment protocol (SEO.md §9)."
+        prog="seo-eval", description="Reproduce the SEO experiment protocol (SEO.md §9).", epilog=CELL_OVERRIDES
     )
-    p.add_argument("--config", type=Path, default=DEFAULT_CONFIG)
+    p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="base config of every cell")
     p.add_argument("--out", type=Path, required=True, help="output directory")
-    p.add_argument("--runs", type=int, default=25, help="collision-free runs per cell (default 25)")
+    p.add_argument("--runs", type=int, default=25, help="drives per cell, seeds S … S+N−1 (default 25)")
     p.add_argument("--obstacles", type=int, nargs="+", default=list(ev.OBSTACLES))
     p.add_argument("--methods", nargs="+", choices=ev.METHODS, default=list(ev.METHODS))
     p.add_argument("--controls", nargs="+", choices=ev.CONTROLS, default=list(ev.CONTROLS))
+    p.add_argument(
+        "--expiration", nargs="+", choices=ev.EXPIRATIONS, default=list(ev.EXPIRATIONS),
+        help="Δmax methods compared side by side (default: all three)",
+    )
     p.add_argument("--tau-ms", type=float, nargs="+", default=list(ev.TAUS_MS))
-    p.add_argument("--seed", type=int, default=0, help="first seed; cells share seeds")
-    p.add_argument("--no-oracle", action="store_true", help="skip the oracle cells (true Δmax)")
+    p.add_argument("--seed", type=int, default=0, help="first seed; every cell runs the same seeds")
     p.add_argument("--backend", choices=("process", "dask", "serial"), default="process")
     p.add_argument("--workers", type=int, default=ev.default_workers())
     p.add_argument("--scheduler", default=None, help="Dask scheduler address (with --backend dask)")
@@ -67,45 +78,41 @@ def _mapper(args: argparse.Namespace) -> ev.Mapper:
 def run_protocol(args: argparse.Namespace) -> int:
     if args.runs < 1:
         raise SystemExit("seo-eval: --runs must be at least 1")
-    load_config(args.config)  # fail early, with the config's own error
+    base = load_config(args.config)
     protocol = ev.Protocol(
         taus_ms=args.tau_ms,
         controls=args.controls,
         obstacles=args.obstacles,
         methods=args.methods,
+        expirations=args.expiration,
         runs=args.runs,
         seed=args.seed,
-        oracle=not args.no_oracle,
     )
-    expected = len(protocol.cells()) * args.runs
+    check_cells(base, protocol)
     start = time.perf_counter()
-    with tqdm(total=expected, desc="seo-eval", unit="run", file=sys.stderr) as bar:
-
-        def progress(n: int) -> None:
-            bar.update(n)
-            if bar.n > bar.total:
-                bar.total = bar.n
-
-        results = ev.run_protocol(protocol, _mapper(args), progress)
+    with tqdm(total=len(protocol.specs()), desc="seo-eval", unit="run", file=sys.stderr) as bar:
+        results = ev.run_protocol(protocol, base, _mapper(args), bar.update)
     wall = time.perf_counter() - start
-    cells = ev.summarise(results, args.runs)
+    cells = ev.summarise(results)
     args.out.mkdir(parents=True, exist_ok=True)
-    document: dict[str, Any] = {
-        "protocol": dataclasses.asdict(protocol),
-        "cells": [dataclasses.asdict(c) for c in cells],
-        "runs": [r.as_dict() for r in results],
-    }
-    (args.out / "results.json").write_text(json.dumps(document, indent=1, sort_keys=True, default=str) + "\n")
-    (args.out / "tables.md").write_text(ev.markdown_tables(cells))
+    document = ev.results_document(protocol, base, cells, results)
+    (args.out / "results.json").write_text(strict_json.dumps(document, indent=1, sort_keys=True) + "\n")
+    models = [p.name for p in base.optimizable]
+    tables = ev.markdown_tables(cells, models)
+    (args.out / "tables.md").write_text(tables)
     plots = ev.plot(cells, args.out)
-    sim_s = sum(r.sim_s for r in results)
-    print(ev.markdown_tables(cells))
-    print(
-        f"{len(results)} drives ({sum(not r.valid for r in results)} discarded), {wall:.1f} s wall, "
-        f"{sim_s / wall:.1f} simulated s per wall s"
-    )
+    print(tables)
+    counts = {o: sum(c.outcomes[o] for c in cells) for o in ev.OUTCOMES}
+    print(f"{len(results)} drives ({counts}), {wall:.1f} s wall")
     print(f"wrote {args.out / 'results.json'}, {args.out / 'tables.md'}, " + ", ".join(str(p) for p in plots))
     return 0
+
+
+def check_cells(base: Config, protocol: ev.Protocol) -> None:
+    """Fail before the first drive if a cell's variant of the config is not usable (e.g. its table)."""
+    for cell in protocol.cells():
+        spec = ev.RunSpec(*cell, seed=protocol.seed)  # type: ignore[arg-type]
+        ev.check_variant(ev.variant(base, spec))
 
 
 def run_sensor_gating(args: argparse.Namespace) -> int:
@@ -118,15 +125,15 @@ def run_sensor_gating(args: argparse.Namespace) -> int:
             controls=["filtered"],
             obstacles=list(ev.OBSTACLES),
             methods=["gating"],
+            expirations=["path"],
             runs=args.runs,
             seed=args.seed,
-            oracle=False,
         )
-        results = ev.run_protocol(protocol, ev.process_map(ev.default_workers()))
-        run_windows = [d for r in results if r.valid for d in r.window_delta_max]
+        results = ev.run_protocol(protocol, load_config(args.config), ev.process_map(ev.default_workers()))
+        run_windows = [d for r in results for d in r.window_delta_max]
     rows = ev.sensor_gating_table(config, args.window, run_windows)
     if args.json:
-        print(json.dumps(rows))
+        print(strict_json.dumps(rows))
     else:
         print(f"{'sensor':<8}{'period':>8}{'window':>8}{'gain@W':>9}{'gain avg':>10}")
         for r in rows:
@@ -143,7 +150,7 @@ def main(argv: list[str] | None = None) -> int:
         if argv and argv[0] == "sensor-gating":
             return run_sensor_gating(_sensor_parser().parse_args(argv[1:]))
         return run_protocol(_protocol_parser().parse_args(argv))
-    except ConfigError as exc:
+    except (ConfigError, LutError) as exc:
         print(f"seo-eval: {exc}", file=sys.stderr)
         return 2
 
