@@ -1,58 +1,78 @@
 """Wall time of the full evaluation protocol (SEO.md §9) on this machine.
 
 The whole protocol as `seo-eval` runs it by default: {τ = 20, 25 ms} × {filtered, unfiltered} ×
-{0, 2, 4 obstacles} × {offloading, gating} × 25 collision-free runs, plus the oracle cells, fanned
-out over processes. Baseline, measured in the same run: one process (serial) on the first 24 drives,
-so the ratio says what the fan-out buys. Last line: one JSON object.
+{0, 2, 4 obstacles} × {offloading, gating} × {lipschitz, path, oracle} × 25 drives (every drive
+counted), fanned out over processes. Baseline, measured in the same run: one process (serial) on a
+sample of 24 drives spread over the cells, so the ratio says what the fan-out buys. Also reports the
+CPU seconds (this process and its workers), which do not depend on other load on the machine.
+Last line: one JSON object.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import resource
 import time
 
-from seod_tools import evaluation as ev
+from seod import evaluation as ev
+from seod.config import load_config
 
 RUNS = int(os.environ.get("SEO_BENCH_RUNS", "25"))
 
 
+def cpu_s() -> float:
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+
+
 def main() -> dict[str, object]:
     workers = ev.default_workers()
+    base = load_config()
     protocol = ev.Protocol(runs=RUNS)
-    sample = [ev.RunSpec(*cell[:4], seed, cell[4]) for cell in protocol.cells()[:12] for seed in range(2)]
-    start = time.perf_counter()
-    serial = list(ev.serial_map(ev.run_one, sample))
+    specs = protocol.specs()
+    sample = specs[:: max(1, len(specs) // 24)][:24]
+    job = ev.RunJob(base)
+    start, cpu0 = time.perf_counter(), cpu_s()
+    list(ev.serial_map(job, sample))
     serial_wall = time.perf_counter() - start
-    serial_rate = len(serial) / serial_wall
+    serial_rate = len(sample) / serial_wall
+    serial_cpu = cpu_s() - cpu0
 
-    start = time.perf_counter()
-    results = ev.run_protocol(protocol, ev.process_map(workers) if workers > 1 else ev.serial_map)
+    start, cpu0 = time.perf_counter(), cpu_s()
+    results = ev.run_protocol(protocol, base, ev.process_map(workers) if workers > 1 else ev.serial_map)
     wall = time.perf_counter() - start
+    cpu = cpu_s() - cpu0
     sim_s = sum(r.sim_s for r in results)
-    cells = ev.summarise(results, protocol.runs)
-    short = [c for c in cells if c.runs < protocol.runs]
+    cells = ev.summarise(results)
+    outcomes = {o: sum(c.outcomes[o] for c in cells) for o in ev.OUTCOMES}
+    filtered = [c for c in cells if c.control == "filtered"]
     result: dict[str, object] = {
         "wall_s": round(wall, 1),
+        "cpu_s": round(cpu, 1),
         "runs": len(results),
+        "cells": len(cells),
         "runs_per_s": round(len(results) / wall, 2),
         "sim_per_wall": round(sim_s / wall, 1),
         "workers": workers,
-        "discarded": sum(not r.valid for r in results),
-        "cells_short_of_runs": len(short),
+        "outcomes": outcomes,
+        "filtered_collided": sum(c.outcomes["collided"] for c in filtered),
+        "filtered_off_road": sum(c.outcomes["off_road"] for c in filtered),
         "serial_runs_per_s": round(serial_rate, 2),
+        "serial_cpu_s_per_run": round(serial_cpu / len(sample), 3),
         "ratio_to_serial": round(len(results) / wall / serial_rate, 2),
+        "load_avg_1min": round(os.getloadavg()[0], 2),
     }
     print(
-        f"full protocol: {len(cells)} cells × {protocol.runs} valid runs: {len(results)} drives "
-        f"({result['discarded']} discarded) in {wall:.1f} s on {workers} processes (goal ≤ 180 s)"
+        f"full protocol: {len(cells)} cells × {protocol.runs} drives = {len(results)} drives in {wall:.1f} s wall, "
+        f"{cpu:.1f} s CPU on {workers} processes (goal ≤ 180 s); outcomes {outcomes}"
     )
     print(
         f"{result['runs_per_s']} runs/s, {result['sim_per_wall']} simulated s per wall s; serial baseline "
-        f"{result['serial_runs_per_s']} runs/s → {result['ratio_to_serial']}× with the fan-out"
+        f"{result['serial_runs_per_s']} runs/s → {result['ratio_to_serial']}× with the fan-out "
+        f"(load average {result['load_avg_1min']} on {os.cpu_count()} CPUs: other work inflates the wall time)"
     )
-    if short:
-        print(f"{len(short)} cells did not reach {protocol.runs} valid runs within the attempt budget")
     print(json.dumps(result))
     return result
 
