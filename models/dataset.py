@@ -124,8 +124,14 @@ class _Collector:
 
 def _random_pose_scenario(rng: np.random.Generator) -> Scenario:
     base = load_scenario("straight_0")
+    # Random poses see obstacles anywhere across the road (no way-through rule): the detectors learn
+    # every lateral position, also those the §9 scenarios (driven part) leave free.
     return dataclasses.replace(
-        base, obstacles=int(rng.integers(0, 6)), obstacle_zone=(0.3, 0.97), obstacle_min_gap_m=6.0
+        base,
+        obstacles=int(rng.integers(0, 6)),
+        obstacle_zone=(0.3, 0.97),
+        obstacle_min_gap_m=6.0,
+        way_through=False,
     )
 
 
@@ -149,7 +155,11 @@ def generate(n: int, seed: int, driven_fraction: float = 0.3, poses_per_world: i
             collect.add(sim)
     while len(collect.lane) < n:
         scenario = load_scenario(f"straight_{int(rng.choice([0, 2, 4]))}")
-        scenario = dataclasses.replace(scenario, start_lane=int(rng.integers(0, scenario.lanes)))
+        # Placement across the whole road, as the detectors were trained (the way-through rule of the
+        # §9 scenarios puts every obstacle on one side; the model cards report that case apart).
+        scenario = dataclasses.replace(
+            scenario, start_lane=int(rng.integers(0, scenario.lanes)), way_through=False
+        )
         sim = Simulator(scenario, seed=int(rng.integers(1 << 30)), sensors=("camera", "lidar"))
         policy = GroundTruthPolicy.for_simulator(sim)
         truth = sim.ground_truth()

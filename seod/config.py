@@ -302,6 +302,21 @@ class LutGridConfig:
 
 
 @dataclass(frozen=True)
+class FallbackConfig:
+    """The braking fallback of the filtered control (seod.safety.road): a steering is applied only if
+    the car can still straighten up on the road after it; otherwise it brakes. Road and body: the vehicle's."""
+
+    enabled: bool = field(default=True, metadata=meta(doc="false: Ψ alone, the road is not checked"))
+    road_half_width_m: float = field(default=5.25, metadata=meta(check=positive, doc="centre line to edge"))
+    body_length_m: float = field(default=4.6, metadata=meta(check=positive))
+    body_width_m: float = field(default=1.8, metadata=meta(check=positive))
+    edge_margin_m: float = field(default=0.4, metadata=meta(check=non_negative, doc="kept to the road edge"))
+    heading_margin_rad: float = field(
+        default=0.1, metadata=meta(check=non_negative, doc="uncertainty of the heading relative to the road")
+    )
+
+
+@dataclass(frozen=True)
 class SafetyConfig:
     """Safety filter Ψ and expiration table T (SEO.md §3–§4). Owned by seod.safety."""
 
@@ -323,6 +338,13 @@ class SafetyConfig:
     )
     margin_m: float = field(default=0.05, metadata=meta(check=non_negative, doc="ε subtracted per cell"))
     grid: LutGridConfig = field(default_factory=LutGridConfig)
+    range_margin_m: float = field(
+        default=0.3, metadata=meta(check=non_negative, doc="radar range uncertainty: Ψ and T see obstacles this much closer")
+    )
+    memory_s: float = field(
+        default=2.0, metadata=meta(check=non_negative, doc="keep radar objects this long after their last detection")
+    )
+    fallback: FallbackConfig = field(default_factory=FallbackConfig)
 
     @property
     def lut_path(self) -> Path:
@@ -477,7 +499,23 @@ def load_config(path: Path | str = DEFAULT_CONFIG) -> Config:
     _set(config, "platform_profile", platform)
     _set(config, "sensor_sheets", sheets)
     _check_references(config, path)
+    check_window(config)
     return config
+
+
+def check_window(config: Config) -> None:
+    """Refuse a cap on δmax longer than the table certifies: max_window·τ ≤ horizon_m / v_max (the
+    least Δmax T gives a state it certified safe over its whole horizon, `certified_window_s`)."""
+    rt, safety = config.runtime, config.safety
+    certified = safety.horizon_m / safety.v_max_mps
+    if rt.max_window * rt.tau_s > certified * (1.0 + 1e-12):
+        raise ConfigError(
+            config.source,
+            "runtime.max_window",
+            f"at most {math.floor(certified / rt.tau_s + 1e-9)} ticks of τ = {rt.tau_ms:g} ms: the table "
+            f"certifies Δmax up to safety.horizon_m / safety.v_max_mps = {certified:g} s",
+            rt.max_window,
+        )
 
 
 def _load_with_base(path: Path, depth: int = 0) -> Any:

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
+from seod import strict_json
 from seod.telemetry import TickRecord
 
 FORMAT = "seod-decisions/1"
@@ -24,10 +25,10 @@ class DecisionLogWriter:
     def __init__(self, path: Path, meta: dict[str, Any] | None = None) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
         self._file: IO[str] = path.open("w", encoding="utf-8")
-        self._file.write(json.dumps({"format": FORMAT, **(meta or {})}, sort_keys=True) + "\n")
+        self._file.write(strict_json.dumps({"format": FORMAT, **(meta or {})}, sort_keys=True) + "\n")
 
     def write(self, record: TickRecord) -> None:
-        self._file.write(json.dumps(_jsonable(record.as_dict()), sort_keys=True) + "\n")
+        self._file.write(strict_json.dumps(record.as_dict(), sort_keys=True) + "\n")
 
     def close(self) -> None:
         self._file.close()
@@ -37,16 +38,6 @@ class DecisionLogWriter:
 
     def __exit__(self, *_: object) -> None:
         self.close()
-
-
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, float) and not math.isfinite(value):
-        return str(value)  # "inf", "nan": JSON has no literal for them
-    if isinstance(value, dict):
-        return {k: _jsonable(v) for k, v in value.items()}
-    if isinstance(value, list):
-        return [_jsonable(v) for v in value]
-    return value
 
 
 def read_decisions(path: Path) -> tuple[dict[str, Any], list[dict[str, Any]]]:

@@ -33,7 +33,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from seod.closed_loop import OUTCOMES, Outcome, simulate
-from seod.config import Config, Optimization, SafetyConfig
+from seod.config import Config, Optimization, SafetyConfig, check_window
 from seod.detectors import OnnxDetector
 from seod.energy import EnergyLedger, ModelEnergy
 from seod.runtime import build_detectors
@@ -518,7 +518,9 @@ def default_workers() -> int:
 
 
 def check_variant(config: Config) -> None:
-    """Raise (LutError) if a cell's config cannot run, before any drive: its table must load."""
+    """Raise (ConfigError, LutError) if a cell's config cannot run, before any drive: its window cap must
+    be certified by the table at the cell's τ, and its table must load."""
+    check_window(config)
     _shared_table(config)
 
 

@@ -22,11 +22,13 @@ from typing import Protocol
 
 import numpy as np
 
-from seod.aggregate import Aggregate, AggregateError, RadarState, Theta, kinematic_yaw_rate
+from seod.aggregate import Aggregate, AggregateError, Lane, RadarState, Theta, kinematic_yaw_rate
 from seod.clock import Clock
 from seod.config import Config
 from seod.drivers import ActuatorCommand, Frame, RadarScan
 from seod.energy import EnergyLedger
+from seod.safety.memory import ObstacleMemory
+from seod.safety.road import RoadView
 from seod.scheduler import Decision, Scheduler, TickPlan
 from seod.telemetry import TickRecord
 
@@ -34,6 +36,7 @@ log = logging.getLogger(__name__)
 
 Tensors = dict[str, np.ndarray]
 Obstacles = Sequence[tuple[float, float]]  # (r, ξ) per obstacle, SEO.md §3
+TRUSTED_LANE_HEADING_RAD = 0.1  # the camera's lane estimate re-anchors the road view only this near alignment
 
 
 # --- ports -------------------------------------------------------------------------------------------
@@ -46,12 +49,15 @@ class Shielded:
     steering_rad: float
     intervened: bool
     barrier_h: list[float]
+    brake: bool = False  # the braking fallback: full brake (no admissible steering keeps the road)
 
 
 class SafetyPort(Protocol):
     """Ψ and the table T, in steering terms (the port converts to the slip angle β)."""
 
-    def shield(self, obstacles: Obstacles, steering_rad: float) -> Shielded: ...
+    def shield(self, obstacles: Obstacles, steering_rad: float, road: RoadView | None = None) -> Shielded:
+        """Ψ, and with `road` the braking fallback of the filtered control (seod.safety.road)."""
+        ...
 
     def expiration_s(self, obstacles: Obstacles, steering_rad: float, speed_mps: float) -> float:
         """Δmax for holding this control; 0 for bad input, ∞ with nothing in range."""
@@ -109,6 +115,7 @@ class OffloadPort(Protocol):
 class LoopCounters:
     stale_critical_ticks: int = 0
     filter_interventions: int = 0
+    braking_ticks: int = 0
     missing_frames: Counter[str] = field(default_factory=Counter)
     bad_outputs: Counter[str] = field(default_factory=Counter)
     offloads: int = 0
@@ -147,6 +154,8 @@ class SeoLoop:
         self._stale_after_s = config.runtime.stale_after_ms / 1000.0
         self._radar: RadarScan | None = None
         self._x: Obstacles = []
+        self._memory = ObstacleMemory(config.safety.memory_s)
+        self._lane_anchor: tuple[Lane, float] | None = None
         self._frames: Mapping[str, Frame] = {}
         self._critical_fault = False
         self._stale = True
@@ -172,12 +181,13 @@ class SeoLoop:
         now = self.clock.now()
         if radar is not None:
             self._radar = radar
-            self._x = radar.state  # (r, ξ) per object, computed once per scan
+            scan = radar.state  # (r, ξ) per object, computed once per scan
             try:
-                r, xi = zip(*self._x, strict=True) if self._x else ((), ())
+                r, xi = zip(*scan, strict=True) if scan else ((), ())
                 self.aggregate.update_radar(
                     RadarState(tuple(r), tuple(xi), radar.ego_speed_mps), radar.timestamp
                 )
+                self._memory.observe(radar)
             except AggregateError as exc:
                 log.warning("radar scan %d rejected: %s", radar.seq, exc)
                 critical_fault = True
@@ -187,6 +197,8 @@ class SeoLoop:
             l_r = self.config.safety.l_r_m
             yaw_rate = kinematic_yaw_rate(self._radar.ego_speed_mps, self._command.steering_rad, l_r, l_r)
             self.aggregate.update_odometry(self._radar.ego_speed_mps, yaw_rate, now)
+        # x: the scan's objects and those it no longer sees (left the field of view), dead-reckoned.
+        self._x = self._memory.state(self.aggregate, now)
         self._frames = frames
         self._critical_fault = critical_fault
         age = math.inf if self._radar is None else now - self._radar.timestamp
@@ -216,15 +228,45 @@ class SeoLoop:
         theta = self.aggregate.snapshot(self.clock.now())
         self.theta = theta
         desired = self.controller.control(theta)
-        shielded = self.safety.shield(
-            self._obstacles(), desired.steering_rad
-        )  # passes u through if unfiltered
+        road = self._road_view(theta)
+        shielded = self.safety.shield(self._obstacles(), desired.steering_rad, road)  # passes u if unfiltered
         if shielded.intervened:
             self.counters.filter_interventions += 1
+        self.braking = shielded.brake
+        if shielded.brake:
+            self.counters.braking_ticks += 1
         self._desired = desired
         self._shielded = shielded
-        self._command = ActuatorCommand(shielded.steering_rad, desired.throttle, desired.brake)
+        throttle, brake = (0.0, 1.0) if shielded.brake else (desired.throttle, desired.brake)
+        self._command = ActuatorCommand(shielded.steering_rad, throttle, brake)
         return self._command
+
+    def _road_view(self, theta: Theta) -> RoadView:
+        """Where the car is on the road, for the braking fallback (seod.safety.road).
+
+        Dead-reckoned by the odometry (radar ego speed, steering sent) from an anchor: the camera's lane
+        estimate, taken as the anchor only while both it and the dead-reckoned heading say the car is
+        nearly aligned with the road (|heading| ≤ TRUSTED_LANE_HEADING_RAD) — the lane regression is
+        validated near alignment, not in a swerve, where it underestimates the heading.
+        """
+        lane = Lane(0.0, 0.0)  # until the camera has delivered: centred and aligned (as π assumes)
+        if self._lane_anchor is not None:
+            anchor, stamp = self._lane_anchor
+            m = self.aggregate.motion_since(stamp, theta.now_s)
+            c, s = math.cos(anchor.heading_rad), math.sin(anchor.heading_rad)
+            lane = Lane(anchor.offset_m + m.dx_m * s + m.dy_m * c, anchor.heading_rad + m.dyaw_rad)
+        timed = theta.lane()
+        if (
+            timed is not None
+            and abs(timed.value.heading_rad) <= TRUSTED_LANE_HEADING_RAD
+            and abs(lane.heading_rad) <= TRUSTED_LANE_HEADING_RAD
+            and (self._lane_anchor is None or timed.stamp_s > self._lane_anchor[1])
+        ):
+            self._lane_anchor = (timed.value, timed.stamp_s)
+            m = timed.motion
+            c, s = math.cos(timed.value.heading_rad), math.sin(timed.value.heading_rad)
+            lane = Lane(timed.value.offset_m + m.dx_m * s + m.dy_m * c, timed.value.heading_rad + m.dyaw_rad)
+        return RoadView(lane.offset_m, lane.heading_rad, self._speed(), self._command.steering_rad)
 
     # -- phase 3 ------------------------------------------------------------------------------------
 
@@ -351,6 +393,7 @@ class SeoLoop:
             "fallbacks": self.counters.fallbacks,
             "fallback_reasons": dict(self.counters.fallback_reasons),
             "filter_interventions": self.counters.filter_interventions,
+            "braking_ticks": self.counters.braking_ticks,
             "stale_critical_ticks": self.counters.stale_critical_ticks,
             "missing_frames": dict(self.counters.missing_frames),
             "bad_outputs": dict(self.counters.bad_outputs),

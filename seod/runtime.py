@@ -26,32 +26,80 @@ from seod.energy import EnergyLedger, WifiRadio
 from seod.loop import Obstacles, OffloadPort, SeoLoop, Shielded
 from seod.safety.expiration import true_delta_max
 from seod.safety.filter import SafetyFilter
-from seod.safety.model import beta_from_steering
+from seod.safety.model import beta_from_steering, cbf_condition, steering_from_beta
+from seod.safety.road import RoadView, keeps_road
 from seod.safety.table import ExpirationTable, default_table
 
 log = logging.getLogger(__name__)
 
 
 class TableSafety:
-    """The runtime safety port: Ψ in closed form and Δmax from the table T (an O(1) probe)."""
+    """The runtime safety port: Ψ in closed form, the braking fallback, Δmax from the table T (O(1)).
 
-    def __init__(self, cfg: SafetyConfig, table: ExpirationTable | None = None) -> None:
+    Filtered control (SEO.md §3 and `seod.safety.road`): π's steering if it is admissible and the car
+    can still stop on the road with it; else the admissible steering nearest to π's that keeps the
+    road; else — no admissible steering keeps the car both clear of the obstacles and on the road —
+    the braking fallback: full brake, with the steering that keeps the road (course parallel to it, or
+    any other that keeps it) and has the longest certified way to the barrier (the table's arc-length
+    bound, min over obstacles; then the largest control-barrier margin).
+    """
+
+    def __init__(self, cfg: SafetyConfig, table: ExpirationTable | None = None, tau_s: float = 0.02) -> None:
         self.cfg = cfg
+        self.tau_s = tau_s
         self.filter = SafetyFilter(cfg)
         self.table = table if table is not None else default_table(cfg)  # cfg.lut, else the shipped one
+        n = 32
+        self._grid = [-self.filter.beta_max + 2.0 * self.filter.beta_max * k / n for k in range(n + 1)]
 
-    def shield(self, obstacles: Obstacles, steering_rad: float) -> Shielded:
+    def closer(self, obstacles: Obstacles) -> Obstacles:
+        """The obstacles as Ψ and T see them: `range_margin_m` closer (the radar's range uncertainty)."""
+        m = self.cfg.range_margin_m
+        return [(max(r - m, 1e-6), xi) if r == r else (r, xi) for r, xi in obstacles] if m > 0.0 else obstacles
+
+    def shield(self, obstacles: Obstacles, steering_rad: float, road: RoadView | None = None) -> Shielded:
+        obstacles = self.closer(obstacles)
         try:
             steering, result = self.filter.filter_steering(obstacles, steering_rad)
         except ValueError as exc:  # a bad critical state: keep the command, the fail-safe handles Δmax
             log.warning("safety filter skipped: %s", exc)
             return Shielded(steering_rad, False, [])
-        return Shielded(steering, result.intervened, list(result.h))
+        h = list(result.h)
+        fb = self.cfg.fallback
+        if not self.cfg.filtered or road is None or not fb.enabled:
+            return Shielded(steering, result.intervened, h)
+        cfg = self.cfg
+
+        def on_road(beta: float) -> bool:
+            return keeps_road(road, beta, self.tau_s, cfg.a_max_mps2, self.filter.beta_max, cfg.l_r_m, fb)
+
+        if result.feasible and on_road(result.beta):
+            return Shielded(steering, result.intervened, h)
+        desired = beta_from_steering(steering_rad)
+        for beta in self.filter.admissible_candidates(obstacles, desired):
+            if on_road(beta):
+                return Shielded(steering_from_beta(beta), True, h)
+        # Braking: course parallel to the road (β = −heading) always keeps it (seod.safety.road); another
+        # steering that keeps it is preferred if its certified way to the barrier is longer.
+        align = max(-self.filter.beta_max, min(self.filter.beta_max, -road.heading_rad))
+        kept = [b for b in (*self._grid, desired, beta_from_steering(road.steering_rad)) if on_road(b)]
+
+        def rank(beta: float) -> tuple[float, float]:
+            margin = min((cbf_condition(r, xi, beta, cfg) for r, xi in obstacles), default=math.inf)
+            return (self.arclength_bound(obstacles, beta), margin)
+
+        best = max([align, *kept], key=rank) if kept else align
+        return Shielded(steering_from_beta(best), True, h, brake=True)
+
+    def arclength_bound(self, obstacles: Obstacles, beta: float) -> float:
+        """A lower bound of the arc length to the barrier holding β, min over obstacles (from T)."""
+        scale = 1.0 if self.table.method == "path" else self.cfg.v_max_mps  # lipschitz: time at v_max
+        return min((self.table.cell_value(r, xi, beta) * scale for r, xi in obstacles), default=math.inf)
 
     def expiration_s(self, obstacles: Obstacles, steering_rad: float, speed_mps: float) -> float:
         if not math.isfinite(steering_rad):
             return 0.0
-        return self.table.delta_max(obstacles, beta_from_steering(steering_rad), speed_mps)
+        return self.table.delta_max(self.closer(obstacles), beta_from_steering(steering_rad), speed_mps)
 
 
 class OracleSafety(TableSafety):
@@ -60,7 +108,7 @@ class OracleSafety(TableSafety):
     def expiration_s(self, obstacles: Obstacles, steering_rad: float, speed_mps: float) -> float:
         if not math.isfinite(steering_rad):
             return 0.0
-        return true_delta_max(obstacles, beta_from_steering(steering_rad), speed_mps, self.cfg)
+        return true_delta_max(self.closer(obstacles), beta_from_steering(steering_rad), speed_mps, self.cfg)
 
 
 def build_detectors(config: Config, threads: int = 1) -> dict[str, OnnxDetector]:
@@ -84,7 +132,8 @@ def build_loop(
     """The loop for `config`. `offload_factory(ledger, detectors) -> OffloadPort` makes the edge client
     (it charges radio energy to the loop's ledger); None: no offloading (offload models are gated)."""
     detectors = dict(detectors) if detectors is not None else build_detectors(config)
-    safety = OracleSafety(config.safety, table) if oracle else TableSafety(config.safety, table)
+    kind = OracleSafety if oracle else TableSafety
+    safety = kind(config.safety, table, config.runtime.tau_s)
     ledger = EnergyLedger.from_config(config)
     offload: OffloadPort | None = offload_factory(ledger, detectors) if offload_factory is not None else None
     return SeoLoop(

@@ -1,7 +1,7 @@
 """Strict JSON for everything seod writes (RFC 8259: no `Infinity` / `NaN` literals).
 
-A non-finite number is written as a string: ∞ as "inf", −∞ as "-inf"; NaN (no value) as null.
-`loads` reads those strings back as floats only where a caller asks for it (`number`).
+A non-finite number is written as a string: ∞ as "inf", −∞ as "-inf", NaN as "nan" (what Python's
+`float()` reads back; `number` does that for a field that may hold one).
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ def plain(value: Any) -> Any:
     if isinstance(value, float):
         if math.isfinite(value):
             return value
-        return None if math.isnan(value) else ("inf" if value > 0 else "-inf")
+        return "nan" if math.isnan(value) else ("inf" if value > 0 else "-inf")
     if isinstance(value, Mapping):
         return {str(k) if not isinstance(k, (str, int, float, bool)) else k: plain(v) for k, v in value.items()}
     if isinstance(value, (list, tuple, set, frozenset)):
@@ -43,11 +43,9 @@ def dumps(value: Any, **kwargs: Any) -> str:
 
 
 def number(value: Any) -> float:
-    """A number written by `dumps` read back: "inf"/"-inf" → ±inf, null → NaN."""
-    if value is None:
-        return math.nan
+    """A number written by `dumps` read back: "inf"/"-inf"/"nan" → the float."""
     if isinstance(value, str):
-        if value in ("inf", "-inf"):
+        if value in ("inf", "-inf", "nan"):
             return float(value)
         raise ValueError(f"not a number: {value!r}")
     return float(value)

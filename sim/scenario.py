@@ -6,6 +6,18 @@ was expected. Every field has a default; a scenario file states what makes it di
     name: straight_2
     obstacles: 2
     seed: 2
+
+A way through, by construction (`way_through: true`, the default). The seed picks a side of the road
+(left or right) for the way through: the straight line y* = ±(road_width/2 − vehicle width/2 −
+`way_edge_m`), along which the body keeps `way_edge_m` to that edge. Every obstacle centre is then drawn
+uniformly in the band on the road that is at least `pass_clearance_m` from y* (the other part of the
+road). A car driving along y* passes every obstacle with its reference point ≥ `pass_clearance_m`
+from the obstacle's centre, which is more than the safety filter's straight-pass distance
+max_ξ r_min(ξ)·sin ξ (4.76 m with SEO.md §3's σ = 0.48, r̄ = 4 m; `pass_clearance_m` defaults to
+5.0 m): that drive stays in the safe set h ≥ 0 of every obstacle and on the road, so the filtered
+control always has a way to the end. Longitudinally, obstacles are uniform in `obstacle_zone` with at
+least `obstacle_min_gap_m` between consecutive ones. `way_through: false` draws centres uniformly
+across the road (no guarantee: Ψ may then have no way past an obstacle near the centre line).
 """
 
 from __future__ import annotations
@@ -82,6 +94,11 @@ class Scenario:
         default=(2.0 / 3.0, 0.95), metadata=meta(doc="longitudinal zone, fractions of the road length")
     )
     obstacle_min_gap_m: float = field(default=9.0, metadata=meta(check=non_negative))
+    way_through: bool = field(default=True, metadata=meta(doc="place obstacles so that a way through exists"))
+    pass_clearance_m: float = field(
+        default=5.0, metadata=meta(check=positive, doc="lateral distance from the way through to every obstacle centre")
+    )
+    way_edge_m: float = field(default=0.7, metadata=meta(check=non_negative, doc="the way through's body to road edge"))
     speed_min_kmh: float = field(default=35.0, metadata=meta(check=positive))
     speed_max_kmh: float = field(default=45.0, metadata=meta(check=positive))
     physics_dt_ms: float = field(default=10.0, metadata=meta(check=positive, doc="largest physics sub-step"))
@@ -98,6 +115,18 @@ class Scenario:
     def lane_center_y(self, lane: int) -> float:
         """y of lane `lane`'s centre (0 = rightmost, y grows to the left; the road spans ±width/2)."""
         return -self.road_width_m / 2 + (lane + 0.5) * self.lane_width_m
+
+    def way_through_y(self, side: float) -> float:
+        """y of the way through on `side` (+1 left, −1 right): the reference point's lane along which the
+        body keeps `way_edge_m` to that road edge."""
+        return side * (self.road_width_m / 2 - self.vehicle.width_m / 2 - self.way_edge_m)
+
+    def obstacle_band(self, side: float) -> tuple[float, float]:
+        """Lateral range (low, high) of obstacle centres when the way through is on `side`: every
+        centre at least `pass_clearance_m` from it and the obstacle on the road."""
+        edge = self.road_width_m / 2 - self.obstacle_radius_m
+        near = self.way_through_y(side) - side * self.pass_clearance_m
+        return (-edge, near) if side > 0 else (near, edge)
 
     @property
     def speed_band_mps(self) -> tuple[float, float]:
@@ -139,6 +168,16 @@ def _check(s: Scenario, path: Path) -> None:
             f"a gap that fits {s.obstacles} obstacles in {zone:.1f} m",
             s.obstacle_min_gap_m,
         )
+    if s.way_through and s.obstacles > 0:
+        low, high = s.obstacle_band(1.0)
+        if low > high:
+            raise ConfigError(
+                path,
+                "pass_clearance_m",
+                f"a clearance that leaves room for obstacles on a {s.road_width_m:g} m road (at most "
+                f"{s.way_through_y(1.0) + s.road_width_m / 2 - s.obstacle_radius_m:.2f} m)",
+                s.pass_clearance_m,
+            )
     if 2 * s.obstacle_radius_m >= s.road_width_m:
         raise ConfigError(
             path, "obstacle_radius_m", "an obstacle narrower than the road", s.obstacle_radius_m

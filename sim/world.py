@@ -95,7 +95,9 @@ class SimOutput:
 
 def place_obstacles(scenario: Scenario, seed: int) -> tuple[Obstacle, ...]:
     """Seeded obstacle positions: longitudinally uniform in the obstacle zone with at least
-    `obstacle_min_gap_m` between consecutive ones, laterally uniform across the road."""
+    `obstacle_min_gap_m` between consecutive ones; laterally uniform in the band that leaves the way
+    through free (the seed picks its side; `seod_sim.scenario` states the rule), or uniform across
+    the road with `way_through: false`."""
     n = scenario.obstacles
     if n == 0:
         return ()
@@ -105,8 +107,13 @@ def place_obstacles(scenario: Scenario, seed: int) -> tuple[Obstacle, ...]:
     slack = (hi - lo) - (n - 1) * scenario.obstacle_min_gap_m
     # Sorted uniform points in the slack plus the fixed gaps: uniform over all valid spacings.
     xs = lo + np.sort(rng.uniform(0.0, slack, n)) + scenario.obstacle_min_gap_m * np.arange(n)
-    half = scenario.road_width_m / 2 - scenario.obstacle_radius_m
-    ys = rng.uniform(-half, half, n)
+    if scenario.way_through:
+        side = 1.0 if rng.uniform() < 0.5 else -1.0
+        low, high = scenario.obstacle_band(side)
+        ys = rng.uniform(low, high, n)
+    else:
+        half = scenario.road_width_m / 2 - scenario.obstacle_radius_m
+        ys = rng.uniform(-half, half, n)
     return tuple(
         Obstacle(i, float(x), float(y), scenario.obstacle_radius_m)
         for i, (x, y) in enumerate(zip(xs, ys, strict=True))

@@ -66,16 +66,20 @@ def test_build_writes_a_loadable_table_with_progress(
     load_table(lip, load_config(config).safety, "lipschitz")
 
 
+def _no_constant(name: str) -> float:
+    raise AssertionError(f"not strict JSON: {name}")
+
+
 def test_query_stdin_with_header(built: tuple[Path, Path]) -> None:
     config, out = built
     rows = "r,xi,beta,v\n12,3.14159,0,10\n1000,0,0,5\n8,3.1,0.1,10\n"
     proc = run(["query", "--config", str(config), "--lut", str(out)], rows)
     assert proc.returncode == 0, proc.stderr
-    lines = [json.loads(line) for line in proc.stdout.splitlines()]
+    lines = [json.loads(line, parse_constant=_no_constant) for line in proc.stdout.splitlines()]  # strict JSON
     assert [list(obj) for obj in lines] == [["r", "xi", "beta", "v", "delta_max_s"]] * 3
     table = load_table(out, load_config(config).safety, "path")
     assert lines[0]["delta_max_s"] == table.delta_max([(12.0, 3.14159)], 0.0, 10.0) > 0.0
-    assert lines[1]["delta_max_s"] == math.inf and "Infinity" in proc.stdout.splitlines()[1]
+    assert lines[1]["delta_max_s"] == "inf"  # heading away on a line: never unsafe; ∞ is written "inf"
     assert lines[2]["delta_max_s"] == 0.0  # within the first band of the barrier
 
 

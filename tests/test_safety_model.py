@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -13,6 +14,7 @@ from seod.config import SafetyConfig
 from seod.safety.expiration import (
     certified_arclength,
     lipschitz_time,
+    never_unsafe,
     path_arclength,
     path_points,
     phi,
@@ -136,9 +138,29 @@ def test_zero_below_smallest_band_and_inf_when_never_crossed() -> None:
     assert phi(inside, xi, 0.1, 10.0, CFG, "lipschitz") == 0.0
     # Heading away (ξ = 0, β = 0): r grows forever.
     assert phi(10.0, 0.0, 0.0, 10.0, CFG, "path") == math.inf
+    # Head-on from beyond the horizon: a crossing is possible, so a finite lower bound, never inf.
     far = r_min(math.pi, CFG) + table_offset_limit(CFG) + 0.1
-    assert phi(far, math.pi, 0.0, 10.0, CFG, "lipschitz") == math.inf
-    assert phi(far, math.pi, 0.0, 10.0, CFG, "path") == math.inf
+    exact = (far - r_min(math.pi, CFG)) / 10.0
+    for method in ("path", "lipschitz"):
+        assert 0.0 < phi(far, math.pi, 0.0, 10.0, CFG, method) <= exact  # type: ignore[arg-type]
+
+
+def test_a_crossing_beyond_the_horizon_is_a_finite_bound_not_inf() -> None:
+    """The state of issue 11: its first unsafe point lies ~58 m of arc away, beyond horizon_m = 50 m."""
+    r, xi, beta, v = 13.9, -0.02, 0.17, 19.0
+    exact = time_from_arclength(sampled_arclength(r, xi, beta, dataclasses.replace(CFG, horizon_m=200.0)), v, CFG)
+    assert 2.9 < exact < 3.3
+    for method in ("path", "lipschitz"):
+        got = phi(r, xi, beta, v, CFG, method)  # type: ignore[arg-type]
+        assert 0.0 < got <= exact, method
+
+
+@given(st.floats(5.0, 80.0), angles, betas)
+@settings(max_examples=150, deadline=None)
+def test_never_unsafe_only_where_the_held_path_never_crosses(r: float, xi: float, beta: float) -> None:
+    long = dataclasses.replace(CFG, horizon_m=150.0)  # > one full circle (2π·l_r/sin β ≥ 28 m) and any line
+    if never_unsafe(r, xi, beta, CFG):
+        assert sampled_arclength(r, xi, beta, long, step=0.01) == math.inf
 
 
 @given(st.floats(5.0, 60.0), angles, betas, st.floats(0.0, 25.0))
@@ -205,12 +227,12 @@ def test_vectorised_phi_matches_scalar(method: str) -> None:
 
 
 def test_horizon_covers_the_default_window_cap() -> None:
-    """inf is only claimed past the horizon: that must lie beyond the scheduler's cap on δmax."""
+    """The table certifies Δmax up to horizon/v_max: the default cap on δmax lies within it."""
     from seod.config import load_config
-    from seod.safety.expiration import infinite_means_at_least_s
+    from seod.safety.expiration import certified_window_s
 
     config = load_config()
-    assert config.runtime.max_window * config.runtime.tau_s <= infinite_means_at_least_s(config.safety)
+    assert config.runtime.max_window * config.runtime.tau_s <= certified_window_s(config.safety)
 
 
 def test_scalar_walk_agrees_with_vectorised_walk() -> None:

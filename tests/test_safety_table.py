@@ -150,7 +150,10 @@ def test_probe_semantics(small_tables: dict[str, ExpirationTable]) -> None:
     assert table.delta_max([near, far], 0.0, 10.0) < table.delta_max([far], 0.0, 10.0)
     assert table.delta_max([(r_min(1.0, SMALL) + 0.5, 1.0)], 0.0, 10.0) == 0.0  # below the first band
     beyond = r_min(math.pi, SMALL) + table_offset_limit(SMALL) + 1.0
-    assert table.delta_max([(beyond, math.pi)], 0.0, 10.0) == math.inf
+    # Beyond the table, head-on: a crossing is possible, so a finite lower bound (|dr/ds| ≤ 1), never inf.
+    got = table.delta_max([(beyond, math.pi)], 0.0, 10.0)
+    assert got == pytest.approx(time_from_arclength(beyond - r_min(math.pi, SMALL), 10.0, SMALL))
+    assert table.delta_max([(beyond, 0.0)], 0.0, 10.0) == math.inf  # heading away on a line: never
     for bad in (
         [(math.nan, 1.0)],
         [(-3.0, 1.0)],

@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
-import json
 import math
 import os
 import sys
@@ -22,6 +21,7 @@ from typing import TextIO
 
 from tqdm import tqdm
 
+from seod import strict_json
 from seod.config import DEFAULT_CONFIG, ConfigError, SafetyConfig, load_config
 from seod.safety.expiration import Method
 from seod.safety.table import ExpirationTable, LutError, build_table, build_work, load_table
@@ -119,7 +119,7 @@ def query(args: argparse.Namespace) -> int:
                 "v": v,
                 "delta_max_s": table.delta_max([(r, xi)], beta, v),
             }
-            print(json.dumps(result), flush=False)
+            print(strict_json.dumps(result), flush=False)  # ∞ is written "inf"
     finally:
         if args.csv:
             stream.close()

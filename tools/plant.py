@@ -11,13 +11,13 @@ Prints one JSON summary line (ticks, commands, frames, errors, final ground trut
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import signal
 import sys
 from pathlib import Path
 from types import FrameType
 
+from seod import strict_json
 from seod.clock import MonotonicClock
 from seod.config import DEFAULT_CONFIG, CanConfig, ConfigError, load_config
 
@@ -97,7 +97,7 @@ def main(argv: list[str] | None = None) -> int:
 
         signal.signal(signal.SIGTERM, stop)
         signal.signal(signal.SIGINT, stop)
-        print(json.dumps({"event": "ready", "scenario": scenario.name, "seed": plant.sim.seed}), flush=True)
+        print(strict_json.dumps({"event": "ready", "scenario": scenario.name, "seed": plant.sim.seed}), flush=True)
         stats = plant.run(args.duration_s, args.exit_at_end)
         t = plant.truth
         summary = {
@@ -120,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
                 "finished": t.finished,
             },
         }
-        print(json.dumps(summary), flush=True)
+        print(strict_json.dumps(summary), flush=True)
     finally:
         if publisher is not None:
             publisher.close()

@@ -53,6 +53,61 @@ def table_offset_limit(cfg: SafetyConfig) -> float:
     return cfg.horizon_m + r_min(math.pi, cfg) - cfg.r_bar_m
 
 
+# --- beyond the horizon ----------------------------------------------------------------------------------
+
+
+def never_unsafe(r: float, xi: float, beta: float, cfg: SafetyConfig) -> bool:
+    """Whether holding β forever never enters h < 0: the whole path (a circle, or a line for β = 0)
+    stays at least r_min(π) = max_ξ r_min(ξ) from the obstacle. Closed form, O(1).
+
+    Obstacle at the origin, vehicle at p = r·(cos ξ, sin ξ), heading 0, travelling in direction β.
+    A circle of radius R = l_r/|sin β| around c = p + (l_r/sin β)·(−sin β, cos β) comes within
+    |‖c‖ − R| of the origin; a line within its perpendicular distance if it approaches, else r.
+    """
+    if not (r > 0.0 and math.isfinite(r) and math.isfinite(xi) and math.isfinite(beta)):
+        return False
+    px, py = r * math.cos(xi), r * math.sin(xi)
+    sb = math.sin(beta)
+    if abs(sb) < 1e-12:
+        dx, dy = math.cos(beta), math.sin(beta)
+        closest = r if px * dx + py * dy >= 0.0 else abs(px * dy - py * dx)
+    else:
+        k = cfg.l_r_m / sb
+        cx, cy = px - k * sb, py + k * math.cos(beta)
+        closest = abs(math.hypot(cx, cy) - abs(k))
+    return closest > r_min(math.pi, cfg) * (1.0 + 1e-9)
+
+
+def never_unsafe_np(r: Array, xi: Array, beta: Array, cfg: SafetyConfig) -> npt.NDArray[np.bool_]:
+    """Vectorised `never_unsafe`."""
+    r, xi, beta = (np.asarray(a, dtype=np.float64) for a in np.broadcast_arrays(r, xi, beta))
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        px, py = r * np.cos(xi), r * np.sin(xi)
+        sb = np.sin(beta)
+        dx, dy = np.cos(beta), np.sin(beta)
+        line = np.where(px * dx + py * dy >= 0.0, r, np.abs(px * dy - py * dx))
+        k = cfg.l_r_m / np.where(np.abs(sb) < 1e-12, 1.0, sb)
+        circle = np.abs(np.hypot(px - k * sb, py + k * np.cos(beta)) - np.abs(k))
+        closest = np.where(np.abs(sb) < 1e-12, line, circle)
+        ok = np.isfinite(r) & (r > 0.0) & np.isfinite(xi) & np.isfinite(beta)
+    return ok & (closest > r_min(math.pi, cfg) * (1.0 + 1e-9))
+
+
+def beyond_horizon_arclength(r: float, xi: float, beta: float, cfg: SafetyConfig) -> float:
+    """Lower bound of s* for a state certified safe over the horizon: inf only if `never_unsafe`,
+    else max(horizon, r − r_min(π)) (|dr/ds| ≤ 1 and h < 0 needs r < r_min(π)) — finite."""
+    if never_unsafe(r, xi, beta, cfg):
+        return math.inf
+    return max(cfg.horizon_m, r - r_min(math.pi, cfg))
+
+
+def beyond_horizon_arclength_np(r: Array, xi: Array, beta: Array, cfg: SafetyConfig) -> Array:
+    """Vectorised `beyond_horizon_arclength`."""
+    r = np.asarray(r, dtype=np.float64)
+    bound = np.maximum(cfg.horizon_m, r - r_min(math.pi, cfg))
+    return np.where(never_unsafe_np(r, xi, beta, cfg), np.inf, bound)
+
+
 # --- the path method -------------------------------------------------------------------------------------
 
 
@@ -250,7 +305,8 @@ def lipschitz_time(r: Array, xi: Array, beta: Array, cfg: SafetyConfig) -> Array
       (The √2 of the original method is kept as extra margin.) So h ≥ 0 up to the returned Δ.
     * Speed. Evaluated at v_max: a slower vehicle covers less of the same path in the same time, so
       the bound holds for any speed profile ≤ v_max.
-    Offsets beyond `table_offset_limit` cannot cross within the horizon: inf, as for the path method.
+    Offsets beyond `table_offset_limit` cannot cross within the horizon: (r − r_min(π))/v_max there (a
+    finite lower bound, |ṙ| ≤ v_max), inf only if the path never comes near (`never_unsafe`).
     """
     r, xi, beta = np.broadcast_arrays(
         np.asarray(r, dtype=np.float64), np.asarray(xi, dtype=np.float64), np.asarray(beta, dtype=np.float64)
@@ -261,7 +317,8 @@ def lipschitz_time(r: Array, xi: Array, beta: Array, cfg: SafetyConfig) -> Array
     f1 = v * np.cos(xi - beta)
     f2 = -(v / r) * np.sin(xi - beta) - (v / cfg.l_r_m) * np.sin(beta)
     out = lipschitz_bound(h0, np.hypot(f1, f2), band_of(offset, cfg), cfg)
-    return np.where(offset >= table_offset_limit(cfg), np.inf, out)
+    beyond = beyond_horizon_arclength_np(r, xi, beta, cfg) / cfg.v_max_mps
+    return np.where(offset >= table_offset_limit(cfg), beyond, out)
 
 
 # --- φ for one state and the oracle ---------------------------------------------------------------------
@@ -318,11 +375,13 @@ def certified_arclength_scalar(
 
 
 def path_arclength(r: float, xi: float, beta: float, cfg: SafetyConfig, *, min_step: float = 0.0005) -> float:
-    """Certified s* for one state (no table), 0 below the smallest band, inf beyond the horizon."""
+    """Certified s* for one state (no table), 0 below the smallest band; a walk that certifies the whole
+    horizon gives `beyond_horizon_arclength` (inf only if the path never comes near)."""
     xi = wrap_angle(xi)
     if r - r_min(xi, cfg) < min(cfg.bands_m):
         return 0.0
-    return certified_arclength_scalar(r, xi, beta, cfg, min_step)
+    s = certified_arclength_scalar(r, xi, beta, cfg, min_step)
+    return beyond_horizon_arclength(r, xi, beta, cfg) if math.isinf(s) else s
 
 
 def phi(r: float, xi: float, beta: float, v: float, cfg: SafetyConfig, method: Method | None = None) -> float:
@@ -371,6 +430,7 @@ def phi_np(
     below = r - r_min_np(xi, cfg) < min(cfg.bands_m)
     if method == "path":
         s = certified_arclength(np.where(below, 1e9, r), xi, beta, cfg, min_step=0.0005)
+        s = np.where(np.isinf(s), beyond_horizon_arclength_np(r, xi, beta, cfg), s)
         t = time_from_arclength_np(s, v, cfg)
     else:
         t = lipschitz_time(r, xi, beta, cfg)
@@ -378,9 +438,8 @@ def phi_np(
     return np.where(ok & ~below, t, 0.0)
 
 
-def infinite_means_at_least_s(cfg: SafetyConfig) -> float:
-    """Δmax = inf certifies no crossing within `horizon_m`: at least this long at any speed ≤ v_max.
-
-    A runtime cap (max_window·τ) not above this keeps the finite horizon from ever mattering.
-    """
+def certified_window_s(cfg: SafetyConfig) -> float:
+    """The longest Δmax the table certifies by its horizon: horizon_m / v_max (a state it finds safe over
+    the whole horizon is answered with at least this). A config whose max_window·τ exceeds it is
+    refused (`seod.config.check_window`)."""
     return cfg.horizon_m / cfg.v_max_mps

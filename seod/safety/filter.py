@@ -142,6 +142,31 @@ class SafetyFilter:
                     return p
         return None
 
+    def admissible_candidates(
+        self, obstacles: Sequence[tuple[float, float]], beta: float, per_interval: int = 16
+    ) -> list[float]:
+        """Admissible β (reference-checked) spread over the admissible set, nearest to `beta` first:
+        in each admissible interval its end points, the point nearest `beta` and `per_interval` points
+        between. Empty when nothing is admissible. For choosing an admissible β that also satisfies a
+        constraint Ψ does not know (the road: `seod.safety.road`)."""
+        allowed: list[Interval] = [(-self.beta_max, self.beta_max)]
+        for r, xi in obstacles:
+            allowed = self._intersect(allowed, self._arc(r, xi))
+            if not allowed:
+                return []
+        target = min(max(beta, -self.beta_max), self.beta_max)
+        points: list[float] = []
+        for lo, hi in allowed:
+            points += [lo, hi, min(max(target, lo), hi)]
+            points += [lo + (hi - lo) * (k + 1) / (per_interval + 1) for k in range(per_interval)]
+        out: list[float] = []
+        for p in sorted(points, key=lambda p: abs(p - target)):
+            tries = (min(max(p + sign * nudge, -self.beta_max), self.beta_max) for nudge in _NUDGES for sign in (1, -1))
+            q = next((q for q in tries if self.admissible(obstacles, q)), None)  # end points: nudged inwards
+            if q is not None:
+                out.append(q)
+        return out
+
     def _least_unsafe(self, obstacles: Sequence[tuple[float, float]]) -> float:
         b = self.beta_max
         coefficients = [self._coefficients(r, xi) for r, xi in obstacles]

@@ -1,8 +1,11 @@
 """The expiration table T (SEO.md §4): offline build, one `.npz` file, O(1) runtime probe.
 
 Cells cover (d, |ξ|, β) with d = r − r_min(ξ) ∈ [d_min, d_min + n_d·Δd), d_min = the smallest band;
-the mirror symmetry (ξ, β) → (−ξ, −β) of the model halves the table. Below d_min Δmax = 0; beyond the
-last cell no crossing is possible within the horizon (`table_offset_limit`), so Δmax = inf.
+the mirror symmetry (ξ, β) → (−ξ, −β) of the model halves the table. Below d_min Δmax = 0. Beyond the
+horizon T stays a finite lower bound (`beyond_horizon_arclength`): a path cell whose walks certified the
+whole horizon (stored inf) and any state beyond the last cell (no crossing possible within the horizon,
+`table_offset_limit`) are answered with max(horizon, r − r_min(π)) of arc length — inf only when the
+state's own path (a circle or a line, closed form) never comes within r_min(π) of the obstacle.
 
 What a cell stores (never more than the true value for any state inside it):
 
@@ -38,6 +41,8 @@ from seod.config import SafetyConfig
 from seod.safety.expiration import (
     Method,
     band_of,
+    beyond_horizon_arclength,
+    beyond_horizon_arclength_np,
     certified_arclength,
     lipschitz_bound,
     table_offset_limit,
@@ -333,7 +338,8 @@ class ExpirationTable:
         """The stored bound for one obstacle: arc length (path) or time at v_max (lipschitz).
 
         0.0 below the smallest band, for |β| > β_max (outside the steering range: the caller clips
-        to the actuator limit) and for bad input; inf beyond the table's offset range.
+        to the actuator limit) and for bad input. Beyond the horizon: `beyond_horizon_arclength` (as a
+        time at v_max for lipschitz), inf only where no crossing is possible at all.
         """
         if not (
             r >= 0.0 and r < math.inf and -math.inf < xi < math.inf and -self._b_lim <= beta <= self._b_lim
@@ -348,7 +354,7 @@ class ExpirationTable:
             return 0.0
         i = int(d * self._inv_dd)
         if i >= self._n_d:
-            return math.inf
+            return self._beyond(r, xi, beta)
         j = int(xi * self._inv_dxi)
         if j >= self._n_xi:
             j = self._n_xi - 1
@@ -357,13 +363,18 @@ class ExpirationTable:
             k = self._n_b - 1
         elif k < 0:
             k = 0
-        return self._flat[(i * self._n_xi + j) * self._n_b + k]
+        value = self._flat[(i * self._n_xi + j) * self._n_b + k]
+        return self._beyond(r, xi, beta) if value == math.inf else value
+
+    def _beyond(self, r: float, xi: float, beta: float) -> float:
+        s = beyond_horizon_arclength(r, xi, beta, self.cfg)
+        return s if self._is_path else s / self._v_max
 
     def delta_max(self, obstacles: Iterable[tuple[float, float]], beta: float, v: float) -> float:
         """Δmax in seconds for control (v, β) held constant: min over obstacles (r, ξ) of T.
 
         No obstacles → inf. Any bad value (NaN/inf/negative r or v, NaN β) → 0.0. inf means no crossing
-        within the horizon (`horizon_m` of arc length): callers cap it (`max_window`).
+        ever (the held path never comes near an obstacle); callers cap it (`max_window`).
         """
         if not (0.0 <= v < math.inf):
             return 0.0
@@ -399,6 +410,8 @@ class ExpirationTable:
         ii = np.where(inside, i, 0).astype(np.int64)
         out = self.values[ii, j, k].astype(np.float64)
         out = np.where(i >= g.n_offset, np.inf, out)
+        beyond = beyond_horizon_arclength_np(r, xi, beta, self.cfg)
+        out = np.where(np.isinf(out), beyond if self._is_path else beyond / self._v_max, out)
         out = np.where(i < 0, 0.0, out)
         return np.where(bad, 0.0, out)
 

@@ -1,7 +1,7 @@
 format: seod-recording/1
 scenario:
   name: short_drive
-  file: /work/main/tests/data/short_drive.yaml
+  file: tests/data/short_drive.yaml
 scenario_parameters:
   name: short_drive
   seed: 5
@@ -15,6 +15,9 @@ scenario_parameters:
   - 0.6666666666666666
   - 0.95
   obstacle_min_gap_m: 9.0
+  way_through: true
+  pass_clearance_m: 5.0
+  way_edge_m: 0.7
   speed_min_kmh: 35.0
   speed_max_kmh: 45.0
   physics_dt_ms: 10.0
@@ -50,30 +53,30 @@ scenario_parameters:
     angle_noise_std_deg: 0.3
     velocity_noise_std_mps: 0.1
     ego_speed_noise_std_mps: 0.02
-  source: /work/main/tests/data/short_drive.yaml
+  source: tests/data/short_drive.yaml
 seed: 5
 dt_s: 0.02
 target_speed_mps: 10.495365817665645
 obstacles:
 - id: 0
   x_m: 28.545006822072555
-  y_m: 0.1425277176919204
+  y_m: 2.2931445542908677
   radius_m: 0.6
 - id: 1
   x_m: 37.55186184271848
-  y_m: -1.9920471651802831
+  y_m: 1.5279713178594667
   radius_m: 0.6
 files:
   can: can.log
   sensors: sensors.mcap
 counts:
-  can_frames: 892
-  camera: 195
-  lidar: 97
-  truth: 196
+  can_frames: 878
+  camera: 191
+  lidar: 95
+  truth: 192
 result:
-  ticks: 195
-  t_s: 3.9
+  ticks: 191
+  t_s: 3.82
   finished: true
   collided: false
   off_road: false
@@ -84,4 +87,4 @@ versions:
   python-can: 4.6.1
   cantools: 45.1.0
   mcap: 1.6.0
-dbc: /work/main/config/seod.dbc
+dbc: /work/wt-eval/config/seod.dbc
