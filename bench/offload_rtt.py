@@ -16,6 +16,7 @@ Last line: one JSON object.
 from __future__ import annotations
 
 import json
+import os
 import statistics
 import sys
 import tempfile
@@ -27,6 +28,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from seod import pki
 from seod.clock import MonotonicClock
 from seod.config import OffloadConfig, RadioConfig
 from seod.energy import WifiRadio
@@ -36,7 +38,8 @@ from seod.offload.channel import EmulatedChannel, MeasuredChannel
 from seod.offload.client import OffloadClient
 from seod.offload.process import EdgeProcess
 from seod.offload.server import offload_key
-from seod.offload.session import VEHICLE_ZENOH, open_session
+from seod.offload.session import PKI_ENV, ROSTER_ENV, VEHICLE_ZENOH, Security, open_session
+from seod.roster import Roster, vehicle_acl
 
 ROOT = Path(__file__).resolve().parent.parent
 ROUNDS = 600
@@ -80,6 +83,15 @@ def pct(values: list[float], q: float) -> float:
     return ordered[min(len(ordered) - 1, round(q / 100 * (len(ordered) - 1)))] * 1000.0
 
 
+def bench_pki(tmp: Path) -> Security:
+    """A throw-away PKI and roster (vehicle `bench`, edge `edge0`) for the edge child and this session."""
+    roster = Roster("seo", ("bench",), ("edge0",), (), (), tmp / "fleet.yaml")
+    roster.source.write_text("key_prefix: seo\nvehicles: [bench]\nedges: [edge0]\n")
+    pki.ensure(tmp / "pki", {"bench": "vehicle", "edge0": "edge"})
+    os.environ[PKI_ENV], os.environ[ROSTER_ENV] = str(tmp / "pki"), str(roster.source)
+    return Security(pki.Identity.of(tmp / "pki", "bench"), vehicle_acl(roster, "bench"))
+
+
 def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         model_path = ROOT / "models" / "camera_detector.onnx"
@@ -91,8 +103,9 @@ def main() -> int:
         feeds = {spec.name: frame}
         print(f"model {model_path.name}: {runner}; request {frame.nbytes} bytes raw")
 
+        security = bench_pki(Path(tmp))
         with EdgeProcess({"camera": model_path}) as edge:
-            session = open_session(VEHICLE_ZENOH, connect=[edge.endpoint])
+            session = open_session(VEHICLE_ZENOH, connect=[edge.endpoint], security=security)
             try:
                 edge.wait_reachable(session)
                 result = measure(session, runner, feeds)
@@ -115,6 +128,8 @@ def measure(session: object, runner: OnnxRunner, feeds: dict[str, np.ndarray]) -
         channel=MeasuredChannel(),
     )
     key = offload_key("seo", "bench", "camera")
+    # The bare baseline: a querier with the session's source info (the edge matches it to the certificate)
+    querier = session.declare_querier(key, timeout=1.0)  # type: ignore[attr-defined]
     bare_times: list[float] = []
     client_times: list[float] = []
     start_call: list[float] = []
@@ -128,7 +143,7 @@ def measure(session: object, runner: OnnxRunner, feeds: dict[str, np.ndarray]) -
             )
             t0 = time.perf_counter()
             replies = list(
-                session.get(key, payload=message.payload, attachment=message.attachment, timeout=1.0)  # type: ignore[attr-defined]
+                querier.get(payload=message.payload, attachment=message.attachment, source_info=zenoh.SourceInfo(querier.id, i))
             )
             t1 = time.perf_counter()
             if not replies or replies[0].ok is None:
@@ -147,12 +162,11 @@ def measure(session: object, runner: OnnxRunner, feeds: dict[str, np.ndarray]) -
             # inline: what the loop thread would pay calling session.get with a callback itself
             done = threading.Event()
             t5 = time.perf_counter()
-            session.get(  # type: ignore[attr-defined]
-                key,
+            querier.get(
                 zenoh.handlers.Callback(lambda _r: None, done.set),
                 payload=message.payload,
                 attachment=message.attachment,
-                timeout=1.0,
+                source_info=zenoh.SourceInfo(querier.id, i),
             )
             t6 = time.perf_counter()
             done.wait(1.0)

@@ -37,7 +37,7 @@ pipelines:             # the main job: seod talks to a separate plant (seo-plant
     period_ms: 20
     sensor: zed
     driver: zenoh_camera
-    driver_options: {connect: "tcp/127.0.0.1:7450"}   # seo-plant's Zenoh endpoint
+    driver_options: {connect: "tls/127.0.0.1:7450"}   # seo-plant's Zenoh endpoint
     model: ../models/camera_detector.onnx
     optimization: offload
   - name: lidar
@@ -45,18 +45,18 @@ pipelines:             # the main job: seod talks to a separate plant (seo-plant
     period_ms: 40
     sensor: velodyne_hdl32e
     driver: zenoh_lidar
-    driver_options: {connect: "tcp/127.0.0.1:7450"}
+    driver_options: {connect: "tls/127.0.0.1:7450"}
     model: ../models/lidar_detector.onnx
     optimization: offload
 
 actuator: {driver: can_actuator}      # steering/throttle/brake command frame every tick
 ground_truth:                         # the plant's status (collisions, end of road); omit on a vehicle
   driver: zenoh_truth
-  driver_options: {connect: "tcp/127.0.0.1:7450"}
+  driver_options: {connect: "tls/127.0.0.1:7450"}
 # Drivers (seod.drivers registry; `python -c "import seod.drivers as d; print(d.available())"`):
 #   in-process simulator: sim_radar, sim_camera, sim_lidar, sim_truth, sim_actuator (config/inprocess.yaml)
 #   separate plant process (seo-plant): can_radar + can_actuator (bus: `can:`), zenoh_camera, zenoh_lidar,
-#   zenoh_truth (driver_options: connect: tcp/127.0.0.1:PORT); recordings: replay_radar, replay_camera,
+#   zenoh_truth (driver_options: connect: tls/127.0.0.1:PORT); recordings: replay_radar, replay_camera,
 #   replay_lidar, replay_truth (driver_options: recording: DIR, pace: recorded | asap).
 
 can:                    # radar object frames in, actuator commands out (SEO.md §8; config/seod.dbc)
@@ -66,7 +66,8 @@ can:                    # radar object frames in, actuator commands out (SEO.md 
 scenario: scenarios/straight_2.yaml   # the simulator's world (sim_* drivers, seo-plant): SEO.md §9
 
 offload:                # offloading to seo-edge over Zenoh (SEO.md §7; seod.offload)
-  zenoh: zenoh/vehicle.json5   # loopback peer session; connects to seo-edge on tcp/127.0.0.1:7447
+  zenoh: zenoh/vehicle.json5   # loopback peer session, no listener; connects to seo-edge on tls/127.0.0.1:7447
+  edge_zenoh: zenoh/edge.json5 # seo-edge's session: listens on tls/127.0.0.1:7447 (mutual TLS)
   key_prefix: seo       # requests on seo/<vehicle>/offload/<model>
   encoding: zlib        # raw | zlib: bits sent set E_tx (zlib ≈ 0.4× of raw on camera frames)
   zlib_level: 1
@@ -83,3 +84,7 @@ controller:             # main controller π (seod.controller); gains: see Contr
   kind: neural          # classical | neural (the behaviour-cloned ONNX policy)
   model: ../models/policy.onnx
   target_speed_mps: 11.1
+
+security:               # every Zenoh link is mutual TLS with access control (seod.pki, seod.roster)
+  pki: ../out/pki       # ca.pem + <id>.pem/.key; `make run` creates a development PKI here ($SEOD_PKI overrides)
+  roster: fleet.yaml    # who may join and what each may do ($SEOD_ROSTER overrides)

@@ -5,10 +5,13 @@ Keys: ``<prefix>/<vehicle>/sensor/<name>`` (name: camera, lidar, radar) and ``<p
 the daemon subscribes with the drivers ``zenoh_camera``, ``zenoh_lidar``, ``zenoh_truth``.
 
 Driver options: ``zenoh_config`` (JSON5 file; default config/zenoh/plant_peer.json5), ``connect``
-(an endpoint such as ``tcp/127.0.0.1:7450`` overriding the file's), ``key`` (default from the config's
-vehicle name and the offload key prefix), ``stale_after_ms``. Whatever the file says, multicast
-scouting and gossip are switched off and only loopback endpoints are accepted.
-`read()` never blocks: it drains the subscriber's queue; malformed payloads are counted
+(an endpoint such as ``tls/127.0.0.1:7450`` overriding the file's), ``key`` (default from the config's
+vehicle name and the offload key prefix), ``stale_after_ms``, ``max_queue_bytes``. The session opens
+through the project's one loader (seod.offload.session): mutual TLS with the vehicle's certificate,
+access control from the fleet roster (frames only from the roster's plants, on this vehicle's keys),
+scouting off, loopback only, no listener.
+`read()` never blocks: it drains the subscriber's queue, bounded by count and by bytes (a flood
+pushes out the oldest frames, counted as ``queue_overflow``); malformed payloads are counted
 (``bad_payload``), logged and dropped.
 """
 
@@ -16,7 +19,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import json
 import logging
 import threading
 from collections import deque
@@ -28,14 +30,16 @@ from seod_drivers.can_codec import ErrorCounts
 from seod_drivers.frame_codec import FrameFormatError, decode_frame, encode_frame
 
 from seod.clock import Clock
-from seod.config import PROJECT_ROOT
-from seod.drivers import DriverContext, DriverStatus, Frame
+from seod.config import ConfigError
+from seod.drivers import DriverContext, DriverError, DriverStatus, Frame
+from seod.offload.session import FRAMES_ZENOH, PLANT_ZENOH, ZenohConfigError, node_security, open_session
 
 log = logging.getLogger(__name__)
 
-ZENOH_DIR = PROJECT_ROOT / "config" / "zenoh"
-PLANT_CONFIG = ZENOH_DIR / "plant.json5"
-PEER_CONFIG = ZENOH_DIR / "plant_peer.json5"
+PLANT_CONFIG = PLANT_ZENOH
+PEER_CONFIG = FRAMES_ZENOH
+#: A camera frame is ~25 KB: 64 frames by count, 4 MiB by bytes, whichever comes first.
+DEFAULT_QUEUE_BYTES = 4 * 1024 * 1024
 
 
 def sensor_key(vehicle: str, sensor: str, prefix: str = "seo") -> str:
@@ -44,37 +48,6 @@ def sensor_key(vehicle: str, sensor: str, prefix: str = "seo") -> str:
 
 def truth_key(vehicle: str, prefix: str = "seo") -> str:
     return f"{prefix}/{vehicle}/truth"
-
-
-def _check_endpoint(endpoint: str) -> str:
-    # tcp/127.0.0.1:PORT, tcp/[::1]:PORT, tcp/localhost:PORT
-    proto, _, rest = endpoint.partition("/")
-    host = rest.rsplit(":", 1)[0].strip("[]")
-    if not proto or not (host.startswith("127.") or host in ("localhost", "::1")):
-        raise ValueError(
-            f"Zenoh endpoint {endpoint!r}: only loopback endpoints (tcp/127.0.0.1:PORT) are allowed"
-        )
-    return endpoint
-
-
-def zenoh_config(
-    path: Path | str, listen: list[str] | None = None, connect: list[str] | None = None
-) -> zenoh.Config:
-    """Load a Zenoh JSON5 config, override endpoints, force scouting off, check loopback."""
-    config = zenoh.Config.from_file(str(path))
-    if listen is not None:
-        config.insert_json5("listen/endpoints", json.dumps([_check_endpoint(e) for e in listen]))
-    if connect is not None:
-        config.insert_json5("connect/endpoints", json.dumps([_check_endpoint(e) for e in connect]))
-    config.insert_json5("scouting/multicast/enabled", "false")
-    config.insert_json5("scouting/gossip/enabled", "false")
-    for section in ("listen", "connect"):
-        endpoints = json.loads(config.get_json(f"{section}/endpoints")) or []
-        if isinstance(endpoints, dict):  # per-mode endpoints
-            endpoints = [e for v in endpoints.values() for e in v]
-        for e in endpoints:
-            _check_endpoint(e)
-    return config
 
 
 class ZenohFrameSource:
@@ -86,13 +59,22 @@ class ZenohFrameSource:
     """
 
     def __init__(
-        self, session: zenoh.Session, key: str, clock: Clock, stale_after_s: float, maxlen: int = 64
+        self,
+        session: zenoh.Session,
+        key: str,
+        clock: Clock,
+        stale_after_s: float,
+        maxlen: int = 64,
+        max_bytes: int = DEFAULT_QUEUE_BYTES,
     ) -> None:
         self.key = key
         self.clock = clock
         self.stale_after_s = stale_after_s
         self.errors = ErrorCounts(log)
-        self._queue: deque[tuple[float, bytes]] = deque(maxlen=maxlen)
+        self.maxlen = maxlen
+        self.max_bytes = max_bytes
+        self._queue: deque[tuple[float, bytes]] = deque()
+        self._queued_bytes = 0
         self._lock = threading.Lock()
         self._last: float | None = None
         self.received = 0
@@ -102,14 +84,22 @@ class ZenohFrameSource:
     def _on_sample(self, sample: zenoh.Sample) -> None:
         data = sample.payload.to_bytes()
         with self._lock:
-            if len(self._queue) == self._queue.maxlen:
-                self._overflow += 1  # the oldest frame is pushed out: read() is too slow
+            if len(data) > self.max_bytes:
+                self._overflow += 1  # larger than the whole queue: never held
+                return
             self._queue.append((self.clock.now(), data))
+            self._queued_bytes += len(data)
+            # Push out the oldest frames (read() is too slow) until both bounds hold again.
+            while len(self._queue) > self.maxlen or self._queued_bytes > self.max_bytes:
+                _, old = self._queue.popleft()
+                self._queued_bytes -= len(old)
+                self._overflow += 1
 
     def read(self) -> list[Frame]:
         with self._lock:
             payloads = list(self._queue)
             self._queue.clear()
+            self._queued_bytes = 0
             overflow, self._overflow = self._overflow, 0
         if overflow:
             self.errors.add(
@@ -192,7 +182,11 @@ def _create(stream: str, context: DriverContext) -> ZenohFrameSource:
     shared_key = f"zenoh_frames:{path}:{connect_list}"
     owner = context.shared.get(shared_key)
     if not isinstance(owner, _SharedSession):
-        owner = _SharedSession(zenoh.open(zenoh_config(path, connect=connect_list)))
+        try:
+            security = node_security(context.config, "vehicle", context.config.vehicle)
+            owner = _SharedSession(open_session(path, connect=connect_list, security=security))
+        except (ConfigError, ZenohConfigError) as exc:
+            raise DriverError(f"zenoh_{stream}: {exc}") from None
         context.shared[shared_key] = owner
     prefix = context.config.offload.key_prefix
     vehicle = context.config.vehicle
@@ -201,7 +195,8 @@ def _create(stream: str, context: DriverContext) -> ZenohFrameSource:
     )
     default_stale = max(context.config.runtime.stale_after_ms, 200.0)
     stale_s = float(opts.get("stale_after_ms", default_stale)) / 1000.0
-    source = _OwnedSource(owner.session, key, context.clock, stale_s)
+    max_bytes = int(opts.get("max_queue_bytes", DEFAULT_QUEUE_BYTES))
+    source = _OwnedSource(owner.session, key, context.clock, stale_s, max_bytes=max_bytes)
     owner.users += 1
     source.owner = owner
     return source

@@ -18,6 +18,8 @@ from typing import Any, Literal, TypeVar, get_args, get_origin
 
 import yaml
 
+from seod.names import name_problem
+
 T = TypeVar("T")
 
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
@@ -363,7 +365,10 @@ class OffloadConfig:
     """Offloading to seo-edge over Zenoh (SEO.md §7). Owned by seod.offload."""
 
     zenoh: Path | None = field(default=None, metadata=meta(doc="Zenoh JSON5 config of the vehicle session"))
-    key_prefix: str = "seo"
+    edge_zenoh: Path = field(
+        default=PROJECT_ROOT / "config" / "zenoh" / "edge.json5", metadata=meta(doc="seo-edge's Zenoh config")
+    )
+    key_prefix: str = field(default="seo", metadata=meta(check=name_problem, doc="first key chunk"))
     encoding: Literal["raw", "zlib"] = "zlib"
     channel: Literal["emulated", "measured"] = "emulated"
     rayleigh_scale_mbps: float = field(default=20.0, metadata=meta(check=positive))
@@ -377,7 +382,21 @@ class OffloadConfig:
     late_grace_ms: float = field(
         default=20.0, metadata=meta(check=non_negative, doc="query open past the deadline: late replies counted")
     )
-    edge_id: str = field(default="edge0", metadata=meta(doc="seo-edge instance whose health key is queried"))
+    edge_id: str = field(
+        default="edge0", metadata=meta(check=name_problem, doc="seo-edge instance whose health key is queried")
+    )
+
+
+@dataclass(frozen=True)
+class SecurityConfig:
+    """Mutual TLS and access control of every Zenoh link (seod.pki, seod.roster, seod.offload.session)."""
+
+    pki: Path = field(
+        default=PROJECT_ROOT / "out" / "pki", metadata=meta(doc="CA + NAME.pem/NAME.key; $SEOD_PKI overrides")
+    )
+    roster: Path = field(
+        default=PROJECT_ROOT / "config" / "fleet.yaml", metadata=meta(doc="fleet roster; $SEOD_ROSTER overrides")
+    )
 
 
 @dataclass(frozen=True)
@@ -408,7 +427,7 @@ class ControllerConfig:
 class Config:
     """The whole configuration of one vehicle; `source` is the file it was read from."""
 
-    vehicle: str
+    vehicle: str = field(metadata=meta(check=name_problem, doc="vehicle id: key chunk and certificate CN"))
     pipelines: list[PipelineConfig] = field(metadata=meta(check=non_empty))
     platform: Path
     sensors: Path
@@ -424,6 +443,7 @@ class Config:
         default=None, metadata=meta(doc="plant status (collisions, end of road); none on a real vehicle")
     )
     telemetry: TelemetryConfig = field(default_factory=TelemetryConfig)
+    security: SecurityConfig = field(default_factory=SecurityConfig)
     source: Path = field(default=Path("<memory>"), init=False, compare=False)
     platform_profile: PlatformProfile = field(init=False, compare=False, repr=False)
     sensor_sheets: SensorSheets = field(init=False, compare=False, repr=False)
@@ -477,6 +497,7 @@ def load_config(path: Path | str = DEFAULT_CONFIG) -> Config:
     _set(config, "platform_profile", platform)
     _set(config, "sensor_sheets", sheets)
     _check_references(config, path)
+    _check_network(config, path)
     return config
 
 
@@ -525,6 +546,29 @@ def _check_references(config: Config, path: Path) -> None:
             raise ConfigError(path, f"{key}.optimization", "'none' for a critical pipeline", p.optimization)
         if p.optimization != "none" and p.model is None:
             raise ConfigError(path, f"{key}.model", f"a model file for optimization {p.optimization!r}")
+
+
+def _check_network(config: Config, path: Path) -> None:
+    """Endpoints parsed at load (seod.endpoints): loopback IP literals only, nothing string-matched."""
+    from seod.endpoints import EndpointError, parse_hub_url, require_loopback
+
+    if config.can.interface == "remote":
+        try:
+            parse_hub_url(config.can.channel)
+        except EndpointError as exc:
+            raise ConfigError(path, "can.channel", "ws://127.0.0.1:PORT/ (a loopback IP literal)", str(exc)) from None
+    refs = [(f"pipelines[{i}]", p.driver_options) for i, p in enumerate(config.pipelines)]
+    if config.ground_truth is not None:
+        refs.append(("ground_truth", config.ground_truth.driver_options))
+    for key, options in refs:
+        connect = options.get("connect")
+        for endpoint in [connect] if isinstance(connect, str) else (connect or []):
+            try:
+                require_loopback(endpoint)
+            except EndpointError as exc:
+                raise ConfigError(
+                    path, f"{key}.driver_options.connect", "a loopback endpoint such as tls/127.0.0.1:7450", str(exc)
+                ) from None
 
 
 def describe(config: Config) -> Mapping[str, Any]:

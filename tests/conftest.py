@@ -3,9 +3,64 @@
 from __future__ import annotations
 
 from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
 
 import pytest
+import yaml
 from seod_drivers.can_hub import CanHub
+
+from seod import pki
+from seod.offload.session import PKI_ENV, ROSTER_ENV, Security
+from seod.roster import Roster, edge_acl, load_roster, plant_acl, vehicle_acl
+
+#: Every id the tests use: certificates for all of them, and the roster the test processes load.
+TEST_FLEET = {
+    "key_prefix": "seo",
+    "vehicles": ["ego1", "ego2", "ego3", "fz", "bench", "truck-7"],
+    "edges": ["edge0", "edge1", "edge2"],
+    "plants": ["plant"],
+}
+
+
+@dataclass(frozen=True)
+class TestPki:
+    """A session-wide test PKI (CA + one certificate per id of TEST_FLEET) and its roster."""
+
+    dir: Path
+    roster_path: Path
+    roster: Roster
+
+    def identity(self, name: str) -> pki.Identity:
+        return pki.Identity.of(self.dir, name)
+
+    def vehicle(self, name: str = "ego1", *, acl: bool = True) -> Security:
+        return Security(self.identity(name), vehicle_acl(self.roster, name) if acl else None)
+
+    def edge(self, name: str = "edge0", *, acl: bool = True) -> Security:
+        return Security(self.identity(name), edge_acl(self.roster, name) if acl else None)
+
+    def plant(self, name: str = "plant", *, acl: bool = True) -> Security:
+        return Security(self.identity(name), plant_acl(self.roster, name) if acl else None)
+
+
+@pytest.fixture(scope="session", autouse=True)
+def test_pki(tmp_path_factory: pytest.TempPathFactory) -> Iterator[TestPki]:
+    """Created once per test session in a temporary directory; every child process started by a
+    test (seo-edge, seod, seo-plant, seo-run) finds it through $SEOD_PKI / $SEOD_ROSTER."""
+    base = tmp_path_factory.mktemp("pki")
+    directory = base / "pki"
+    roster_path = base / "fleet.yaml"
+    roster_path.write_text(yaml.safe_dump(TEST_FLEET))
+    roster = load_roster(roster_path)
+    pki.ensure(directory, roster.nodes())  # type: ignore[arg-type]
+    patch = pytest.MonkeyPatch()
+    patch.setenv(PKI_ENV, str(directory))
+    patch.setenv(ROSTER_ENV, str(roster_path))
+    try:
+        yield TestPki(directory, roster_path, roster)
+    finally:
+        patch.undo()
 
 
 @pytest.fixture

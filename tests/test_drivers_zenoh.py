@@ -10,6 +10,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Iterator
+from typing import Any
 
 import pytest
 import zenoh
@@ -23,7 +24,6 @@ from seod_drivers.zenoh_frames import (
     ZenohFramePublisher,
     ZenohFrameSource,
     sensor_key,
-    zenoh_config,
 )
 from seod_sim.scenario import load_scenario
 from seod_sim.world import Simulator
@@ -31,13 +31,14 @@ from seod_sim.world import Simulator
 from seod.clock import MonotonicClock, VirtualClock
 from seod.config import CanConfig, load_config
 from seod.drivers import ActuatorCommand, CameraFrame, DriverContext, GroundTruth, LidarFrame, create_driver
+from seod.offload.session import ZenohConfigError, load_zenoh_config, open_session
 
 
 @pytest.fixture
-def sessions() -> Iterator[tuple[zenoh.Session, zenoh.Session, int]]:
+def sessions(test_pki: Any) -> Iterator[tuple[zenoh.Session, zenoh.Session, int]]:
     port = free_port()
-    pub = zenoh.open(zenoh_config(PLANT_CONFIG, listen=[f"tcp/127.0.0.1:{port}"]))
-    sub = zenoh.open(zenoh_config(PEER_CONFIG, connect=[f"tcp/127.0.0.1:{port}"]))
+    pub = open_session(PLANT_CONFIG, listen=[f"tls/127.0.0.1:{port}"], security=test_pki.plant())
+    sub = open_session(PEER_CONFIG, connect=[f"tls/127.0.0.1:{port}"], security=test_pki.vehicle("ego1"))
     try:
         yield pub, sub, port
     finally:
@@ -119,7 +120,7 @@ def test_a_slow_reader_loses_the_oldest_frames_and_counts_them(
 
 def test_zenoh_drivers_from_the_registry(sessions: tuple[zenoh.Session, zenoh.Session, int]) -> None:
     pub_s, _, port = sessions
-    ctx = DriverContext(load_config(), VirtualClock(), options={"connect": f"tcp/127.0.0.1:{port}"})
+    ctx = DriverContext(load_config(), VirtualClock(), options={"connect": f"tls/127.0.0.1:{port}"})
     truth_src = create_driver("zenoh_truth", ctx)
     cam_src = create_driver("zenoh_camera", ctx)
     try:
@@ -134,10 +135,10 @@ def test_zenoh_drivers_from_the_registry(sessions: tuple[zenoh.Session, zenoh.Se
 
 
 def test_non_loopback_endpoints_are_refused() -> None:
-    with pytest.raises(ValueError, match="loopback"):
-        zenoh_config(PLANT_CONFIG, listen=["tcp/0.0.0.0:7450"])
-    with pytest.raises(ValueError, match="loopback"):
-        zenoh_config(PEER_CONFIG, connect=["tcp/192.168.1.2:7450"])
+    with pytest.raises(ZenohConfigError, match="wildcard"):
+        load_zenoh_config(PLANT_CONFIG, listen=["tls/0.0.0.0:7450"])
+    with pytest.raises(ZenohConfigError, match="not a loopback address"):
+        load_zenoh_config(PEER_CONFIG, connect=["tls/192.168.1.2:7450"])
 
 
 def start_plant(hub: CanHub, zport: int, *extra: str) -> subprocess.Popen[str]:
@@ -154,7 +155,7 @@ def start_plant(hub: CanHub, zport: int, *extra: str) -> subprocess.Popen[str]:
         "--can-channel",
         hub.url,
         "--zenoh-listen",
-        f"tcp/127.0.0.1:{zport}",
+        f"tls/127.0.0.1:{zport}",
         *extra,
     ]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -178,13 +179,14 @@ def stop(proc: subprocess.Popen[str]) -> tuple[int, str]:
     return proc.returncode, out
 
 
-def test_plant_process_over_remote_can_and_zenoh(hub: CanHub) -> None:
+def test_plant_process_over_remote_can_and_zenoh(hub: CanHub, test_pki: Any) -> None:
     zport = free_port()
     proc = start_plant(hub, zport, "--until-command", "coast", "--duration-s", "20")
     bus = session = None
     try:
+        # The session first (a TLS handshake): the bus buffers frames from the moment it opens.
+        session = open_session(PEER_CONFIG, connect=[f"tls/127.0.0.1:{zport}"], security=test_pki.vehicle("ego1"))
         bus = open_bus(CanConfig(interface="remote", channel=hub.url))
-        session = zenoh.open(zenoh_config(PEER_CONFIG, connect=[f"tcp/127.0.0.1:{zport}"]))
         clock = MonotonicClock()
         radar = CanRadarSource(bus, CanCodec(), clock, 0.1)
         cam = ZenohFrameSource(session, sensor_key("ego1", "camera"), clock, 0.2)

@@ -22,7 +22,7 @@ from test_inference_models import detector_model, detector_reference, reshape_mo
 from seod.offload import codec
 from seod.offload.process import EdgeProcess, free_port
 from seod.offload.server import offload_key
-from seod.offload.session import VEHICLE_ZENOH, open_session
+from seod.offload.session import VEHICLE_ZENOH, get_as_self, open_session
 
 pytestmark = pytest.mark.integration
 
@@ -45,8 +45,8 @@ def edge(model_files: dict[str, Path]) -> Iterator[EdgeProcess]:
 
 
 @pytest.fixture(scope="module")
-def session(edge: EdgeProcess) -> Iterator[Any]:
-    s = open_session(VEHICLE_ZENOH, connect=[edge.endpoint])
+def session(edge: EdgeProcess, test_pki: Any) -> Iterator[Any]:
+    s = open_session(VEHICLE_ZENOH, connect=[edge.endpoint], security=test_pki.vehicle("ego1"))
     try:
         edge.wait_reachable(s)
         yield s
@@ -66,7 +66,7 @@ def _request(model: str, image: np.ndarray, **kw: Any) -> codec.Message:
 
 
 def _get(session: Any, key: str, payload: bytes, attachment: bytes | None) -> Any:
-    replies = list(session.get(key, payload=payload, attachment=attachment, timeout=2.0))
+    replies = get_as_self(session, key, payload=payload, attachment=attachment, timeout=2.0)
     assert len(replies) == 1, f"expected exactly one reply on {key}, got {len(replies)}"
     return replies[0]
 
@@ -93,10 +93,15 @@ def test_replies_with_the_models_output_its_time_and_the_requests_tag(
     )
 
 
-def test_serves_any_vehicle_under_the_wildcard(session: Any) -> None:
+def test_serves_any_roster_vehicle_under_the_wildcard(edge: EdgeProcess, test_pki: Any) -> None:
     image = smooth_image(LIDAR_SIDE)
     m = _request("lidar", image, vehicle="truck-7")
-    reply = _get(session, offload_key("seo", "truck-7", "lidar"), m.payload, m.attachment)
+    truck = open_session(VEHICLE_ZENOH, connect=[edge.endpoint], security=test_pki.vehicle("truck-7"))
+    try:
+        edge.wait_reachable(truck)
+        reply = _get(truck, offload_key("seo", "truck-7", "lidar"), m.payload, m.attachment)
+    finally:
+        truck.close()
     header, outputs = codec.decode(reply.ok.attachment.to_bytes(), reply.ok.payload.to_bytes(), kind="reply")
     assert header.vehicle == "truck-7"
     expected = detector_reference(image, side=LIDAR_SIDE, classes=5, seed=1)
@@ -147,15 +152,10 @@ def _bad_requests() -> list[tuple[str, str, bytes, bytes | None, str]]:
         ("short payload", key, good.payload[:-4], good.attachment, "bad_payload"),
         ("zlib bomb", key, zlib.compress(bytes(32 << 20), 9), with_header(encoding="zlib"), "bad_payload"),
         ("model name mismatch", key, good.payload, with_header(model="lidar"), "wrong_model"),
-        (
-            "vehicle mismatch",
-            offload_key("seo", "ego2", "camera"),
-            good.payload,
-            good.attachment,
-            "wrong_vehicle",
-        ),
+        ("vehicle mismatch", key, good.payload, with_header(vehicle="ego2"), "wrong_vehicle"),
         ("a reply, not a request", key, good.payload, with_header(kind="reply"), "bad_header"),
-        ("too large", key, bytes(17 << 20), good.attachment, "too_large"),
+        # Larger than the transport's max_message_size (1 MiB): refused by Zenoh before the server,
+        # see test_security.py::test_an_oversized_message_is_refused_by_the_transport.
     ]
 
 
@@ -194,10 +194,15 @@ def test_an_expired_request_is_not_run(session: Any, model_files: dict[str, Path
     )
 
 
-def test_several_vehicles_and_models_are_served_concurrently(model_files: dict[str, Path]) -> None:
+def test_several_vehicles_and_models_are_served_concurrently(
+    model_files: dict[str, Path], test_pki: Any
+) -> None:
     delay_ms = 200.0
     with EdgeProcess(model_files, extra_args=["--workers", "2", "--fault-delay-ms", str(delay_ms)]) as edge:
-        sessions = [open_session(VEHICLE_ZENOH, connect=[edge.endpoint]) for _ in range(2)]
+        sessions = [
+            open_session(VEHICLE_ZENOH, connect=[edge.endpoint], security=test_pki.vehicle(v))
+            for v in ("ego1", "ego2")
+        ]
         try:
             for s in sessions:
                 edge.wait_reachable(s)
@@ -231,17 +236,20 @@ def test_several_vehicles_and_models_are_served_concurrently(model_files: dict[s
     assert elapsed < 3 * delay_ms / 1000.0
 
 
-def test_sigterm_stops_it_cleanly_and_answers_what_was_queued(model_files: dict[str, Path]) -> None:
+def test_sigterm_stops_it_cleanly_and_answers_what_was_queued(
+    model_files: dict[str, Path], test_pki: Any
+) -> None:
     edge = EdgeProcess({"camera": model_files["camera"]}, extra_args=["--fault-delay-ms", "300"]).start()
     try:
-        s = open_session(VEHICLE_ZENOH, connect=[edge.endpoint])
+        s = open_session(VEHICLE_ZENOH, connect=[edge.endpoint], security=test_pki.vehicle("ego1"))
         edge.wait_reachable(s)
         m = _request("camera", smooth_image(CAMERA_SIDE))
         replies: list[Any] = []
 
         def ask() -> None:
             replies.extend(
-                s.get(
+                get_as_self(
+                    s,
                     offload_key("seo", "ego1", "camera"),
                     payload=m.payload,
                     attachment=m.attachment,
@@ -274,22 +282,27 @@ def test_cli_errors_are_clear(tmp_path: Path, model_files: dict[str, Path]) -> N
             [sys.executable, "-m", "seod_tools.edge", *args], capture_output=True, text=True, timeout=30
         )
 
-    missing = run("--model", f"camera={tmp_path / 'absent.onnx'}", "--listen", f"tcp/127.0.0.1:{free_port()}")
+    missing = run("--model", f"camera={tmp_path / 'absent.onnx'}", "--listen", f"tls/127.0.0.1:{free_port()}")
     assert missing.returncode == 2 and "absent.onnx: no such model file" in missing.stderr
-    wildcard = run("--model", f"camera={model_files['camera']}", "--listen", "tcp/0.0.0.0:7447")
-    assert wildcard.returncode == 2 and "binds every interface" in wildcard.stderr
+    wildcard = run("--model", f"camera={model_files['camera']}", "--listen", "tls/0.0.0.0:7447")
+    assert wildcard.returncode == 2 and "wildcard address" in wildcard.stderr
+    plain = run("--model", f"camera={model_files['camera']}", "--listen", f"tcp/127.0.0.1:{free_port()}")
+    assert plain.returncode == 2 and "not authenticated" in plain.stderr
     malformed = run("--model", "camera")
     assert malformed.returncode == 2 and "NAME=PATH" in malformed.stderr
 
 
 def test_models_come_from_the_vehicle_config_and_model_args(model_files: dict[str, Path]) -> None:
-    from_config = served_models(parse_args([]))  # the default config's offload pipelines
+    from seod.config import load_config
+
+    config = load_config()
+    from_config = served_models(parse_args([]), config)  # the default config's offload pipelines
     assert set(from_config) == {"camera", "lidar"}
     assert from_config["camera"].name == "camera_detector.onnx"
-    only_args = served_models(parse_args(["--model", f"radar2={model_files['lidar']}"]))
+    only_args = served_models(parse_args(["--model", f"radar2={model_files['lidar']}"]), config)
     assert only_args == {"radar2": model_files["lidar"]}
     both = served_models(
-        parse_args(["--config", "config/default.yaml", "--model", f"camera={model_files['camera']}"])
+        parse_args(["--config", "config/default.yaml", "--model", f"camera={model_files['camera']}"]), config
     )
     assert both["camera"] == model_files["camera"] and both["lidar"].name == "lidar_detector.onnx"
 
@@ -319,17 +332,17 @@ def test_under_systemd_it_notifies_ready_pets_the_watchdog_and_says_stopping(
     assert any(m.startswith("STATUS=") and "requests" in m for m in messages)
 
 
-def test_in_process_server_survives_a_model_that_fails_at_run_time(tmp_path: Path) -> None:
+def test_in_process_server_survives_a_model_that_fails_at_run_time(tmp_path: Path, test_pki: Any) -> None:
     from seod.inference import OnnxRunner
     from seod.offload.server import EdgeServer
     from seod.offload.session import EDGE_ZENOH
 
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    server_session = open_session(EDGE_ZENOH, listen=[endpoint])
+    endpoint = f"tls/127.0.0.1:{free_port()}"
+    server_session = open_session(EDGE_ZENOH, listen=[endpoint], security=test_pki.edge())
     server = EdgeServer(
         server_session, {"split": OnnxRunner(reshape_model(tmp_path / "r.onnx"), name="split")}
     )
-    client = open_session(VEHICLE_ZENOH, connect=[endpoint])
+    client = open_session(VEHICLE_ZENOH, connect=[endpoint], security=test_pki.vehicle("ego1"))
     try:
         assert not server.healthy()
         server.start()
@@ -347,7 +360,7 @@ def test_in_process_server_survives_a_model_that_fails_at_run_time(tmp_path: Pat
             )
             deadline = time.monotonic() + 5
             while time.monotonic() < deadline:  # the queryable may take a moment to be seen
-                replies = list(client.get(key, payload=m.payload, attachment=m.attachment, timeout=2.0))
+                replies = get_as_self(client, key, payload=m.payload, attachment=m.attachment, timeout=2.0)
                 if replies:
                     return replies[0]
                 time.sleep(0.05)

@@ -19,7 +19,7 @@ from test_inference_models import detector_model, detector_reference, smooth_ima
 from seod.offload import codec
 from seod.offload.process import EdgeProcess
 from seod.offload.server import offload_key
-from seod.offload.session import VEHICLE_ZENOH, open_session
+from seod.offload.session import VEHICLE_ZENOH, get_as_self, open_session
 
 pytestmark = pytest.mark.integration
 
@@ -79,7 +79,7 @@ def _mutations(rng: np.random.Generator, image: np.ndarray) -> list[Callable[[],
     ]
 
 
-def test_fuzz_ten_thousand_malformed_requests(tmp_path: Path) -> None:
+def test_fuzz_ten_thousand_malformed_requests(tmp_path: Path, test_pki: Any) -> None:
     model = detector_model(tmp_path / "camera.onnx", side=SIDE)
     image = smooth_image(SIDE)
     expected = detector_reference(image, side=SIDE)
@@ -108,15 +108,16 @@ def test_fuzz_ten_thousand_malformed_requests(tmp_path: Path) -> None:
                 outcomes["other_error"] += 1  # Zenoh's own "Timeout": the server did not answer
 
     with EdgeProcess({"camera": model}) as edge:
-        session = open_session(VEHICLE_ZENOH, connect=[edge.endpoint])
+        session = open_session(VEHICLE_ZENOH, connect=[edge.endpoint], security=test_pki.vehicle("fz"))
         try:
             edge.wait_reachable(session)
+            querier = session.declare_querier(key, timeout=5.0)
             for i in range(MALFORMED):
                 if i % VALID_EVERY == 0:  # a valid request, synchronously: it must still be served right
                     m = codec.encode(
                         "request", {"image": image}, vehicle="fz", model="camera", window=i, seq=i
                     )
-                    replies = list(session.get(key, payload=m.payload, attachment=m.attachment, timeout=5.0))
+                    replies = get_as_self(session, key, payload=m.payload, attachment=m.attachment, timeout=5.0)
                     valid_sent += 1
                     if replies and replies[0].ok is not None:
                         _, out = codec.decode(
@@ -127,12 +128,11 @@ def test_fuzz_ten_thousand_malformed_requests(tmp_path: Path) -> None:
                         valid_ok += int(np.allclose(out["scores"], expected, rtol=1e-4, atol=1e-5))
                 payload, attachment = mutations[i % len(mutations)]()
                 slots.acquire()
-                session.get(
-                    key,
+                querier.get(  # with source info: the edge matches the sender to its certificate
                     zenoh.handlers.Callback(on_malformed, finish, indirect=False),
                     payload=payload,
                     attachment=attachment,
-                    timeout=5.0,
+                    source_info=zenoh.SourceInfo(querier.id, i),
                 )
             for _ in range(IN_FLIGHT):  # holding every slot: every query has finished
                 assert slots.acquire(timeout=30.0), "some fuzz queries never finished"

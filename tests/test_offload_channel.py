@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import time
 from pathlib import Path
@@ -72,14 +73,17 @@ def test_offload_config_section_loads_and_checks_its_values(tmp_path: Path) -> N
         build(OffloadConfig, {"zlib_level": 12}, file=tmp_path / "x.yaml", key="offload")
 
 
-def test_session_config_forces_scouting_off_and_refuses_wildcards(tmp_path: Path) -> None:
+def test_session_config_forces_scouting_off_and_refuses_wildcards(tmp_path: Path, test_pki: Any) -> None:
     loose = tmp_path / "loose.json5"
-    loose.write_text('{mode: "peer", scouting: {multicast: {enabled: true}, gossip: {enabled: true}}}')
-    config = load_zenoh_config(loose, listen=["tcp/127.0.0.1:0"])
+    loose.write_text(
+        '{mode: "peer", scouting: {multicast: {enabled: true}, gossip: {enabled: true}},'
+        " transport: {link: {rx: {max_message_size: 65536}}}}"
+    )
+    config = load_zenoh_config(loose, listen=["tcp/127.0.0.1:0"], allow_plaintext=True)
     assert config.get_json("scouting/multicast/enabled") == "false"
     assert config.get_json("scouting/gossip/enabled") == "false"
-    for wildcard in ("tcp/0.0.0.0:7447", "tcp/[::]:7447"):
-        with pytest.raises(ZenohConfigError, match="binds every interface"):
+    for wildcard in ("tls/0.0.0.0:7447", "tls/[::]:7447", "tls/0:7999", "tls/[::0]:7998"):
+        with pytest.raises(ZenohConfigError, match="wildcard address"):
             load_zenoh_config(EDGE_ZENOH, listen=[wildcard])
     with pytest.raises(ZenohConfigError, match="cannot read"):
         load_zenoh_config(tmp_path / "absent.json5")
@@ -87,9 +91,8 @@ def test_session_config_forces_scouting_off_and_refuses_wildcards(tmp_path: Path
     broken.write_text("{mode: ")
     with pytest.raises(ZenohConfigError, match="not a valid Zenoh JSON5 config"):
         load_zenoh_config(broken)
-    for shipped in (EDGE_ZENOH, VEHICLE_ZENOH):
-        endpoints = load_zenoh_config(shipped).get_json("listen/endpoints")
-        assert "127.0.0.1" in endpoints and "0.0.0.0" not in endpoints
+    endpoints = load_zenoh_config(EDGE_ZENOH, security=test_pki.edge()).get_json("listen/endpoints")
+    assert json.loads(endpoints) == ["tls/127.0.0.1:7447"]
 
 
 @pytest.fixture
@@ -109,8 +112,8 @@ def _client(session: Any, camera: OnnxRunner, channel: Any, **config: Any) -> Of
     )
 
 
-def test_eta_follows_the_rule_and_a_slow_channel_keeps_the_model_local(camera: OnnxRunner) -> None:
-    session = open_session(VEHICLE_ZENOH, connect=[f"tcp/127.0.0.1:{free_port()}"])
+def test_eta_follows_the_rule_and_a_slow_channel_keeps_the_model_local(camera: OnnxRunner, test_pki: Any) -> None:
+    session = open_session(VEHICLE_ZENOH, connect=[f"tls/127.0.0.1:{free_port()}"], security=test_pki.vehicle("ego1"))
     try:
         fast = _client(session, camera, EmulatedChannel(20e6), margin_ms=2.0)
         slow = _client(session, camera, EmulatedChannel(0.05e6), margin_ms=2.0)
@@ -134,9 +137,9 @@ def test_eta_follows_the_rule_and_a_slow_channel_keeps_the_model_local(camera: O
         session.close()
 
 
-def test_the_emulated_transmission_delays_the_request(tmp_path: Path, camera: OnnxRunner) -> None:
+def test_the_emulated_transmission_delays_the_request(tmp_path: Path, camera: OnnxRunner, test_pki: Any) -> None:
     with EdgeProcess({"camera": camera.path}) as edge:
-        session = open_session(VEHICLE_ZENOH, connect=[edge.endpoint])
+        session = open_session(VEHICLE_ZENOH, connect=[edge.endpoint], security=test_pki.vehicle("ego1"))
         try:
             edge.wait_reachable(session)
             # ~12 kB at ≈ 1.25 Mbps (Rayleigh scale 1 Mbps): tens of milliseconds on the emulated link
@@ -177,9 +180,9 @@ def test_the_emulated_transmission_delays_the_request(tmp_path: Path, camera: On
     assert counters["tx_j"] + counters["rx_j"] == pytest.approx(expected)
 
 
-def test_measured_channel_sends_at_once_and_learns_the_effective_rate(camera: OnnxRunner) -> None:
+def test_measured_channel_sends_at_once_and_learns_the_effective_rate(camera: OnnxRunner, test_pki: Any) -> None:
     with EdgeProcess({"camera": camera.path}) as edge:
-        session = open_session(VEHICLE_ZENOH, connect=[edge.endpoint])
+        session = open_session(VEHICLE_ZENOH, connect=[edge.endpoint], security=test_pki.vehicle("ego1"))
         try:
             edge.wait_reachable(session)
             radio = WifiRadio.from_config(RadioConfig())

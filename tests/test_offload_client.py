@@ -187,11 +187,11 @@ def edge_factory(model_files: dict[str, Path]) -> Iterator[Any]:
 
 
 @pytest.fixture
-def session_to(request: pytest.FixtureRequest) -> Iterator[Any]:
+def session_to(request: pytest.FixtureRequest, test_pki: Any) -> Iterator[Any]:
     opened: list[Any] = []
 
     def open_to(endpoint: str) -> Any:
-        s = open_session(VEHICLE_ZENOH, connect=[endpoint])
+        s = open_session(VEHICLE_ZENOH, connect=[endpoint], security=test_pki.vehicle("ego1"))
         opened.append(s)
         return s
 
@@ -228,7 +228,7 @@ def test_healthy_edge_serves_every_offload(
 
 
 def test_server_not_started_falls_back_and_backs_off(session_to: Any, runners: dict[str, OnnxRunner]) -> None:
-    session = session_to(f"tcp/127.0.0.1:{free_port()}")  # nobody listens there
+    session = session_to(f"tls/127.0.0.1:{free_port()}")  # nobody listens there
     with make_client(session, runners, retry_after_ms=300.0) as client:
         run = drive(client, runners, 60)
         counters = client.counters()
@@ -311,7 +311,7 @@ def test_bad_replies_are_counted_dropped_and_fall_back(
 
 
 def test_protocol_misuse_is_an_error(session_to: Any, runners: dict[str, OnnxRunner]) -> None:
-    session = session_to(f"tcp/127.0.0.1:{free_port()}")
+    session = session_to(f"tls/127.0.0.1:{free_port()}")
     with make_client(session, runners) as client:
         with pytest.raises(OffloadError, match="not an offloadable model"):
             client.start("radar", 0, {}, 0.0)
@@ -327,16 +327,16 @@ def test_protocol_misuse_is_an_error(session_to: Any, runners: dict[str, OnnxRun
 
 
 @pytest.fixture(scope="module")
-def in_process_edge(runners: dict[str, OnnxRunner]) -> Iterator[tuple[Any, Any]]:
+def in_process_edge(runners: dict[str, OnnxRunner], test_pki: Any) -> Iterator[tuple[Any, Any]]:
     """An EdgeServer in this process (its fault injection can be changed per example) and a vehicle session."""
     from seod.offload.server import EdgeServer
     from seod.offload.session import EDGE_ZENOH
 
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    server_session = open_session(EDGE_ZENOH, listen=[endpoint])
+    endpoint = f"tls/127.0.0.1:{free_port()}"
+    server_session = open_session(EDGE_ZENOH, listen=[endpoint], security=test_pki.edge())
     server = EdgeServer(server_session, runners, workers=2)
     server.start()
-    vehicle = open_session(VEHICLE_ZENOH, connect=[endpoint])
+    vehicle = open_session(VEHICLE_ZENOH, connect=[endpoint], security=test_pki.vehicle("ego1"))
     try:
         deadline = time.monotonic() + 10
         while not list(vehicle.get("seo/edge/edge0/health", timeout=0.5)):

@@ -48,9 +48,14 @@ def main(argv: list[str] | None = None) -> int:
         offload_factory = None
         wants_offload = any(p.optimization == "offload" for p in config.optimizable)
         if wants_offload and not args.no_offload and config.offload.zenoh is not None:
-            from seod.offload.session import open_session
+            from seod.offload.session import ZenohConfigError, node_security, open_session
 
-            session = open_session(config.offload.zenoh)
+            try:
+                security = node_security(config, "vehicle", config.vehicle)
+                session = open_session(config.offload.zenoh, security=security)
+            except (ConfigError, ZenohConfigError) as exc:
+                print(f"seod: {exc}", file=sys.stderr)
+                return 2
             stack.callback(session.close)
             offload_factory = zenoh_offload_factory(config, clock, session)
         loop = build_loop(config, clock, offload_factory=offload_factory)

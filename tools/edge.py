@@ -2,7 +2,10 @@
 
 Models served: every pipeline of the vehicle config (--config) whose optimization is `offload`, under
 the pipeline's name, plus each `--model NAME=PATH` (which wins over a pipeline of the same name).
-With neither, the default config's pipelines. Prints one line "seo-edge: ready …" once serving;
+With neither, the default config's pipelines. The config (default: the shipped one) also gives the
+key prefix, the edge id (`offload.edge_id`), the Zenoh file (`offload.edge_zenoh`), the PKI and the
+fleet roster (`security`): the session is mutual TLS with DIR/<edge id>.pem, access control (default
+deny) generated from the roster; options override each. Prints one line "seo-edge: ready …" once serving;
 SIGTERM or SIGINT stops it cleanly (requests in service finish, queued ones are answered "shutting_down").
 Under systemd (Type=notify, systemd/seo-edge.service) it sends READY=1, pets the watchdog while every
 worker is alive, and STOPPING=1.
@@ -11,16 +14,18 @@ worker is alive, and STOPPING=1.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
-from seod.config import DEFAULT_CONFIG, ConfigError, load_config
+from seod.config import DEFAULT_CONFIG, Config, ConfigError, load_config
 from seod.inference import InferenceError, OnnxRunner
+from seod.names import check_name
 from seod.offload.server import EdgeServer, FaultInjection, ServerLimits, health_key
-from seod.offload.session import EDGE_ZENOH, ZenohConfigError, open_session
+from seod.offload.session import ZenohConfigError, node_security, open_session
 from seod.service import ServiceNotifier, SignalFlags
 
 
@@ -35,14 +40,12 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog="seo-edge", description=__doc__.splitlines()[0])
     parser.add_argument("--config", type=Path, help="vehicle config whose offload pipelines to serve")
     parser.add_argument("--model", type=_model_arg, action="append", default=[], metavar="NAME=PATH")
+    parser.add_argument("--zenoh", type=Path, default=None, help="Zenoh JSON5 config (default: the config's)")
     parser.add_argument(
-        "--zenoh", type=Path, default=EDGE_ZENOH, help="Zenoh JSON5 config (default: %(default)s)"
+        "--listen", action="append", metavar="ENDPOINT", help="override listen, e.g. tls/127.0.0.1:7447"
     )
-    parser.add_argument(
-        "--listen", action="append", metavar="ENDPOINT", help="override listen, e.g. tcp/127.0.0.1:7447"
-    )
-    parser.add_argument("--id", default="edge0", help="instance id in the health key")
-    parser.add_argument("--key-prefix", default="seo")
+    parser.add_argument("--id", default=None, help="edge id: health key and certificate (default: the config's)")
+    parser.add_argument("--key-prefix", default=None, help="default: the config's offload.key_prefix")
     parser.add_argument("--workers", type=int, default=1, help="worker threads per model")
     parser.add_argument("--threads", type=int, default=1, help="onnxruntime intra-op threads per model")
     parser.add_argument(
@@ -52,6 +55,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         "--queue", type=int, default=ServerLimits.queue_size, help="queued requests per model"
     )
     parser.add_argument("--log-level", default="INFO")
+    parser.add_argument(
+        "--allow-plaintext",
+        action="store_true",
+        help="benchmarks only: accept a tcp/ listen endpoint, no TLS, no access control, no identity check",
+    )
     faults = parser.add_argument_group("fault injection (tests only; off by default)")
     faults.add_argument("--fault-delay-ms", type=float, default=0.0, help="hold every reply back this long")
     faults.add_argument(
@@ -60,11 +68,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     return parser.parse_args(argv)
 
 
-def served_models(args: argparse.Namespace) -> dict[str, Path]:
+def served_models(args: argparse.Namespace, config: Config) -> dict[str, Path]:
     models: dict[str, Path] = {}
-    config_path = args.config if args.config is not None else (DEFAULT_CONFIG if not args.model else None)
-    if config_path is not None:
-        config = load_config(config_path)
+    if args.config is not None or not args.model:
         for p in config.optimizable:
             if p.optimization == "offload" and p.model is not None:
                 models[p.name] = p.model
@@ -77,13 +83,24 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), format="seo-edge %(levelname)s %(name)s: %(message)s")
     try:
-        paths = served_models(args)
+        config = load_config(args.config or DEFAULT_CONFIG)
+        edge_id = check_name(args.id or config.offload.edge_id, "--id")
+        prefix = check_name(args.key_prefix or config.offload.key_prefix, "--key-prefix")
+        if prefix != config.offload.key_prefix:
+            config = config.replace(offload=dataclasses.replace(config.offload, key_prefix=prefix))
+        paths = served_models(args, config)
         if not paths:
             print("seo-edge: no models to serve (no offload pipelines, no --model)", file=sys.stderr)
             return 2
         runners = {name: OnnxRunner(path, threads=args.threads, name=name) for name, path in paths.items()}
-        session: Any = open_session(args.zenoh, listen=args.listen)
-    except (ConfigError, InferenceError, ZenohConfigError) as exc:
+        security = None if args.allow_plaintext else node_security(config, "edge", edge_id)
+        session: Any = open_session(
+            args.zenoh or config.offload.edge_zenoh,
+            listen=args.listen,
+            security=security,
+            allow_plaintext=args.allow_plaintext,
+        )
+    except (ConfigError, InferenceError, ZenohConfigError, ValueError) as exc:
         print(f"seo-edge: {exc}", file=sys.stderr)
         return 2
 
@@ -91,18 +108,19 @@ def main(argv: list[str] | None = None) -> int:
     server = EdgeServer(
         session,
         runners,
-        edge_id=args.id,
-        key_prefix=args.key_prefix,
+        edge_id=edge_id,
+        key_prefix=prefix,
         workers=args.workers,
         limits=ServerLimits(max_bytes=args.max_bytes, queue_size=args.queue),
         faults=FaultInjection(delay_ms=args.fault_delay_ms, mode=args.fault),
+        check_identity=not args.allow_plaintext,
     )
     try:
         server.start()
         notifier = ServiceNotifier()  # after the environment is final: it connects to $NOTIFY_SOCKET now
         ready = f"serving {', '.join(sorted(runners))} on {', '.join(server.keys)}"
         notifier.ready(ready)
-        print(f"seo-edge: ready, {ready}; health on {health_key(server.prefix, args.id)}", flush=True)
+        print(f"seo-edge: ready, {ready}; health on {health_key(server.prefix, edge_id)}", flush=True)
         wait_s = min(0.5, notifier.watchdog_interval_s or 0.5)
         while not flags.stop.wait(wait_s):
             if flags.reload.is_set():

@@ -3,7 +3,10 @@ LiDAR and ground truth out over Zenoh, in real time. Stops on SIGTERM/SIGINT or 
 
     python -m can_remote -i virtual -c vbus -H 127.0.0.1 -p 54701 &
     seo-plant --scenario straight_2 --can-interface remote --can-channel ws://127.0.0.1:54701/ \
-              --zenoh-listen tcp/127.0.0.1:7450 --duration-s 10
+              --zenoh-listen tls/127.0.0.1:7450 --duration-s 10
+
+Its Zenoh session is mutual TLS with the plant's certificate (`--id`, default: the roster's first
+plant; PKI and roster from the config's `security` section or $SEOD_PKI / $SEOD_ROSTER).
 
 Prints one JSON summary line (ticks, commands, frames, errors, final ground truth) when it stops.
 """
@@ -34,7 +37,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--can-interface", choices=["socketcan", "virtual", "remote"], default=None)
     parser.add_argument("--can-channel", default=None)
     parser.add_argument("--zenoh-config", type=Path, default=None, help="default: config/zenoh/plant.json5")
-    parser.add_argument("--zenoh-listen", default=None, help="endpoint, e.g. tcp/127.0.0.1:7450")
+    parser.add_argument("--zenoh-listen", default=None, help="endpoint, e.g. tls/127.0.0.1:7450")
+    parser.add_argument("--id", default=None, help="plant id: certificate name (default: the roster's first plant)")
     parser.add_argument("--no-zenoh", action="store_true", help="CAN only")
     parser.add_argument("--duration-s", type=float, default=None)
     parser.add_argument("--command-timeout-ms", type=float, default=200.0)
@@ -46,16 +50,22 @@ def main(argv: list[str] | None = None) -> int:
         level=logging.INFO if args.verbose else logging.WARNING, format="%(name)s: %(message)s"
     )
 
-    import zenoh
     from seod_drivers.can_bus import open_bus
-    from seod_drivers.zenoh_frames import PLANT_CONFIG, ZenohFramePublisher, zenoh_config
+    from seod_drivers.zenoh_frames import PLANT_CONFIG, ZenohFramePublisher
     from seod_sim.plant import Plant
     from seod_sim.scenario import load_scenario
     from seod_sim.world import Simulator
 
+    from seod.offload.session import ZenohConfigError, node_security, open_session, roster_of
+
     try:
         config = load_config(args.config)
         scenario = load_scenario(args.scenario or config.scenario or "straight_0")
+        security = None
+        if not args.no_zenoh:
+            roster = roster_of(config)
+            plant_id = args.id or (roster.plants[0] if roster.plants else "")
+            security = node_security(config, "plant", plant_id, roster)
     except ConfigError as exc:
         print(f"seo-plant: {exc}", file=sys.stderr)
         return 2
@@ -75,7 +85,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if not args.no_zenoh:
             listen = [args.zenoh_listen] if args.zenoh_listen else None
-            session = zenoh.open(zenoh_config(args.zenoh_config or PLANT_CONFIG, listen=listen))
+            try:
+                session = open_session(args.zenoh_config or PLANT_CONFIG, listen=listen, security=security)
+            except ZenohConfigError as exc:
+                print(f"seo-plant: {exc}", file=sys.stderr)
+                return 2
             publisher = ZenohFramePublisher(
                 session, args.vehicle or config.vehicle, config.offload.key_prefix
             )

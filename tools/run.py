@@ -1,6 +1,8 @@
 """seo-run: the main job — one 100 m drive in real time across processes, on loopback only.
 
-Starts, in order: a python-can-remote hub on 127.0.0.1 (when the config's CAN interface is `remote`),
+Every Zenoh link is mutual TLS: on first use a development PKI is created where the config's
+`security.pki` points (out/pki/ for the shipped config; $SEOD_PKI overrides), one certificate per
+node of the fleet roster. Starts, in order: a python-can-remote hub on 127.0.0.1 (when the config's CAN interface is `remote`),
 `seo-edge` (when a pipeline offloads), `seod` — and waits for its sd_notify READY on a private
 socket, exactly as systemd would — then `seo-plant`, the simulated vehicle. When the plant ends the
 drive, seod writes OUT/run.rrd and OUT/summary.json and prints the summary; every process started
@@ -24,8 +26,10 @@ from urllib.parse import urlparse
 
 from seod_tools.supervise import Supervisor, bin_path, wait_for_port
 
+from seod import pki
 from seod.config import DEFAULT_CONFIG, Config, ConfigError, load_config
 from seod.daemon import format_summary
+from seod.offload.session import ZenohConfigError, load_zenoh_config, node_security, pki_dir, roster_of
 
 
 def plant_endpoint(config: Config) -> str | None:
@@ -40,11 +44,17 @@ def edge_endpoints(config: Config) -> list[str]:
     """Where seo-edge must listen: the endpoints the vehicle's offload session connects to."""
     if config.offload.zenoh is None:
         return []
-    import zenoh
-
-    zconf = zenoh.Config.from_json5(config.offload.zenoh.read_text())
+    zconf = load_zenoh_config(config.offload.zenoh, security=node_security(config, "vehicle", config.vehicle))
     endpoints = json.loads(zconf.get_json("connect/endpoints")) or []
     return [str(e) for e in endpoints] if isinstance(endpoints, list) else []
+
+
+def ensure_dev_pki(config: Config) -> None:
+    """A development PKI (CA + a certificate per roster node) where the config points, on first use."""
+    directory = pki_dir(config)
+    issued = pki.ensure(directory, roster_of(config).nodes())  # type: ignore[arg-type]
+    if issued:
+        print(f"seo-run: development PKI in {directory}: issued {', '.join(issued)} (keys 0600)")
 
 
 def wait_ready(sock: socket.socket, proc_alive: object, timeout_s: float) -> None:
@@ -72,7 +82,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         config = load_config(args.config)
-    except ConfigError as exc:
+        ensure_dev_pki(config)
+        edge_listen = edge_endpoints(config)
+    except (ConfigError, ZenohConfigError, pki.PkiError) as exc:
         print(f"seo-run: {exc}", file=sys.stderr)
         return 2
     args.out.mkdir(parents=True, exist_ok=True)
@@ -97,7 +109,7 @@ def main(argv: list[str] | None = None) -> int:
                                               "-H", "127.0.0.1", "-p", str(port)])  # fmt: skip
                 wait_for_port("127.0.0.1", port, proc=hub)
             if any(p.optimization == "offload" for p in config.optimizable):
-                listen = [a for e in edge_endpoints(config) for a in ("--listen", e)]
+                listen = [a for e in edge_listen for a in ("--listen", e)]
                 group.start("seo-edge", [bin_path("seo-edge"), *config_arg, *listen])
             notify_path = os.path.join(tmp, "notify.sock")
             notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)

@@ -25,13 +25,14 @@ def config_tree(tmp: Path, **overrides: Any) -> tuple[Path, list[int]]:
         json.dumps(
             {
                 "mode": "peer",
-                "listen": {"endpoints": ["tcp/127.0.0.1:0"]},
-                "connect": {"endpoints": [f"tcp/127.0.0.1:{edge}"]},
+                "listen": {"endpoints": []},
+                "connect": {"endpoints": [f"tls/127.0.0.1:{edge}"]},
                 "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+                "transport": {"link": {"rx": {"max_message_size": 1048576}}},
             }
         )
     )
-    connect = {"connect": f"tcp/127.0.0.1:{plant}"}
+    connect = {"connect": f"tls/127.0.0.1:{plant}"}
 
     def optimizable(name: str, period: int, sensor: str) -> dict[str, Any]:
         return {

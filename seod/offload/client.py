@@ -26,6 +26,7 @@ compute is charged by the daemon's `ledger.record(name, Decision.FALLBACK)`, not
 
 from __future__ import annotations
 
+import contextlib
 import heapq
 import itertools
 import json
@@ -38,6 +39,7 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
+import zenoh
 
 from seod.clock import Clock
 from seod.config import OffloadConfig
@@ -55,6 +57,7 @@ log = logging.getLogger("seod.offload.client")
 FALLBACK_REASONS = (
     "timeout",  # no reply by the deadline (the server is slow, or the reply was lost)
     "no_server",  # the query ended without any reply: nobody serves the key (server down)
+    "denied",  # the query ended without any reply while the edge is connected: access control refused it
     "error_reply",  # the server answered with an error
     "malformed",  # the reply did not decode or did not match the model's outputs
     "wrong_window",  # the reply carried another request's tag
@@ -207,6 +210,7 @@ class OffloadClient:
         self._warned: Counter[str] = Counter()
         self._message_for: dict[int, Message] = {}  # seq → encoded request, between encoding and sending
         self._closed = False
+        self._source_id, self._querier = _source_id(session, offload_key(config.key_prefix, vehicle, "*"))
         self._sender = threading.Thread(target=self._send_loop, name="offload-sender", daemon=True)
         self._sender.start()
 
@@ -347,6 +351,10 @@ class OffloadClient:
                     self._fail(m.current, "closed")
             self._wake.notify()
         self._sender.join(timeout=2.0)
+        if self._querier is not None:
+            with contextlib.suppress(Exception):
+                self._querier.undeclare()
+            self._querier = None
 
     def __enter__(self) -> OffloadClient:
         return self
@@ -498,6 +506,7 @@ class OffloadClient:
                 encoding=codec.ZENOH_ENCODING,
                 timeout=left + self.config.late_grace_ms / 1000.0,
                 express=True,
+                **self._source_info(request.seq),
             )
         except Exception as exc:  # a closed session, a transport error: fall back, never crash the sender
             with self._lock:
@@ -591,12 +600,27 @@ class OffloadClient:
                 request.problem = "error_reply"
 
     def _on_done(self, request: _Request) -> None:
+        empty = request.replies == 0 and request.problem is None
+        denied = empty and self._edge_connected()  # outside the lock: it asks the session
         with self._lock:
             if request.state == "sent":
                 request.state = "failed"
                 if request.problem is None:
-                    request.problem = "no_server" if request.replies == 0 else "timeout"
+                    request.problem = ("denied" if denied else "no_server") if request.replies == 0 else "timeout"
                 self._settled.notify_all()
+
+    def _source_info(self, seq: int) -> dict[str, Any]:
+        """Who sends (this session's querier id): the edge matches it to our certificate."""
+        if self._source_id is None:
+            return {}
+        return {"source_info": zenoh.SourceInfo(self._source_id, seq)}
+
+    def _edge_connected(self) -> bool:
+        """Whether a link to the edge, authenticated as `edge_id`, is up (then an empty reply set is a denial)."""
+        try:
+            return any(link.auth_identifier == self.config.edge_id for link in self.session.info.links())
+        except Exception:  # no such API (an older Zenoh, a test double): cannot tell
+            return False
 
 
 def fallback_deadline(tick_start_s: float, window_tick: int, last_tick: int | None, tau_s: float) -> float:
@@ -604,6 +628,15 @@ def fallback_deadline(tick_start_s: float, window_tick: int, last_tick: int | No
     if last_tick is None:
         raise OffloadError("a model that is done at once has no fallback tick")
     return tick_start_s + (last_tick - window_tick) * tau_s
+
+
+def _source_id(session: Any, key: str) -> tuple[Any, Any]:
+    """An entity id of this session for the requests' source info (None where Zenoh has none)."""
+    try:
+        querier = session.declare_querier(key)
+        return querier.id, querier
+    except Exception:
+        return None, None
 
 
 def _mean_rate(channel: Channel) -> float:

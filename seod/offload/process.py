@@ -1,8 +1,11 @@
 """Start and stop a `seo-edge` process on a free loopback port (tests, benchmarks, the demo).
 
 with EdgeProcess({"camera": path}) as edge:     # returns once the server printed "ready"
-    session = open_session(VEHICLE_ZENOH, connect=[edge.endpoint])
+    session = open_session(VEHICLE_ZENOH, connect=[edge.endpoint], security=vehicle_security)
     edge.wait_reachable(session)                # its health key answers through this session
+
+The child finds its certificate and the fleet roster as seo-edge does: the config's `security`
+section, or $SEOD_PKI / $SEOD_ROSTER (the tests' PKI fixture sets both).
 # leaving the block sends SIGTERM (then SIGKILL after a grace period)
 """
 
@@ -54,7 +57,7 @@ class EdgeProcess:
 
     @property
     def endpoint(self) -> str:
-        return f"tcp/127.0.0.1:{self.port}"
+        return f"tls/127.0.0.1:{self.port}"
 
     @property
     def pid(self) -> int | None:

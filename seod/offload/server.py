@@ -11,6 +11,13 @@ model against the key, tensor names/dtypes/shapes against the model's inputs, ex
 (zlib inflated under a cap). A bad one gets an error reply, JSON {"error": code, "detail": …, tag}.
 A request that waited in the queue longer than its budget gets "expired" without running the model.
 
+Identity (defence in depth behind the roster's access control, seod.roster): where Zenoh exposes who
+sent a query — the querier's session id in its source info, matched to a directly connected link's
+certificate CN — a request on another vehicle's key is refused "identity_mismatch" before any work,
+and one whose sender cannot be matched while every link is direct (no router) is refused
+"no_identity". Behind a router the router's access control is the check. Either way the ACL lets a
+reply go to vehicle V only on V's own keys, so the refusal itself reaches nobody else.
+
 Fault injection (tests only; off unless asked for): `delay_ms` holds each reply back, `mode` replies
 garbage, error replies, or valid outputs tagged with the wrong window.
 """
@@ -97,6 +104,7 @@ class EdgeServer:
         workers: int = 1,
         limits: ServerLimits = ServerLimits(),
         faults: FaultInjection = FaultInjection(),
+        check_identity: bool = True,
     ) -> None:
         if not models:
             raise ValueError("seo-edge needs at least one model to serve")
@@ -109,6 +117,7 @@ class EdgeServer:
         self.workers = workers
         self.limits = limits
         self.faults = faults
+        self.check_identity = check_identity
         self._queues: dict[str, queue.Queue[Any]] = {m: queue.Queue(limits.queue_size) for m in self.models}
         self._threads: list[threading.Thread] = []
         self._declared: list[Any] = []
@@ -251,6 +260,7 @@ class EdgeServer:
         if header.kind != "request":
             raise CodecError("bad_header", "expected a request")
         vehicle, model = self._key_parts(str(query.key_expr))
+        self._check_identity(query, vehicle)
         if header.model != model or header.model != name:
             raise CodecError("wrong_model", f"header names model {header.model!r}, the key {model!r}")
         if header.vehicle != vehicle:
@@ -259,6 +269,27 @@ class EdgeServer:
         if header.budget_ms is not None and (time.monotonic() - received) * 1000.0 > header.budget_ms:
             raise CodecError("expired", f"waited past the request's budget of {header.budget_ms:.1f} ms")
         return header, codec.decode_payload(header, payload, max_bytes=self.limits.max_bytes)
+
+    def _check_identity(self, query: Any, vehicle: str) -> None:
+        """Refuse a query whose authenticated sender is not the key's vehicle (see the module doc)."""
+        if not self.check_identity:
+            return
+        try:
+            info = self.session.info
+            links = {str(link.zid): link.auth_identifier for link in info.links()}
+            routed = any(str(t.whatami).lower().endswith("router") for t in info.transports())
+            source = query.source_info
+            sender = str(source.source_id.zid) if source is not None else None
+        except (AttributeError, zenoh.ZError):  # an older Zenoh: nothing exposed, the ACL decides
+            return
+        if sender is not None and sender in links and links[sender] is not None:
+            if links[sender] != vehicle:
+                raise CodecError(
+                    "identity_mismatch",
+                    f"sender authenticated as {links[sender]!r} asked on vehicle {vehicle!r}'s key",
+                )
+        elif not routed:
+            raise CodecError("no_identity", "the sender is not an authenticated, directly connected vehicle")
 
     def _key_parts(self, key: str) -> tuple[str, str]:
         rest = key[len(self.prefix) + 1 :].split("/")

@@ -1,41 +1,74 @@
-"""Zenoh sessions for offloading, opened from a JSON5 file with the project's network rules enforced.
+"""The project's one Zenoh config loader: every session (seod, seo-edge, seo-plant, tools, tests) opens here.
 
-Whatever the file says, multicast scouting and gossip are switched off (peers are named explicitly,
-nothing is discovered on the network) and a wildcard listen address (0.0.0.0, [::]) is refused.
+Whatever the JSON5 file says:
+
+- multicast scouting and gossip are off (peers are named explicitly, nothing is discovered);
+- every listen and connect endpoint is parsed (seod.endpoints) and must be loopback: `tcp/0:7999`,
+  `tcp/[::0]:7998` and host names are refused, not string-matched;
+- links are mutual TLS: `tls/` endpoints, with the node's certificate, key and the fleet CA
+  (seod.pki) filled into `transport/link/tls`; a plain `tcp/` endpoint is refused unless the caller
+  asks for plaintext explicitly (the benchmark's baseline);
+- access control (default deny) from the fleet roster (seod.roster) when given;
+- `max_message_size` must be set below `MAX_MESSAGE_CAP` (Zenoh's default, 1 GiB, is reassembled in
+  memory before any check of ours can run).
+
 `listen` / `connect` override the file's endpoints (tests: a free port on 127.0.0.1).
 """
 
 from __future__ import annotations
 
 import json
-from collections.abc import Callable, Sequence
+import os
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import zenoh
 
-from seod.config import PROJECT_ROOT
+from seod.config import PROJECT_ROOT, Config, ConfigError
+from seod.endpoints import EndpointError, require_loopback
+from seod.pki import Identity
+from seod.roster import Roster, edge_acl, load_roster, plant_acl, router_acl, vehicle_acl
 
 ZENOH_CONFIG_DIR = PROJECT_ROOT / "config" / "zenoh"
 EDGE_ZENOH = ZENOH_CONFIG_DIR / "edge.json5"
 VEHICLE_ZENOH = ZENOH_CONFIG_DIR / "vehicle.json5"
-_WILDCARDS = ("0.0.0.0", "[::]", "::")
+PLANT_ZENOH = ZENOH_CONFIG_DIR / "plant.json5"
+FRAMES_ZENOH = ZENOH_CONFIG_DIR / "plant_peer.json5"
+MAX_MESSAGE_CAP = 16 * 1024 * 1024
+#: Environment overrides of the config's `security:` section (tests, a packaged install).
+PKI_ENV, ROSTER_ENV = "SEOD_PKI", "SEOD_ROSTER"
 
 
 class ZenohConfigError(ValueError):
     pass
 
 
-def _host(endpoint: str) -> str:
-    # "tcp/127.0.0.1:7447" → "127.0.0.1"; "tcp/[::1]:7447" → "[::1]"
-    address = endpoint.split("/", 1)[-1].split("#", 1)[0]
-    return address.rsplit(":", 1)[0] if ":" in address else address
+@dataclass(frozen=True)
+class Security:
+    """How a session authenticates (its identity) and what it lets through (access control)."""
+
+    identity: Identity
+    access_control: Mapping[str, Any] | None = None
+
+
+def _endpoints(config: Any, section: str) -> list[str]:
+    raw = json.loads(config.get_json(f"{section}/endpoints") or "[]") or []
+    if isinstance(raw, dict):  # per-mode form: {router: [...], peer: [...]}
+        raw = [e for v in raw.values() for e in (v or [])]
+    return [str(e) for e in raw]
 
 
 def load_zenoh_config(
-    path: Path | str, *, listen: Sequence[str] | None = None, connect: Sequence[str] | None = None
+    path: Path | str,
+    *,
+    listen: Sequence[str] | None = None,
+    connect: Sequence[str] | None = None,
+    security: Security | None = None,
+    allow_plaintext: bool = False,
 ) -> Any:
-    """A `zenoh.Config` from `path` with scouting off and the given endpoint overrides."""
+    """A checked `zenoh.Config` from `path` (see the module docstring)."""
     path = Path(path)
     try:
         config = zenoh.Config.from_json5(path.read_text(encoding="utf-8"))
@@ -49,14 +82,48 @@ def load_zenoh_config(
         config.insert_json5("connect/endpoints", json.dumps(list(connect)))
     config.insert_json5("scouting/multicast/enabled", "false")
     config.insert_json5("scouting/gossip/enabled", "false")
-    endpoints = json.loads(config.get_json("listen/endpoints") or "[]")
-    if isinstance(endpoints, dict):  # per-mode form: {router: [...], peer: [...]}
-        endpoints = [e for v in endpoints.values() for e in (v or [])]
-    for endpoint in endpoints:
-        if _host(str(endpoint)) in _WILDCARDS:
-            raise ZenohConfigError(
-                f"{path}: listen endpoint {endpoint} binds every interface; name an address"
-            )
+    protocols = set()
+    for section in ("listen", "connect"):
+        for endpoint in _endpoints(config, section):
+            try:
+                protocols.add(require_loopback(endpoint).protocol)
+            except EndpointError as exc:
+                raise ZenohConfigError(f"{path}: {section}/endpoints: {exc}") from None
+    if "tcp" in protocols and not allow_plaintext:
+        raise ZenohConfigError(
+            f"{path}: plain tcp/ endpoints are not authenticated; use tls/127.0.0.1:PORT (mutual TLS)"
+        )
+    max_message = json.loads(config.get_json("transport/link/rx/max_message_size"))
+    if not isinstance(max_message, int) or max_message > MAX_MESSAGE_CAP:
+        raise ZenohConfigError(
+            f"{path}: transport.link.rx.max_message_size: expected at most {MAX_MESSAGE_CAP} bytes "
+            f"(what the models need), got {max_message}"
+        )
+    if security is None:
+        if "tls" in protocols:
+            raise ZenohConfigError(f"{path}: tls/ endpoints need this node's certificate (seo-pki)")
+        return config
+    identity = security.identity
+    missing = identity.missing()
+    if missing:
+        raise ZenohConfigError(
+            f"{path}: {identity.name}'s TLS files are missing: {', '.join(map(str, missing))} "
+            f"(create them with `seo-pki issue {identity.ca.parent} {identity.name} --role …`)"
+        )
+    tls = {
+        "root_ca_certificate": str(identity.ca),
+        "listen_certificate": str(identity.certificate),
+        "listen_private_key": str(identity.private_key),
+        "connect_certificate": str(identity.certificate),
+        "connect_private_key": str(identity.private_key),
+        "enable_mtls": True,
+        "verify_name_on_connect": True,
+        "close_link_on_expiration": True,
+    }
+    for key, value in tls.items():
+        config.insert_json5(f"transport/link/tls/{key}", json.dumps(value))
+    if security.access_control is not None:
+        config.insert_json5("access_control", json.dumps(dict(security.access_control)))
     return config
 
 
@@ -75,11 +142,62 @@ def direct_callback(callback: Callable[[Any], Any], drop: Callable[[], Any] | No
 
 
 def open_session(
-    path: Path | str, *, listen: Sequence[str] | None = None, connect: Sequence[str] | None = None
+    path: Path | str,
+    *,
+    listen: Sequence[str] | None = None,
+    connect: Sequence[str] | None = None,
+    security: Security | None = None,
+    allow_plaintext: bool = False,
 ) -> Any:
     """Open a `zenoh.Session` (see `load_zenoh_config`)."""
-    config = load_zenoh_config(path, listen=listen, connect=connect)
+    config = load_zenoh_config(
+        path, listen=listen, connect=connect, security=security, allow_plaintext=allow_plaintext
+    )
     try:
         return zenoh.open(config)
     except zenoh.ZError as exc:
         raise ZenohConfigError(f"{path}: cannot open a Zenoh session: {exc}") from None
+
+
+# --- a node's security from the vehicle config --------------------------------------------------------
+
+
+def pki_dir(config: Config) -> Path:
+    """The PKI directory: $SEOD_PKI, else the config's `security.pki`."""
+    env = os.environ.get(PKI_ENV)
+    return Path(env) if env else config.security.pki
+
+
+def roster_of(config: Config) -> Roster:
+    """The fleet roster: $SEOD_ROSTER, else the config's `security.roster`."""
+    env = os.environ.get(ROSTER_ENV)
+    return load_roster(Path(env) if env else config.security.roster)
+
+
+def node_security(config: Config, role: str, name: str, roster: Roster | None = None) -> Security:
+    """The identity (DIR/NAME.pem) and the roster's access control for node `name` in `role`."""
+    roster = roster if roster is not None else roster_of(config)
+    roster.require(name, role)
+    if roster.key_prefix != config.offload.key_prefix:
+        raise ConfigError(
+            roster.source, "key_prefix", f"the vehicle config's offload.key_prefix {config.offload.key_prefix!r}",
+            roster.key_prefix,
+        )
+    acl = {
+        "vehicle": lambda: vehicle_acl(roster, name),
+        "edge": lambda: edge_acl(roster, name),
+        "plant": lambda: plant_acl(roster, name),
+        "router": lambda: router_acl(roster),
+    }[role]()
+    return Security(Identity.of(pki_dir(config), name), acl)
+
+
+def get_as_self(session: Any, key: str, **kwargs: Any) -> list[Any]:
+    """`session.get(key, …)` carrying this session's source info, so that an edge can match the request
+    to the sender's certificate (OffloadClient does the same on every request). Blocking; for tools
+    and tests."""
+    querier = session.declare_querier(key, timeout=kwargs.pop("timeout", 10.0))
+    try:
+        return list(querier.get(source_info=zenoh.SourceInfo(querier.id, 0), **kwargs))
+    finally:
+        querier.undeclare()

@@ -1,0 +1,69 @@
+"""seo-pki: the fleet's certificates — a CA, and one certificate per vehicle, edge server, plant or router.
+
+    seo-pki init DIR                              # DIR/ca.pem, DIR/ca.key
+    seo-pki issue DIR ego1 --role vehicle         # DIR/ego1.pem (CN = ego1), DIR/ego1.key
+    seo-pki dev DIR [--roster config/fleet.yaml]  # the CA and every roster node's certificate, if missing
+    seo-pki show DIR/ego1.pem                     # name, role, validity (JSON)
+
+Private keys are written 0600 in a 0700 directory and never overwritten; keep them out of version
+control (out/ is ignored). Exit codes: 0 done, 2 a usage or PKI error (one line on stderr).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from seod.config import ConfigError
+from seod.pki import ROLES, PkiError, ensure, init_ca, inspect, issue
+from seod.roster import DEFAULT_ROSTER, load_roster
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="seo-pki", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    p_init = sub.add_parser("init", help="create the CA in DIR")
+    p_init.add_argument("dir", type=Path)
+    p_init.add_argument("--days", type=int, default=3650)
+    p_issue = sub.add_parser("issue", help="issue DIR/NAME.pem and DIR/NAME.key")
+    p_issue.add_argument("dir", type=Path)
+    p_issue.add_argument("name")
+    p_issue.add_argument("--role", choices=ROLES, required=True)
+    p_issue.add_argument("--days", type=int, default=365)
+    p_issue.add_argument("--san", action="append", default=[], help="extra DNS name or IP (repeatable)")
+    p_dev = sub.add_parser("dev", help="a development PKI for every node of the roster (idempotent)")
+    p_dev.add_argument("dir", type=Path)
+    p_dev.add_argument("--roster", type=Path, default=DEFAULT_ROSTER)
+    p_show = sub.add_parser("show", help="print a certificate's name, role and validity as JSON")
+    p_show.add_argument("certificate", type=Path)
+    args = parser.parse_args(argv)
+    try:
+        if args.command == "init":
+            cert, key = init_ca(args.dir, days=args.days)
+            print(f"seo-pki: CA {cert} (key {key}, mode 0600)")
+        elif args.command == "issue":
+            identity = issue(args.dir, args.name, role=args.role, days=args.days, sans=args.san)
+            print(f"seo-pki: {args.role} {args.name}: {identity.certificate} (key {identity.private_key})")
+        elif args.command == "dev":
+            issued = ensure(args.dir, load_roster(args.roster).nodes())  # type: ignore[arg-type]
+            print(f"seo-pki: {args.dir}: issued {', '.join(issued) if issued else 'nothing (all present)'}")
+        else:
+            info = inspect(args.certificate)
+            print(json.dumps({
+                "name": info.name, "role": info.role, "issuer": info.issuer,
+                "not_before": info.not_before.isoformat(), "not_after": info.not_after.isoformat(),
+                "expired": info.expired,
+            }))  # fmt: skip
+    except (PkiError, ConfigError) as exc:
+        print(f"seo-pki: {exc}", file=sys.stderr)
+        return 2
+    except (OSError, ValueError) as exc:
+        print(f"seo-pki: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
