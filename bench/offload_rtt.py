@@ -1,11 +1,18 @@
-"""Offload round trip through seod's client vs a bare `session.get` of the same payload, same server.
+"""Offload round trip through seod's client vs a bare `get` of the same payload, same server; over
+mutual TLS (what ships) and over plain TCP (the baseline of the security cost), in the same run.
 
-One seo-edge process on a free loopback port serves a camera-sized detector (models/camera_detector.onnx
-if present, else a stand-in built with onnx.helper: float32[1, 3, 64, 64] → [1, 10]). Both sides send
+Two seo-edge processes on free loopback ports serve a camera-sized detector (models/camera_detector.onnx
+if present, else a stand-in built with onnx.helper: float32[1, 3, 64, 64] → [1, 10]): one on mTLS with
+access control (a throw-away PKI), one with `--allow-plaintext` on tcp/. Per transport both sides send
 the same bytes (raw encoding, measured channel: no emulated hold-back) alternately:
 
-- bare:   `session.get(key, payload, attachment)` on the calling thread, waiting for the reply;
+- bare:   `querier.get(payload, attachment, source_info)` on the calling thread, waiting for the reply
+          (the source info is what lets the edge match the request to the sender's certificate);
 - client: `OffloadClient.start()` + `wait_ready()` (sender thread, callback decode and validation).
+
+Connection set-up: from `open_session` to the first answer of the health key, per transport.
+Last-line keys: `ratio_p50` (client / bare over mTLS), `tls_over_tcp_p50` (client over mTLS / client
+over TCP), plus the p50/p99 figures and the set-up times.
 
 Also: the loop thread's cost of handing a request over (`start()`) vs calling `session.get` itself
 with a callback (what the loop would pay inline), and per encoding the bits on the wire, the encode
@@ -92,6 +99,20 @@ def bench_pki(tmp: Path) -> Security:
     return Security(pki.Identity.of(tmp / "pki", "bench"), vehicle_acl(roster, "bench"))
 
 
+def setup_time_s(edge: EdgeProcess, open_it: Any, rounds: int = 5) -> float:
+    """Median time from opening a session to the edge's first health answer through it."""
+    times = []
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        session = open_it()
+        try:
+            edge.wait_reachable(session, timeout_s=10.0)
+            times.append(time.perf_counter() - t0)
+        finally:
+            session.close()
+    return statistics.median(times)
+
+
 def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         model_path = ROOT / "models" / "camera_detector.onnx"
@@ -104,14 +125,44 @@ def main() -> int:
         print(f"model {model_path.name}: {runner}; request {frame.nbytes} bytes raw")
 
         security = bench_pki(Path(tmp))
-        with EdgeProcess({"camera": model_path}) as edge:
-            session = open_session(VEHICLE_ZENOH, connect=[edge.endpoint], security=security)
-            try:
-                edge.wait_reachable(session)
-                result = measure(session, runner, feeds)
-            finally:
-                session.close()
-    print(json.dumps(result))
+        results: dict[str, dict[str, Any]] = {}
+        setup: dict[str, float] = {}
+        with EdgeProcess({"camera": model_path}) as edge, EdgeProcess(
+            {"camera": model_path}, plaintext=True
+        ) as plain_edge:
+            openers = {
+                "mtls": (edge, lambda: open_session(VEHICLE_ZENOH, connect=[edge.endpoint], security=security)),
+                "tcp": (plain_edge, lambda: open_session(
+                    VEHICLE_ZENOH, connect=[plain_edge.endpoint], allow_plaintext=True)),
+            }  # fmt: skip
+            for name, (server, open_it) in openers.items():
+                setup[name] = setup_time_s(server, open_it)
+                session = open_it()
+                try:
+                    server.wait_reachable(session)
+                    print(f"== {name}")
+                    results[name] = measure(session, runner, feeds)
+                finally:
+                    session.close()
+    tls, tcp = results["mtls"], results["tcp"]
+    print(f"mTLS / TCP, client p50: {tls['client_p50_ms'] / tcp['client_p50_ms']:.2f}x; "
+          f"bare p50: {tls['bare_p50_ms'] / tcp['bare_p50_ms']:.2f}x")  # fmt: skip
+    print(f"connection set-up (open → first health answer, median of 5): mTLS {setup['mtls'] * 1000:.1f} ms, "
+          f"TCP {setup['tcp'] * 1000:.1f} ms")  # fmt: skip
+    summary = {
+        "client_p50_ms": tls["client_p50_ms"],
+        "bare_p50_ms": tls["bare_p50_ms"],
+        "client_p99_ms": tls["client_p99_ms"],
+        "bare_p99_ms": tls["bare_p99_ms"],
+        "ratio_p50": tls["ratio_p50"],
+        "tcp_client_p50_ms": tcp["client_p50_ms"],
+        "tcp_bare_p50_ms": tcp["bare_p50_ms"],
+        "tcp_ratio_p50": tcp["ratio_p50"],
+        "tls_over_tcp_p50": round(tls["client_p50_ms"] / tcp["client_p50_ms"], 3),
+        "setup_ms": {k: round(v * 1000, 2) for k, v in setup.items()},
+        "etx_j": tls["etx_j"],
+    }
+    print(json.dumps(summary))
     return 0
 
 

@@ -2,19 +2,22 @@
 
 - ``socketcan``: a Linux SocketCAN interface (``vcan0`` for hardware-in-the-loop tests);
 - ``virtual``: python-can's in-process bus (a bus does not receive its own frames);
-- ``remote``: a python-can-remote hub, channel ``ws://127.0.0.1:PORT/`` (start the hub with
-  ``python -m can_remote -i virtual -c vbus -H 127.0.0.1 -p PORT``). Only loopback hosts are
-  accepted: the bus must not leave the machine.
+- ``remote``: the token-checking python-can-remote hub of seod_drivers.can_hub, channel
+  ``ws://127.0.0.1:PORT/[TOKEN]``; without a token in the URL, ``$SEOD_CAN_HUB_TOKEN`` (seo-run sets
+  it per run). Only loopback IP literals are accepted (parsed: seod.endpoints): the bus must not
+  leave the machine. For benches and tests; a vehicle uses SocketCAN.
 """
 
 from __future__ import annotations
 
+import os
 import socket
-from urllib.parse import urlparse
 
 import can
+from seod_drivers.can_hub import TOKEN_ENV
 
 from seod.config import CanConfig
+from seod.endpoints import HubUrl, parse_hub_url
 
 INTERFACES = ("socketcan", "virtual", "remote")
 
@@ -36,12 +39,15 @@ def socketcan_available(channel: str = "vcan0") -> str | None:
     return None
 
 
-def _check_loopback(url: str) -> str:
-    full = url if "://" in url else "ws://" + url
-    host = urlparse(full).hostname or ""
-    if host not in ("127.0.0.1", "localhost", "::1") and not host.startswith("127."):
-        raise ValueError(f"remote CAN hub {url!r}: only loopback hosts (127.0.0.1) are allowed")
-    return full
+def hub_url(url: str) -> str:
+    """The hub URL with its token: ValueError when it is not loopback or no token is known."""
+    parsed = parse_hub_url(url)
+    token = parsed.token or os.environ.get(TOKEN_ENV)
+    if not token:
+        raise ValueError(
+            f"remote CAN hub {url!r}: no token (in the URL or ${TOKEN_ENV}); the hub serves only its own run"
+        )
+    return HubUrl(parsed.host, parsed.port, token).url
 
 
 def open_bus(config: CanConfig) -> can.BusABC:
@@ -52,7 +58,7 @@ def open_bus(config: CanConfig) -> can.BusABC:
     if config.interface == "virtual":
         return can.Bus(interface="virtual", channel=config.channel, receive_own_messages=False)
     if config.interface == "remote":
-        return can.Bus(interface="remote", channel=_check_loopback(config.channel))
+        return can.Bus(interface="remote", channel=hub_url(config.channel))
     raise ValueError(f"CAN interface {config.interface!r}: expected one of {', '.join(INTERFACES)}")
 
 

@@ -180,12 +180,14 @@ def router_acl(roster: Roster) -> dict[str, Any]:
     edge_keys = [f"{p}/*/offload/*", f"{p}/edge/*/health"]
     acl.allow("edges-serve", ["declare_queryable", "reply"], ["ingress"], edge_keys, "edges", roster.edges)
     acl.allow("to-edges", ["query", "declare_queryable"], ["egress"], edge_keys, "edges", roster.edges)
+    # Edges declare one queryable for all vehicles: the declaration reaches every vehicle (routing only).
+    acl.allow("declare-to-vehicles", ["declare_queryable"], ["egress"], edge_keys, "vehicles", roster.vehicles)
     acl.allow("plants-publish", ["put"], ["ingress"], [f"{p}/*/sensor/*", f"{p}/*/truth"], "plants", roster.plants)
     for v in roster.vehicles:
         own = [f"{p}/{v}/offload/*", f"{p}/edge/*/health"]
         frames = [f"{p}/{v}/sensor/*", f"{p}/{v}/truth"]
         acl.allow(f"{v}-queries", ["query"], ["ingress"], own, f"vehicle-{v}", [v])
-        acl.allow(f"{v}-replies", ["reply", "declare_queryable"], ["egress"], own, f"vehicle-{v}", [v])
+        acl.allow(f"{v}-replies", ["reply"], ["egress"], own, f"vehicle-{v}", [v])
         acl.allow(f"{v}-subscribe", ["declare_subscriber"], ["ingress"], frames, f"vehicle-{v}", [v])
         acl.allow(f"{v}-frames", ["put"], ["egress"], frames, f"vehicle-{v}", [v])
     acl.allow("subs-to-plants", ["declare_subscriber"], ["egress"], [f"{p}/*/sensor/*", f"{p}/*/truth"],

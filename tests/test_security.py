@@ -13,6 +13,7 @@ import os
 import stat
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -384,3 +385,239 @@ def test_get_as_self_and_the_edge_refuse_an_unidentified_request(edge: EdgeProce
         assert len(identified) == 1 and identified[0].ok is not None
     finally:
         vehicle.close()
+
+
+# --- limits before work ---------------------------------------------------------------------------------
+
+
+def _rss_mb(pid: int) -> float:
+    with open(f"/proc/{pid}/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    raise AssertionError("no VmRSS")
+
+
+def test_an_oversized_message_is_refused_by_the_transport(edge: EdgeProcess, test_pki: Any, model: Path) -> None:
+    """Four concurrent 32 MiB requests (Zenoh's default would reassemble each, 1 GiB allowed): the edge's
+    1 MiB max_message_size drops them in the transport; its memory stays flat and it keeps serving."""
+    identity = test_pki.identity("ego1")
+    conf = {
+        "mode": "peer",
+        "connect": {"endpoints": [edge.endpoint]},
+        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+        "transport": {"link": {"tls": {
+            "root_ca_certificate": str(identity.ca), "enable_mtls": True,
+            "connect_certificate": str(identity.certificate), "connect_private_key": str(identity.private_key),
+        }}},  # the sender's own limit left at Zenoh's default: it does send them
+    }  # fmt: skip
+    sender = zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
+    try:
+        edge.wait_reachable(sender)
+        assert edge.pid is not None
+        before = _rss_mb(edge.pid)
+        health_before = edge.health(sender)
+        big = bytes(32 << 20)
+        key = offload_key("seo", "ego1", "camera")
+        querier = sender.declare_querier(key, timeout=5.0)
+        replies: list[Any] = []
+
+        def send(i: int) -> None:
+            replies.extend(querier.get(payload=big, source_info=zenoh.SourceInfo(querier.id, i)))
+
+        threads = [threading.Thread(target=send, args=(i,)) for i in range(4)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(30)
+        grown = _rss_mb(edge.pid) - before
+        assert all(r.ok is None for r in replies)  # nothing was served
+        assert grown < 16.0, f"the edge grew by {grown:.0f} MB"
+    finally:
+        sender.close()
+    vehicle = open_session(VEHICLE_ZENOH, connect=[edge.endpoint], security=test_pki.vehicle("ego1"))
+    try:
+        health = edge.wait_reachable(vehicle)
+        assert health_before is not None and health["received"] == health_before["received"]  # never reached it
+        with camera_client(vehicle, "ego1", model) as client:
+            assert offload_once(client) == "accepted"
+    finally:
+        vehicle.close()
+
+
+@pytest.mark.xfail(
+    reason="per-vehicle fair queuing / quotas at the edge is issue 14 (helper fleet): today one queue of "
+    "64 per model is shared by all vehicles, so a flood starves the others",
+    strict=False,
+)
+def test_a_flooding_vehicle_does_not_starve_another(model: Path, test_pki: Any) -> None:
+    """ego2 keeps 200 requests in flight as fast as the edge takes or refuses them; ego1 offloads 40
+    times with a 200 ms budget. The edge holds each request 5 ms (a slower model): it serves ~200/s."""
+    with EdgeProcess({"camera": model}, edge_id="edge1", extra_args=["--workers", "1", "--fault-delay-ms", "5"]) as flood_edge:
+        flooder = open_session(VEHICLE_ZENOH, connect=[flood_edge.endpoint], security=test_pki.vehicle("ego2"))
+        victim = open_session(VEHICLE_ZENOH, connect=[flood_edge.endpoint], security=test_pki.vehicle("ego1"))
+        stop = threading.Event()
+        sent = [0]
+        try:
+            flood_edge.wait_reachable(victim)
+            m = codec.encode("request", {"image": smooth_image(SIDE)}, vehicle="ego2", model="camera", window=0,
+                             seq=0, encoding="raw")  # fmt: skip
+            querier = flooder.declare_querier(offload_key("seo", "ego2", "camera"), timeout=2.0)
+            slots = threading.BoundedSemaphore(200)
+
+            def flood() -> None:
+                while not stop.is_set():
+                    if not slots.acquire(timeout=0.1):
+                        continue
+                    querier.get(
+                        zenoh.handlers.Callback(lambda _r: None, slots.release),
+                        payload=m.payload, attachment=m.attachment, source_info=zenoh.SourceInfo(querier.id, sent[0]),
+                    )  # fmt: skip
+                    sent[0] += 1
+
+            flooding = threading.Thread(target=flood, daemon=True)
+            flooding.start()
+            time.sleep(1.0)
+            config = OffloadConfig(encoding="raw", channel="measured", retry_after_ms=0.0, edge_id="edge1")
+            from seod.inference import OnnxRunner
+
+            outcomes = []
+            with OffloadClient(victim, vehicle="ego1", tau_s=0.02, clock=MonotonicClock(),
+                               models={"camera": OnnxRunner(model, name="camera")}, config=config) as client:  # fmt: skip
+                for window in range(40):
+                    client.start("camera", window, {"image": smooth_image(SIDE)}, client.clock.now() + 0.2)
+                    if client.wait_ready("camera", 0.5):
+                        client.accept("camera")
+                        outcomes.append("accepted")
+                    else:
+                        outcomes.append(client.fallback("camera"))
+        finally:
+            stop.set()
+            time.sleep(0.3)
+            flooder.close()
+            victim.close()
+    assert sent[0] > 1000, "the flood was not a flood"
+    assert outcomes.count("accepted") >= 0.95 * len(outcomes), outcomes
+
+
+# --- the CAN hub ---------------------------------------------------------------------------------------------
+
+
+def test_the_can_hub_serves_only_clients_with_its_token(hub: Any, monkeypatch: pytest.MonkeyPatch) -> None:
+    import http.client
+
+    import can
+    from seod_drivers.can_bus import open_bus
+    from seod_drivers.can_hub import TOKEN_ENV
+
+    from seod.config import CanConfig
+
+    monkeypatch.delenv(TOKEN_ENV, raising=False)
+    base = f"ws://127.0.0.1:{hub.port}/"
+    with pytest.raises(ValueError, match="no token"):
+        open_bus(CanConfig(interface="remote", channel=base))
+    for wrong in (base + "guess", base + hub.token + "x"):
+        with pytest.raises(AssertionError, match="Unexpected response status"):
+            can.Bus(interface="remote", channel=wrong)  # python-can-remote's client: refused with 403
+    # its trace page (which reads files by URL path) is not served at all
+    conn = http.client.HTTPConnection("127.0.0.1", hub.port, timeout=5)
+    conn.request("GET", "/../../../../etc/passwd")
+    assert conn.getresponse().status == 403
+    conn.close()
+    # with the token (in the URL, or in the environment as seo-run hands it over): frames pass
+    monkeypatch.setenv(TOKEN_ENV, hub.token)
+    rx, tx = open_bus(CanConfig(interface="remote", channel=base)), open_bus(CanConfig(interface="remote", channel=hub.url))
+    try:
+        tx.send(can.Message(arbitration_id=0x123, data=b"\x01", is_extended_id=False))
+        got = rx.recv(timeout=5.0)
+        assert got is not None and got.arbitration_id == 0x123
+    finally:
+        rx.shutdown()
+        tx.shutdown()
+
+
+def test_the_can_hub_refuses_to_start_without_a_secret_or_off_loopback(monkeypatch: pytest.MonkeyPatch) -> None:
+    from seod_drivers.can_hub import TOKEN_ENV
+
+    def run(*args: str, token: str) -> subprocess.CompletedProcess[str]:
+        env = {**os.environ, TOKEN_ENV: token}
+        return subprocess.run([sys.executable, "-m", "seod_drivers.can_hub", *args], capture_output=True,
+                              text=True, timeout=30, env=env)  # fmt: skip
+
+    port = str(free_port())
+    short = run("--port", port, token="")
+    assert short.returncode == 2 and "at least 16 characters" in short.stderr
+    wildcard = run("--host", "0.0.0.0", "--port", port, token="x" * 24)
+    assert wildcard.returncode == 2 and "wildcard" in wildcard.stderr
+
+
+def test_frame_queues_are_bounded_by_bytes_not_only_by_count(test_pki: Any) -> None:
+    endpoint = f"tls/127.0.0.1:{free_port()}"
+    plant = open_session(PLANT_CONFIG, listen=[endpoint], security=test_pki.plant())
+    vehicle = open_session(PEER_CONFIG, connect=[endpoint], security=test_pki.vehicle("ego1"))
+    frame_bytes = len(encode_frame(CameraFrame(timestamp=0.0, seq=0, image=np.zeros((64, 128, 3), np.uint8))))
+    source = ZenohFrameSource(
+        vehicle, sensor_key("ego1", "camera"), MonotonicClock(), 1.0, maxlen=64, max_bytes=int(3.5 * frame_bytes)
+    )
+    publisher = ZenohFramePublisher(plant, "ego1")
+    try:
+        time.sleep(0.8)
+        for seq in range(10):
+            publisher.publish("camera", CameraFrame(timestamp=0.0, seq=seq, image=np.zeros((64, 128, 3), np.uint8)))
+        time.sleep(0.5)
+        got = source.read()
+        assert [f.seq for f in got] == [7, 8, 9]  # 64 by count would have kept all ten
+        assert source.status().errors == {"queue_overflow": 7}
+    finally:
+        publisher.close()
+        source.close()
+        vehicle.close()
+        plant.close()
+
+
+# --- the fleet topology: a Zenoh router in the middle -------------------------------------------------------
+
+
+def test_behind_a_router_each_vehicle_keeps_to_its_own_key_space(test_pki: Any, tmp_path: Path, model: Path) -> None:
+    """config/zenoh/router.json5 with the roster's router ACL; vehicles and an in-process edge as clients."""
+    from seod.inference import OnnxRunner
+    from seod.offload.server import EdgeServer
+    from seod.offload.session import ZENOH_CONFIG_DIR
+    from seod.roster import Roster, router_acl
+
+    roster = Roster("seo", test_pki.roster.vehicles, test_pki.roster.edges, test_pki.roster.plants, ("router",))
+    pki.ensure(test_pki.dir, {"router": "router"})
+    endpoint = f"tls/127.0.0.1:{free_port()}"
+    client_conf = tmp_path / "client.json5"
+    client_conf.write_text(json.dumps({"mode": "client", "listen": {"endpoints": []}, "transport": {"link": {"rx": {"max_message_size": 1 << 20}}}}))
+
+    def client(name: str, acl: dict[str, Any] | None) -> Any:
+        return open_session(client_conf, connect=[endpoint], security=Security(test_pki.identity(name), acl))
+
+    router = open_session(ZENOH_CONFIG_DIR / "router.json5", listen=[endpoint],
+                          security=Security(test_pki.identity("router"), router_acl(roster)))  # fmt: skip
+    edge_session = client("edge0", edge_acl(roster, "edge0"))
+    server = EdgeServer(edge_session, {"camera": OnnxRunner(model, name="camera")})
+    server.start()
+    ego1 = client("ego1", vehicle_acl(roster, "ego1"))
+    ego2 = client("ego2", None)  # a roster vehicle that ignores its own ACL
+    rogue = client("rogue", None) if (test_pki.dir / "rogue.pem").exists() else client("ego3", None)
+    forged: list[str] = []
+    rogue_queryable = rogue.declare_queryable("seo/**", lambda q: (forged.append(str(q.key_expr)), q.drop()))
+    try:
+        time.sleep(1.0)
+        with camera_client(ego1, "ego1", model) as own:
+            assert [offload_once(own) for _ in range(3)] == ["accepted"] * 3
+        with camera_client(ego2, "ego2", model) as own2:
+            assert offload_once(own2) == "accepted"
+        with camera_client(ego2, "ego1", model) as impostor:
+            outcome = offload_once(impostor)
+            assert outcome in ("no_server", "denied") and impostor.counters()["replies"] == 0
+        assert forged == []
+        counters = server.counters()
+        assert counters["ok"] == 4 and counters["received"] == 4  # the impostor's request never reached it
+    finally:
+        rogue_queryable.undeclare()
+        server.stop()
+        for s in (rogue, ego2, ego1, edge_session, router):
+            s.close()

@@ -2,7 +2,8 @@
 
 Every Zenoh link is mutual TLS: on first use a development PKI is created where the config's
 `security.pki` points (out/pki/ for the shipped config; $SEOD_PKI overrides), one certificate per
-node of the fleet roster. Starts, in order: a python-can-remote hub on 127.0.0.1 (when the config's CAN interface is `remote`),
+node of the fleet roster. Starts, in order: a python-can-remote hub on 127.0.0.1 (when the config's CAN interface is `remote`;
+it serves only clients holding this run's secret token, passed to the children in $SEOD_CAN_HUB_TOKEN),
 `seo-edge` (when a pipeline offloads), `seod` — and waits for its sd_notify READY on a private
 socket, exactly as systemd would — then `seo-plant`, the simulated vehicle. When the plant ends the
 drive, seod writes OUT/run.rrd and OUT/summary.json and prints the summary; every process started
@@ -22,13 +23,14 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from urllib.parse import urlparse
 
+from seod_drivers.can_hub import TOKEN_ENV, new_token
 from seod_tools.supervise import Supervisor, bin_path, wait_for_port
 
 from seod import pki
 from seod.config import DEFAULT_CONFIG, Config, ConfigError, load_config
 from seod.daemon import format_summary
+from seod.endpoints import parse_hub_url
 from seod.offload.session import ZenohConfigError, load_zenoh_config, node_security, pki_dir, roster_of
 
 
@@ -103,11 +105,12 @@ def main(argv: list[str] | None = None) -> int:
     with Supervisor(log_dir=args.out / "logs") as group, tempfile.TemporaryDirectory() as tmp:
         try:
             if config.can.interface == "remote":
-                url = urlparse(config.can.channel)
-                port = url.port or 54701
-                hub = group.start("can-hub", [sys.executable, "-m", "can_remote", "-i", "virtual", "-c", "seo-run",
-                                              "-H", "127.0.0.1", "-p", str(port)])  # fmt: skip
-                wait_for_port("127.0.0.1", port, proc=hub)
+                # The hub serves only this run: a fresh secret in the children's environment.
+                hub_address = parse_hub_url(config.can.channel)
+                os.environ[TOKEN_ENV] = hub_address.token or new_token()
+                hub = group.start("can-hub", [sys.executable, "-m", "seod_drivers.can_hub", "--host", hub_address.host,
+                                              "--port", str(hub_address.port), "--channel", "seo-run"])  # fmt: skip
+                wait_for_port(hub_address.host, hub_address.port, proc=hub)
             if any(p.optimization == "offload" for p in config.optimizable):
                 listen = [a for e in edge_listen for a in ("--listen", e)]
                 group.start("seo-edge", [bin_path("seo-edge"), *config_arg, *listen])

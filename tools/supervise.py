@@ -9,7 +9,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 
 
@@ -93,27 +93,3 @@ def bin_path(name: str) -> str:
     """A console script of this environment (next to the running interpreter)."""
     candidate = Path(sys.executable).parent / name
     return str(candidate) if candidate.exists() else name
-
-
-@contextlib.contextmanager
-def can_hub(port: int, channel: str = "vbus") -> Iterator[subprocess.Popen[bytes]]:
-    """A python-can-remote hub on 127.0.0.1:port over an in-process virtual bus."""
-    with Supervisor() as group:
-        proc = group.start(
-            "can-hub",
-            [
-                sys.executable,
-                "-m",
-                "can_remote",
-                "-i",
-                "virtual",
-                "-c",
-                channel,
-                "-H",
-                "127.0.0.1",
-                "-p",
-                str(port),
-            ],
-        )
-        wait_for_port("127.0.0.1", port, proc=proc)
-        yield proc

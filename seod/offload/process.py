@@ -43,8 +43,10 @@ class EdgeProcess:
         extra_args: Sequence[str] = (),
         startup_timeout_s: float = 20.0,
         env: Mapping[str, str] | None = None,
+        plaintext: bool = False,
     ) -> None:
         self.models = dict(models)
+        self.plaintext = plaintext  # benchmarks only: tcp/, no TLS, no access control
         self.port = port or free_port()
         self.edge_id = edge_id
         self.extra_args = list(extra_args)
@@ -57,7 +59,7 @@ class EdgeProcess:
 
     @property
     def endpoint(self) -> str:
-        return f"tls/127.0.0.1:{self.port}"
+        return f"{'tcp' if self.plaintext else 'tls'}/127.0.0.1:{self.port}"
 
     @property
     def pid(self) -> int | None:
@@ -65,6 +67,8 @@ class EdgeProcess:
 
     def command(self) -> list[str]:
         cmd = [sys.executable, "-m", "seod_tools.edge", "--listen", self.endpoint, "--id", self.edge_id]
+        if self.plaintext:
+            cmd.append("--allow-plaintext")
         for name, path in self.models.items():
             cmd += ["--model", f"{name}={path}"]
         return cmd + self.extra_args
