@@ -17,8 +17,8 @@ from seod.roster import Roster, edge_acl, load_roster, plant_acl, vehicle_acl
 #: Every id the tests use: certificates for all of them, and the roster the test processes load.
 TEST_FLEET = {
     "key_prefix": "seo",
-    "vehicles": ["ego1", "ego2", "ego3", "fz", "bench", "truck-7"],
-    "edges": ["edge0", "edge1", "edge2"],
+    "vehicles": ["ego1", "ego2", "ego3", "fz", "bench", "truck-7", "flood", "v0", "v1", "v2", "v3", "v4", "v5"],
+    "edges": ["edge0", "edge1", "edge2", "e1", "e2"],
     "plants": ["plant"],
 }
 

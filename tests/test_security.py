@@ -363,7 +363,7 @@ def test_roster_acls_name_each_vehicle_only_on_its_own_keys(test_pki: Any) -> No
     acl = edge_acl(test_pki.roster, "edge0")
     assert acl["default_permission"] == "deny" and acl["enabled"] is True
     replies = {r["id"]: r["key_exprs"] for r in acl["rules"] if r["messages"] == ["reply"]}
-    assert replies["reply-ego2"] == ["seo/ego2/offload/*", "seo/edge/edge0/health"]
+    assert replies["reply-ego2"] == ["seo/ego2/offload/**", "seo/edge/edge0/health"]
     vacl = vehicle_acl(test_pki.roster, "ego1")
     egress = [r for r in vacl["rules"] if r["flows"] == ["egress"] and "query" in r["messages"]]
     assert egress and all(k.startswith(("seo/ego1/", "seo/edge/")) for r in egress for k in r["key_exprs"])
@@ -445,14 +445,10 @@ def test_an_oversized_message_is_refused_by_the_transport(edge: EdgeProcess, tes
         vehicle.close()
 
 
-@pytest.mark.xfail(
-    reason="per-vehicle fair queuing / quotas at the edge is issue 14 (helper fleet): today one queue of "
-    "64 per model is shared by all vehicles, so a flood starves the others",
-    strict=False,
-)
 def test_a_flooding_vehicle_does_not_starve_another(model: Path, test_pki: Any) -> None:
     """ego2 keeps 200 requests in flight as fast as the edge takes or refuses them; ego1 offloads 40
-    times with a 200 ms budget. The edge holds each request 5 ms (a slower model): it serves ~200/s."""
+    times with a 200 ms budget. The edge holds each request 5 ms (a slower model): it serves ~200/s.
+    With one shared queue (before issue 14's per-vehicle quotas) ego1 got 0 of 40 here."""
     with EdgeProcess({"camera": model}, edge_id="edge1", extra_args=["--workers", "1", "--fault-delay-ms", "5"]) as flood_edge:
         flooder = open_session(VEHICLE_ZENOH, connect=[flood_edge.endpoint], security=test_pki.vehicle("ego2"))
         victim = open_session(VEHICLE_ZENOH, connect=[flood_edge.endpoint], security=test_pki.vehicle("ego1"))

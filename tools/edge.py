@@ -46,13 +46,24 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     )
     parser.add_argument("--id", default=None, help="edge id: health key and certificate (default: the config's)")
     parser.add_argument("--key-prefix", default=None, help="default: the config's offload.key_prefix")
-    parser.add_argument("--workers", type=int, default=1, help="worker threads per model")
+    parser.add_argument(
+        "--workers", type=int, default=1, help="requests served at once, across models (the edge's servers)"
+    )
     parser.add_argument("--threads", type=int, default=1, help="onnxruntime intra-op threads per model")
     parser.add_argument(
         "--max-bytes", type=int, default=ServerLimits.max_bytes, help="largest request payload"
     )
     parser.add_argument(
-        "--queue", type=int, default=ServerLimits.queue_size, help="queued requests per model"
+        "--queue", type=int, default=ServerLimits.queue_size, help="queued requests, all vehicles and models"
+    )
+    parser.add_argument(
+        "--vehicle-quota", type=int, default=ServerLimits.vehicle_quota, help="queued requests per vehicle"
+    )
+    parser.add_argument(
+        "--service-ms",
+        type=float,
+        default=0.0,
+        help="each service lasts at least this long: emulates the edge's accelerator (e.g. the platform's T_N)",
     )
     parser.add_argument("--log-level", default="INFO")
     parser.add_argument(
@@ -111,8 +122,9 @@ def main(argv: list[str] | None = None) -> int:
         edge_id=edge_id,
         key_prefix=prefix,
         workers=args.workers,
-        limits=ServerLimits(max_bytes=args.max_bytes, queue_size=args.queue),
+        limits=ServerLimits(max_bytes=args.max_bytes, queue_size=args.queue, vehicle_quota=args.vehicle_quota),
         faults=FaultInjection(delay_ms=args.fault_delay_ms, mode=args.fault),
+        service_ms=args.service_ms,
         check_identity=not args.allow_plaintext,
     )
     try:
