@@ -35,6 +35,7 @@ compute is charged by the daemon's `ledger.record(name, Decision.FALLBACK)`, not
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import heapq
 import itertools
@@ -67,6 +68,7 @@ log = logging.getLogger("seod.offload.client")
 FALLBACK_REASONS = (
     "timeout",  # no reply by the deadline (the server is slow, or the reply was lost)
     "no_server",  # the query ended without any reply: nobody serves the key (server down)
+    "denied",  # no reply although a queryable matched the key when it was sent: access control refused it
     "error_reply",  # the server answered with an error
     "malformed",  # the reply did not decode or did not match the model's outputs
     "wrong_window",  # the reply carried another request's tag
@@ -110,6 +112,7 @@ class _Request:
     server_ms: float | None = None
     round_trip_s: float | None = None
     edge: str | None = None  # the edge it is addressed to (None: the static edge, plain key)
+    matched: bool = False  # a queryable matched its key when it was sent (an empty answer is then a denial)
 
     @property
     def tag(self) -> tuple[int, int]:
@@ -231,6 +234,14 @@ class OffloadClient:
         self._warned: Counter[str] = Counter()
         self._message_for: dict[int, Message] = {}  # seq → encoded request, between encoding and sending
         self._closed = False
+        # One querier per model, never used to query: its id goes into each request's source info (the
+        # edge matches it to our certificate) and its matching status tells a denial from no server.
+        # (A querier matches the queryables that cover its exact key: one per request key, made on first use.)
+        self._matchers: dict[str, Any] = {}
+        self._matcher_lock = threading.Lock()
+        for name in models:
+            self._matcher(offload_key(config.key_prefix, vehicle, name))
+        self._source_id = next((q.id for q in self._matchers.values() if q is not None), None)
         self._next_poll = -math.inf
         self._liveliness: Any = None
         if self.fleet:
@@ -331,6 +342,8 @@ class OffloadClient:
             if request.state == "accepted":
                 reason = "late"  # arrived after the scheduler looked: too late for this tick
                 self.stats.late_replies += 1
+            elif request.problem == _EMPTY:
+                reason = request.problem = self._empty_reason(request)
             elif request.problem is not None:
                 reason = request.problem
             else:
@@ -424,6 +437,11 @@ class OffloadClient:
                     self._fail(m.current, "closed")
             self._wake.notify()
         self._sender.join(timeout=2.0)
+        for querier in self._matchers.values():
+            if querier is not None:
+                with contextlib.suppress(Exception):
+                    querier.undeclare()
+        self._matchers.clear()
 
     def __enter__(self) -> OffloadClient:
         return self
@@ -583,6 +601,7 @@ class OffloadClient:
             self.book.observe_sent(request.edge)
             self._charge(request.name, message.wire_bits, request.rate_bps, 0.0, request.rate_bps)
         key = offload_key(self.config.key_prefix, self.vehicle, request.name, request.edge)
+        request.matched = self._matching(key)
         try:
             self.session.get(
                 key,
@@ -594,6 +613,7 @@ class OffloadClient:
                 encoding=codec.ZENOH_ENCODING,
                 timeout=left + self.config.late_grace_ms / 1000.0,
                 express=True,
+                **self._source_info(request.seq),
             )
         except Exception as exc:  # a closed session, a transport error: fall back, never crash the sender
             with self._lock:
@@ -773,8 +793,40 @@ class OffloadClient:
             if request.state == "sent":
                 request.state = "failed"
                 if request.problem is None:
-                    request.problem = "no_server" if request.replies == 0 else "timeout"
+                    # No reply at all: "denied" or "no_server", decided at fallback() (see _empty_reason)
+                    request.problem = _EMPTY if request.replies == 0 else "timeout"
                 self._settled.notify_all()
+
+    def _empty_reason(self, request: _Request) -> str:
+        """A query that ended without any reply: if a queryable covered its key when it was sent and
+        still does (now, at the fallback tick, when a vanished edge has left the routing tables), the
+        server is there and access control dropped the request or its answer: "denied". Else "no_server"."""
+        key = offload_key(self.config.key_prefix, self.vehicle, request.name, request.edge)
+        return "denied" if request.matched and self._matching(key) else "no_server"
+
+    def _matcher(self, key: str) -> Any:
+        with self._matcher_lock:
+            if key not in self._matchers and not self._closed:
+                self._matchers[key] = _querier(self.session, key)
+            return self._matchers.get(key)
+
+    def _matching(self, key: str) -> bool:
+        """Whether a queryable covers `key` now (False when Zenoh cannot tell)."""
+        querier = self._matcher(key)
+        try:
+            if querier is None:
+                return False
+            status = querier.matching_status  # a MatchingStatus (older versions: a bool)
+            return bool(getattr(status, "matching", status))
+        except Exception:  # a closing session
+            return False
+
+    def _source_info(self, seq: int) -> dict[str, Any]:
+        """Who sends (this session's querier id): the edge matches it to our certificate."""
+        if self._source_id is None:
+            return {}
+        return {"source_info": zenoh.SourceInfo(self._source_id, seq)}
+
 
 
 def fallback_deadline(tick_start_s: float, window_tick: int, last_tick: int | None, tau_s: float) -> float:
@@ -782,6 +834,17 @@ def fallback_deadline(tick_start_s: float, window_tick: int, last_tick: int | No
     if last_tick is None:
         raise OffloadError("a model that is done at once has no fallback tick")
     return tick_start_s + (last_tick - window_tick) * tau_s
+
+
+_EMPTY = "<no reply>"  # internal: resolved to "denied" or "no_server" by OffloadClient._empty_reason
+
+
+def _querier(session: Any, key: str) -> Any:
+    """A querier on `key` (None where the session has none: an older Zenoh, a test double)."""
+    try:
+        return session.declare_querier(key)
+    except Exception:
+        return None
 
 
 def _seconds(ms: Any) -> float | None:
