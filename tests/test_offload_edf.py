@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from seod.offload.edf import EdfLimits, EdfQueue, Job
@@ -116,6 +116,8 @@ def test_a_job_whose_deadline_passed_in_the_queue_is_dropped_not_served() -> Non
     ),
     servers=st.integers(1, 3),
 )
+# found by hypothesis: b displaces a's queued job, which is answered (refused) at once
+@example(jobs=[("a", 0.0, 0.25, 0.01171875), ("a", 0.0, 0.015625, 0.00390625), ("b", 0.0, 0.015625, 0.00390625)], servers=1)
 def test_property_no_job_is_ever_served_past_its_deadline(
     jobs: list[tuple[str, float, float, float]], servers: int
 ) -> None:
@@ -152,7 +154,7 @@ def test_property_no_job_is_ever_served_past_its_deadline(
         clock = t
         run_until(clock)
         verdict = q.offer(job(vehicle, t + budget, t, service), clock)
-        answered += not verdict.admitted
+        answered += (not verdict.admitted) + len(verdict.displaced)  # the server refuses displaced jobs at once
     run_until(math.inf)
     assert finished_late == 0
     assert answered == len(jobs)
