@@ -23,7 +23,7 @@ from seod_tools.testbed import config_tree
 from seod.clock import MonotonicClock, Ratekeeper
 
 DURATION_S = float(os.environ.get("SEO_BENCH_DURATION_S", "60"))
-NAMES = {"seod": "seod", "seo-plant": "seo-plant", "seo-edge": "seo-edge", "can_remote": "can-hub"}
+NAMES = {"seod": "seod", "seo-plant": "seo-plant", "seo-edge": "seo-edge", "seod_drivers.can_hub": "can-hub"}
 TICK_S = os.sysconf("SC_CLK_TCK")
 
 

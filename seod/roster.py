@@ -30,6 +30,7 @@ from typing import Any
 
 from seod.config import PROJECT_ROOT, ConfigError, load_yaml
 from seod.names import NAME_RULE, name_problem
+from seod.pki import Role
 
 DEFAULT_ROSTER = PROJECT_ROOT / "config" / "fleet.yaml"
 
@@ -54,11 +55,13 @@ class Roster:
                 return role
         return None
 
-    def nodes(self) -> dict[str, str]:
+    def nodes(self) -> dict[str, Role]:
         """name → role, for seod.pki.ensure."""
-        out: dict[str, str] = {}
-        for role, names in (("vehicle", self.vehicles), ("edge", self.edges), ("plant", self.plants),
-                            ("router", self.routers)):  # fmt: skip
+        out: dict[str, Role] = {}
+        roles: tuple[tuple[Role, tuple[str, ...]], ...] = (
+            ("vehicle", self.vehicles), ("edge", self.edges), ("plant", self.plants), ("router", self.routers),
+        )  # fmt: skip
+        for role, names in roles:
             out.update(dict.fromkeys(names, role))
         return out
 

@@ -53,7 +53,7 @@ def test_pki(tmp_path_factory: pytest.TempPathFactory) -> Iterator[TestPki]:
     roster_path = base / "fleet.yaml"
     roster_path.write_text(yaml.safe_dump(TEST_FLEET))
     roster = load_roster(roster_path)
-    pki.ensure(directory, roster.nodes())  # type: ignore[arg-type]
+    pki.ensure(directory, roster.nodes())
     patch = pytest.MonkeyPatch()
     patch.setenv(PKI_ENV, str(directory))
     patch.setenv(ROSTER_ENV, str(roster_path))
@@ -65,7 +65,7 @@ def test_pki(tmp_path_factory: pytest.TempPathFactory) -> Iterator[TestPki]:
 
 @pytest.fixture
 def hub() -> Iterator[CanHub]:
-    """`python -m can_remote -i virtual -c vbus -H 127.0.0.1 -p PORT` on a free port."""
+    """The token-checking CAN hub (`python -m seod_drivers.can_hub`) on a free port; `hub.url` carries the token."""
     server = CanHub().start()
     try:
         yield server

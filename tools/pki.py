@@ -47,7 +47,7 @@ def main(argv: list[str] | None = None) -> int:
             identity = issue(args.dir, args.name, role=args.role, days=args.days, sans=args.san)
             print(f"seo-pki: {args.role} {args.name}: {identity.certificate} (key {identity.private_key})")
         elif args.command == "dev":
-            issued = ensure(args.dir, load_roster(args.roster).nodes())  # type: ignore[arg-type]
+            issued = ensure(args.dir, load_roster(args.roster).nodes())
             print(f"seo-pki: {args.dir}: issued {', '.join(issued) if issued else 'nothing (all present)'}")
         else:
             info = inspect(args.certificate)

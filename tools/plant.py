@@ -1,7 +1,8 @@
 """seo-plant: the simulated vehicle as its own process — radar out / actuators in over CAN, camera,
 LiDAR and ground truth out over Zenoh, in real time. Stops on SIGTERM/SIGINT or after --duration-s.
 
-    python -m can_remote -i virtual -c vbus -H 127.0.0.1 -p 54701 &
+    export SEOD_CAN_HUB_TOKEN=$(python -c "import secrets; print(secrets.token_urlsafe(24))")
+    python -m seod_drivers.can_hub --port 54701 &
     seo-plant --scenario straight_2 --can-interface remote --can-channel ws://127.0.0.1:54701/ \
               --zenoh-listen tls/127.0.0.1:7450 --duration-s 10
 

@@ -54,7 +54,7 @@ def edge_endpoints(config: Config) -> list[str]:
 def ensure_dev_pki(config: Config) -> None:
     """A development PKI (CA + a certificate per roster node) where the config points, on first use."""
     directory = pki_dir(config)
-    issued = pki.ensure(directory, roster_of(config).nodes())  # type: ignore[arg-type]
+    issued = pki.ensure(directory, roster_of(config).nodes())
     if issued:
         print(f"seo-run: development PKI in {directory}: issued {', '.join(issued)} (keys 0600)")
 
