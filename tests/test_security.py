@@ -617,3 +617,25 @@ def test_behind_a_router_each_vehicle_keeps_to_its_own_key_space(test_pki: Any, 
         server.stop()
         for s in (rogue, ego2, ego1, edge_session, router):
             s.close()
+
+
+def test_every_shipped_zenoh_config_is_mutual_tls_loopback_and_capped(test_pki: Any) -> None:
+    from seod.offload.session import ZENOH_CONFIG_DIR, load_zenoh_config
+
+    listeners = {"edge.json5", "plant.json5", "router.json5"}  # the vehicle's sessions dial, never listen
+    files = sorted(ZENOH_CONFIG_DIR.glob("*.json5"))
+    assert {f.name for f in files} >= {"edge.json5", "vehicle.json5", "plant.json5", "plant_peer.json5"}
+    for path in files:
+        config = load_zenoh_config(path, security=test_pki.vehicle("ego1"))
+        listen = json.loads(config.get_json("listen/endpoints"))
+        connect = json.loads(config.get_json("connect/endpoints"))
+        assert all(e.startswith("tls/127.0.0.1:") for e in listen + connect), path.name
+        assert bool(listen) == (path.name in listeners), path.name
+        assert json.loads(config.get_json("transport/link/rx/max_message_size")) <= 1 << 20, path.name
+        assert json.loads(config.get_json("transport/unicast/max_sessions")) <= 256, path.name
+        assert json.loads(config.get_json("transport/link/tls/enable_mtls")) is True
+    # without a certificate a TLS config does not even load
+    from seod.offload.session import ZenohConfigError
+
+    with pytest.raises(ZenohConfigError, match="need this node's certificate"):
+        load_zenoh_config(ZENOH_CONFIG_DIR / "vehicle.json5")
