@@ -119,3 +119,11 @@ def test_a_tool_refuses_a_wildcard_vehicle_in_one_line(tmp_path: Path) -> None:
     )
     assert result.returncode == 2 and result.stderr.count("\n") == 1
     assert "v.yaml: vehicle: expected a key-expression chunk" in result.stderr
+
+
+def test_seo_plant_refuses_a_wildcard_vehicle_in_one_line() -> None:
+    result = subprocess.run(
+        [sys.executable, "-m", "seod_tools.plant", "--vehicle", "**", "--no-zenoh"],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert result.returncode == 2 and result.stderr.count("\n") == 1 and "--vehicle '**'" in result.stderr

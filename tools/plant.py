@@ -23,7 +23,7 @@ from types import FrameType
 
 from seod import strict_json
 from seod.clock import MonotonicClock
-from seod.config import DEFAULT_CONFIG, CanConfig, ConfigError, load_config
+from seod.config import DEFAULT_CONFIG, CanConfig, load_config
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -57,17 +57,19 @@ def main(argv: list[str] | None = None) -> int:
     from seod_sim.scenario import load_scenario
     from seod_sim.world import Simulator
 
+    from seod.names import check_name
     from seod.offload.session import ZenohConfigError, node_security, open_session, roster_of
 
     try:
         config = load_config(args.config)
         scenario = load_scenario(args.scenario or config.scenario or "straight_0")
+        vehicle = check_name(args.vehicle or config.vehicle, "--vehicle")
         security = None
         if not args.no_zenoh:
             roster = roster_of(config)
             plant_id = args.id or (roster.plants[0] if roster.plants else "")
             security = node_security(config, "plant", plant_id, roster)
-    except ConfigError as exc:
+    except ValueError as exc:  # ConfigError included: one line naming the file and key
         print(f"seo-plant: {exc}", file=sys.stderr)
         return 2
     can_cfg = CanConfig(
@@ -92,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"seo-plant: {exc}", file=sys.stderr)
                 return 2
             publisher = ZenohFramePublisher(
-                session, args.vehicle or config.vehicle, config.offload.key_prefix
+                session, vehicle, config.offload.key_prefix
             )
         from seod_drivers.can_codec import CanCodec
 
