@@ -1,7 +1,8 @@
 """seo-plant: the simulated vehicle as its own process — radar out / actuators in over CAN, camera,
 LiDAR and ground truth out over Zenoh, in real time. Stops on SIGTERM/SIGINT or after --duration-s.
 
-    python -m can_remote -i virtual -c vbus -H 127.0.0.1 -p 54701 &
+    export SEOD_CAN_HUB_TOKEN=$(python -c "import secrets; print(secrets.token_urlsafe(24))")
+    python -m seod_drivers.can_hub --port 54701 &
     seo-plant --scenario straight_2 --can-interface remote --can-channel ws://127.0.0.1:54701/ \
               --zenoh-listen tls/127.0.0.1:7450 --duration-s 10
 
@@ -22,7 +23,7 @@ from types import FrameType
 
 from seod import strict_json
 from seod.clock import MonotonicClock
-from seod.config import DEFAULT_CONFIG, CanConfig, ConfigError, load_config
+from seod.config import DEFAULT_CONFIG, CanConfig, load_config
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -56,17 +57,19 @@ def main(argv: list[str] | None = None) -> int:
     from seod_sim.scenario import load_scenario
     from seod_sim.world import Simulator
 
+    from seod.names import check_name
     from seod.offload.session import ZenohConfigError, node_security, open_session, roster_of
 
     try:
         config = load_config(args.config)
         scenario = load_scenario(args.scenario or config.scenario or "straight_0")
+        vehicle = check_name(args.vehicle or config.vehicle, "--vehicle")
         security = None
         if not args.no_zenoh:
             roster = roster_of(config)
             plant_id = args.id or (roster.plants[0] if roster.plants else "")
             security = node_security(config, "plant", plant_id, roster)
-    except ConfigError as exc:
+    except ValueError as exc:  # ConfigError included: one line naming the file and key
         print(f"seo-plant: {exc}", file=sys.stderr)
         return 2
     can_cfg = CanConfig(
@@ -91,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"seo-plant: {exc}", file=sys.stderr)
                 return 2
             publisher = ZenohFramePublisher(
-                session, args.vehicle or config.vehicle, config.offload.key_prefix
+                session, vehicle, config.offload.key_prefix
             )
         from seod_drivers.can_codec import CanCodec
 
