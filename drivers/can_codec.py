@@ -40,6 +40,7 @@ FRAME_ERROR_KINDS = (
     "counter_skip",  # rolling counter jumped: frames were lost (counted, frame still used)
     "bus_error",  # the bus raised on receive or send
     "invalid_command",  # a non-finite actuator command (sent as straight + full brake instead)
+    "no_ego_speed",  # a complete scan before any EgoSpeed frame: x without v is no critical state
 )
 
 log = logging.getLogger(__name__)
@@ -242,8 +243,10 @@ class RadarScanDecoder:
         if p is None or len(p.objects) < p.expected:
             return None
         self._pending = None
-        speed = self.ego_speed_mps if self.ego_speed_mps is not None else math.nan
-        return RadarScan(timestamp, p.meas, tuple(p.objects), speed)
+        if self.ego_speed_mps is None:
+            self.errors.add("no_ego_speed", f"scan {p.meas}: no EgoSpeed frame received yet")
+            return None
+        return RadarScan(timestamp, p.meas, tuple(p.objects), self.ego_speed_mps)
 
     def _check_counter(self, name: str, counter: int) -> None:
         last = self._counters.get(name)

@@ -19,12 +19,15 @@ Metadata per kind: camera ``{}`` (array: (H, W, 3) uint8); lidar ``{"angle_min",
 "range_max"}`` (array: (beams,) float32); radar ``{"ego_speed_mps"}`` (array: (n, 5) float64 rows
 id, x, y, v_rel_x, v_rel_y); ground truth: every GroundTruth field except timestamp/seq, obstacles
 as a list of objects (no array). JSON floats round-trip exactly, so decode(encode(f)) == f.
-No pickle: a malformed payload raises `FrameFormatError`, nothing is executed.
+No pickle: a malformed payload raises `FrameFormatError`, nothing is executed — whatever the bytes:
+the array size is computed in Python integers and bounded (`MAX_ARRAY_BYTES`), the metadata is bounded
+in size and nesting (a 100 000-deep list or a 5000-digit integer is a format error, not a crash).
 """
 
 from __future__ import annotations
 
 import json
+import math
 import struct
 from typing import Any
 
@@ -44,6 +47,9 @@ DTYPES: dict[int, np.dtype[Any] | None] = {
     3: np.dtype("<f8"),
 }
 MAX_NDIM = 4
+MAX_ARRAY_BYTES = 64 * 1024 * 1024  # far above a camera frame; a bigger claim is damage, not data
+MAX_META_BYTES = 64 * 1024
+MAX_META_DEPTH = 8  # ground truth nests 3 deep ({"obstacles": [{...}]})
 
 
 class FrameFormatError(ValueError):
@@ -87,18 +93,30 @@ def truth_meta(t: GroundTruth) -> dict[str, Any]:
 
 
 def truth_from_meta(timestamp: float, seq: int, m: dict[str, Any]) -> GroundTruth:
+    """Ground truth from its metadata; every number is converted here, so a string or a list where a
+    number belongs is a ValueError/TypeError at the boundary, not a crash in whoever uses the frame."""
+    raw_obstacles = m["obstacles"]
+    if not isinstance(raw_obstacles, list):
+        raise TypeError("obstacles must be a list")
     obstacles = tuple(
-        ObstacleTruth(int(o["id"]), o["x_m"], o["y_m"], o["radius_m"], o["r"], o["xi"])
-        for o in m["obstacles"]
+        ObstacleTruth(
+            int(o["id"]),
+            float(o["x_m"]),
+            float(o["y_m"]),
+            float(o["radius_m"]),
+            float(o["r"]),
+            float(o["xi"]),
+        )
+        for o in raw_obstacles
     )
     return GroundTruth(
-        timestamp,
-        seq,
-        m["x_m"],
-        m["y_m"],
-        m["yaw_rad"],
-        m["speed_mps"],
-        m["steering_rad"],
+        float(timestamp),
+        int(seq),
+        float(m["x_m"]),
+        float(m["y_m"]),
+        float(m["yaw_rad"]),
+        float(m["speed_mps"]),
+        float(m["steering_rad"]),
         obstacles,
         bool(m["collided"]),
         bool(m["off_road"]),
@@ -138,21 +156,20 @@ def decode_frame(payload: bytes | bytearray | memoryview) -> Frame:
     if kind not in KIND_NAMES or code not in DTYPES or ndim > MAX_NDIM:
         raise FrameFormatError(f"bad kind/dtype/ndim {kind}/{code}/{ndim}")
     pos = HEADER.size
+    if meta_len > MAX_META_BYTES:
+        raise FrameFormatError(f"metadata of {meta_len} bytes exceeds {MAX_META_BYTES}")
     if len(buf) < pos + 4 * ndim + meta_len:
         raise FrameFormatError("truncated header")
     shape = struct.unpack_from(f"<{ndim}I", buf, pos)
     pos += 4 * ndim
-    try:
-        meta = json.loads(bytes(buf[pos : pos + meta_len]))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise FrameFormatError(f"bad metadata: {exc}") from None
-    if not isinstance(meta, dict):
-        raise FrameFormatError("metadata is not an object")
+    meta = _parse_meta(bytes(buf[pos : pos + meta_len]))
     pos += meta_len
     array: np.ndarray[Any, Any] | None = None
     dtype = DTYPES[code]
     if dtype is not None:
-        size = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+        size = math.prod(shape) * dtype.itemsize  # Python ints: (65536,)*4 must not wrap to 0
+        if size > MAX_ARRAY_BYTES:
+            raise FrameFormatError(f"array of shape {shape}: {size} bytes exceeds {MAX_ARRAY_BYTES}")
         if len(buf) - pos != size:
             raise FrameFormatError(f"array of shape {shape}: {len(buf) - pos} bytes, expected {size}")
         array = np.frombuffer(buf[pos:], dtype=dtype).reshape(shape).copy()
@@ -160,8 +177,33 @@ def decode_frame(payload: bytes | bytearray | memoryview) -> Frame:
         raise FrameFormatError(f"{len(buf) - pos} trailing bytes")
     try:
         return _build(kind, seq, timestamp, array, meta, code)
-    except (KeyError, TypeError, ValueError) as exc:
+    except (KeyError, TypeError, ValueError, OverflowError) as exc:
         raise FrameFormatError(f"{KIND_NAMES[kind]} frame: {exc!r}") from None
+
+
+def _depth(value: Any, limit: int) -> int:
+    """Nesting depth of parsed JSON, giving up (returning limit + 1) past `limit`."""
+    if limit < 0:
+        return 1
+    if isinstance(value, dict):
+        return 1 + max((_depth(v, limit - 1) for v in value.values()), default=0)
+    if isinstance(value, list):
+        return 1 + max((_depth(v, limit - 1) for v in value), default=0)
+    return 0
+
+
+def _parse_meta(raw: bytes) -> dict[str, Any]:
+    # json raises ValueError for a >4300-digit integer and RecursionError for deep nesting: both are
+    # damage in the payload, like a syntax error.
+    try:
+        meta = json.loads(raw)
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
+        raise FrameFormatError(f"bad metadata: {str(exc)[:120]}") from None
+    if not isinstance(meta, dict):
+        raise FrameFormatError("metadata is not an object")
+    if _depth(meta, MAX_META_DEPTH) > MAX_META_DEPTH:
+        raise FrameFormatError(f"metadata nested deeper than {MAX_META_DEPTH}")
+    return meta
 
 
 def _build(

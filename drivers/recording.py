@@ -23,7 +23,11 @@ binary-safe and the files open in Foxglove). log_time = publish_time = round(t Â
 
 `RecordingReader` reads a directory back, frame for frame identical to what was recorded. A
 truncated or corrupt file is read up to the damage; `damage` then names the file, the byte offset
-where the readable part ends and why.
+where the readable part ends and why. Reading is bounded whatever the bytes: a can.log line longer
+than `MAX_LINE_BYTES` or stamped with a non-finite time is damage; an MCAP chunk is inflated by this
+module, never beyond its declared size nor beyond `MAX_CHUNK_BYTES` (a crafted lz4 chunk whose
+declared size is ignored would otherwise inflate to gigabytes); meta.yaml is bounded in size and
+its YAML aliases in expansion (`RecordingError`, naming the file).
 """
 
 from __future__ import annotations
@@ -33,6 +37,7 @@ import dataclasses
 import io
 import json
 import math
+import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -46,6 +51,9 @@ from seod_drivers.frame_codec import truth_from_meta, truth_meta
 from seod.drivers import ActuatorCommand, CameraFrame, Frame, GroundTruth, LidarFrame
 
 CAN_LOG, SENSORS_MCAP, META = "can.log", "sensors.mcap", "meta.yaml"
+MAX_LINE_BYTES = 512  # a candump line of a CAN FD frame is ~170 bytes
+MAX_CHUNK_BYTES = 64 * 1024 * 1024  # the writer's chunks are 256 KiB; a camera message is ~33 KiB
+MAX_META_BYTES = 1024 * 1024
 CAN_CHANNEL = "sim"
 TOPICS = {"camera": "/camera", "lidar": "/lidar", "truth": "/ground_truth"}
 
@@ -254,28 +262,76 @@ class ReadResult:
     damage: Damage | None = None
 
 
-class _Lines:
-    """Iterates the complete lines of a text file, remembering where the current one starts."""
+class RecordingError(ValueError):
+    """A recording file that cannot be read at all (names the file and why)."""
 
-    def __init__(self, data: bytes) -> None:
-        self.data = data
+
+class _Lines:
+    """Iterates the complete lines of a text file, remembering where the current one starts.
+
+    Streams the file (bounded memory per line): a line longer than `MAX_LINE_BYTES` ends the
+    iteration and is reported in `problem` with its offset; so is a last line without its newline.
+    """
+
+    def __init__(self, stream: io.BufferedIOBase) -> None:
+        self.stream = stream
         self.offset = 0  # start of the line being parsed
-        self.truncated_at: int | None = None
+        self.problem: tuple[int, str] | None = None
 
     def __iter__(self) -> Iterator[str]:
         pos = 0
-        while pos < len(self.data):
-            end = self.data.find(b"\n", pos)
+        while True:
+            line = self.stream.readline(MAX_LINE_BYTES + 1)
             self.offset = pos
-            if end < 0:  # the writer ends every line: a last line without one was cut off
-                self.truncated_at = pos
+            if not line:
                 return
-            yield self.data[pos:end].decode("ascii")
-            pos = end + 1
-        self.offset = len(self.data)
+            if not line.endswith(b"\n"):
+                # the writer ends every line: a last line without one was cut off
+                long = len(line) > MAX_LINE_BYTES
+                self.problem = (
+                    pos,
+                    f"line longer than {MAX_LINE_BYTES} bytes" if long else "last line cut off",
+                )
+                return
+            yield line[:-1].decode("ascii")
+            pos += len(line)
 
     def close(self) -> None:
         pass
+
+
+def _inflate(chunk: Any) -> bytes:
+    """A chunk's records, inflated by us with the output capped at its declared size."""
+    size = chunk.uncompressed_size
+    if size > MAX_CHUNK_BYTES:
+        raise RecordingError(f"chunk declares {size} bytes uncompressed, more than {MAX_CHUNK_BYTES}")
+    if chunk.compression == "":
+        data = bytes(chunk.data)
+    elif chunk.compression == "zstd":
+        import zstandard
+
+        reader = zstandard.ZstdDecompressor().stream_reader(io.BytesIO(chunk.data))
+        data = reader.read(size + 1)
+    elif chunk.compression == "lz4":
+        import lz4.frame
+
+        data = lz4.frame.LZ4FrameDecompressor().decompress(bytes(chunk.data), max_length=size + 1)
+    else:
+        raise RecordingError(f"unsupported chunk compression {chunk.compression!r}")
+    if len(data) != size:
+        raise RecordingError(
+            f"chunk inflates to {len(data)}{'+' if len(data) > size else ''} bytes, declared {size}"
+        )
+    if chunk.uncompressed_crc != 0 and zlib.crc32(data) != chunk.uncompressed_crc:
+        raise RecordingError("chunk CRC mismatch")
+    return data
+
+
+def _chunk_records(chunk: Any) -> list[Any]:
+    from mcap.stream_reader import breakup_chunk
+
+    inflated = dataclasses.replace(chunk, compression="", data=_inflate(chunk), uncompressed_crc=0)
+    return list(breakup_chunk(inflated))
 
 
 class RecordingReader:
@@ -289,24 +345,41 @@ class RecordingReader:
         self.damage: list[Damage] = []
 
     def meta(self) -> dict[str, Any]:
+        """meta.yaml as a mapping; `RecordingError` (naming the file) when it cannot be read as one."""
         import yaml
 
-        data = yaml.safe_load((self.dir / META).read_text(encoding="utf-8"))
-        return data if isinstance(data, dict) else {}
+        path = self.dir / META
+        try:
+            raw = path.read_bytes()
+        except OSError as exc:
+            raise RecordingError(f"{path}: {exc.strerror}") from None
+        if len(raw) > MAX_META_BYTES:
+            raise RecordingError(f"{path}: {len(raw)} bytes, more than {MAX_META_BYTES}")
+        try:
+            data = yaml.load(raw.decode("utf-8"), Loader=_BoundedLoader)
+        except (yaml.YAMLError, UnicodeDecodeError, RecursionError, ValueError) as exc:
+            raise RecordingError(f"{path}: not valid YAML: {str(exc)[:200]}") from None
+        if not isinstance(data, dict):
+            raise RecordingError(f"{path}: expected a mapping, got {type(data).__name__}")
+        return data
 
     def can_messages(self) -> tuple[list[can.Message], Damage | None]:
         """The frames of can.log up to any damage (parsed by python-can's candump reader)."""
         path = self.dir / CAN_LOG
-        lines = _Lines(path.read_bytes())
         out: list[can.Message] = []
         damage: Damage | None = None
-        try:
-            for msg in can.io.CanutilsLogReader(lines):  # type: ignore[arg-type]
-                out.append(msg)
-        except (ValueError, IndexError, UnicodeDecodeError) as exc:
-            damage = Damage(CAN_LOG, lines.offset, f"unparsable line: {exc}")
-        if damage is None and lines.truncated_at is not None:
-            damage = Damage(CAN_LOG, lines.truncated_at, "last line cut off")
+        with open(path, "rb") as stream:
+            lines = _Lines(stream)  # type: ignore[arg-type]
+            try:
+                for msg in can.io.CanutilsLogReader(lines):  # type: ignore[arg-type]
+                    if not math.isfinite(msg.timestamp):
+                        damage = Damage(CAN_LOG, lines.offset, f"non-finite timestamp {msg.timestamp}")
+                        break
+                    out.append(msg)
+            except (ValueError, IndexError, TypeError, UnicodeDecodeError, OverflowError) as exc:
+                damage = Damage(CAN_LOG, lines.offset, f"unparsable line: {str(exc)[:200]}")
+        if damage is None and lines.problem is not None:
+            damage = Damage(CAN_LOG, *lines.problem)
         if damage is not None:
             self._note(damage)
         return out, damage
@@ -335,27 +408,46 @@ class RecordingReader:
         return out
 
     def sensors(self, stream: str) -> ReadResult:
-        """Frames of one MCAP stream (camera, lidar, truth) in log order, up to any damage."""
+        """Frames of one MCAP stream (camera, lidar, truth) in log order, up to any damage.
+
+        Chunks are inflated here (`_inflate`, bounded) and their frames kept only once the whole
+        chunk has checked out, so `damage.offset` is the start of the first record that did not.
+        """
+        from mcap.exceptions import EndOfFile
         from mcap.stream_reader import StreamReader
 
         topic = TOPICS[stream]
         result = ReadResult()
         path = self.dir / SENSORS_MCAP
-        data = path.read_bytes()
-        f = io.BytesIO(data)
+        size = path.stat().st_size
         channels: dict[int, str] = {}
         good = 0
-        try:
-            for record in StreamReader(f, validate_crcs=True).records:
-                good = f.tell()
-                kind = type(record).__name__
-                if kind == "Channel":
-                    channels[record.id] = record.topic  # type: ignore[attr-defined]
-                elif kind == "Message" and channels.get(record.channel_id) == topic:  # type: ignore[attr-defined]
-                    message = json.loads(record.data)  # type: ignore[attr-defined]
-                    result.frames.append((record.log_time / 1e9, frame_from_json(stream, message)))  # type: ignore[attr-defined]
-        except Exception as exc:  # the mcap reader raises many kinds on damage; the reason is kept
-            result.damage = Damage(SENSORS_MCAP, good, f"{type(exc).__name__}: {exc}")
+        footer = False
+        with open(path, "rb") as f:
+            reader = StreamReader(f, emit_chunks=True, validate_crcs=True, record_size_limit=size)
+            try:
+                for record in reader.records:
+                    kind = type(record).__name__
+                    records = _chunk_records(record) if kind == "Chunk" else [record]
+                    frames = []
+                    for r in records:
+                        name = type(r).__name__
+                        if name == "Channel":
+                            channels[r.id] = r.topic
+                        elif name == "Message" and channels.get(r.channel_id) == topic:
+                            t = r.log_time / 1e9
+                            frames.append((t, frame_from_json(stream, json.loads(r.data))))
+                    result.frames.extend(frames)
+                    good = f.tell()
+                    footer = footer or kind == "Footer"
+            except EndOfFile:
+                result.damage = Damage(SENSORS_MCAP, good, "file ends inside a record (truncated)")
+            except Exception as exc:  # the mcap reader raises many kinds on damage; the reason is kept
+                reason = f"{type(exc).__name__}: {str(exc)[:200]}"
+                result.damage = Damage(SENSORS_MCAP, good, reason)
+        if result.damage is None and not footer:
+            result.damage = Damage(SENSORS_MCAP, good, "no footer: the file was not finished")
+        if result.damage is not None:
             self._note(result.damage)
         return result
 
@@ -365,6 +457,27 @@ class RecordingReader:
     def _note(self, damage: Damage) -> None:
         if damage not in self.damage:
             self.damage.append(damage)
+
+
+def _bounded_loader() -> type:
+    import yaml
+
+    class BoundedLoader(yaml.SafeLoader):
+        """SafeLoader that refuses alias bombs ("billion laughs"): at most 100 alias uses per file."""
+
+        aliases = 0
+
+        def compose_node(self, parent: Any, index: Any) -> Any:
+            if self.check_event(yaml.AliasEvent):
+                self.aliases += 1
+                if self.aliases > 100:
+                    raise yaml.YAMLError("more than 100 YAML aliases")
+            return super().compose_node(parent, index)
+
+    return BoundedLoader
+
+
+_BoundedLoader = _bounded_loader()
 
 
 def finite_or_none(x: float) -> float | None:

@@ -46,6 +46,7 @@ class DaemonStats:
     finished: bool = False
     radar_errors: dict[str, int] = field(default_factory=dict)
     source_errors: dict[str, dict[str, int]] = field(default_factory=dict)
+    source_stale_ticks: dict[str, int] = field(default_factory=dict)  # ticks each Λ' sensor was stale
 
 
 class Seod:
@@ -122,10 +123,14 @@ class Seod:
             for frame in self.ground_truth.read():
                 if isinstance(frame, GroundTruth):
                     self._truth = frame
-        # A CAN or decode error on the critical path since the last tick trips the fail-safe (SEO.md §5).
+        # A CAN or decode error on the critical path since the last tick trips the fail-safe (SEO.md §5),
+        # and so does the radar driver's own staleness (its `stale_after_ms` option).
         errors = radar_status.error_count
-        fault = errors > self._radar_errors_seen
+        fault = errors > self._radar_errors_seen or radar_status.stale
         self._radar_errors_seen = errors
+        for name, source in self.sources.items():
+            if source.status().stale:  # their `stale_after_ms`: how long a frame may be missing
+                self.stats.source_stale_ticks[name] = self.stats.source_stale_ticks.get(name, 0) + 1
         self.loop.state_update(scans[-1] if scans else None, self._frames, critical_fault=fault)
 
     def controls_update(self) -> None:
@@ -204,7 +209,9 @@ class Seod:
             if self.keeper.keep_time():
                 overruns = self.keeper.stats.overruns
                 self.telemetry.event(self.stats.ticks, f"overrun at tick {self.stats.ticks}")
-                if overruns <= 5 or overruns % 100 == 0:  # rate-limited: a slow machine must not flood the log
+                if (
+                    overruns <= 5 or overruns % 100 == 0
+                ):  # rate-limited: a slow machine must not flood the log
                     log.warning("tick %d overran τ (%d overruns so far)", self.stats.ticks, overruns)
         if self.notifier is not None:
             self.notifier.stopping()
@@ -228,6 +235,7 @@ class Seod:
                 "off_road": self.stats.off_road,
                 "finished": self.stats.finished,
                 "driver_errors": {"radar": radar.errors, **{n: s.errors for n, s in statuses.items()}},
+                "source_stale_ticks": dict(self.stats.source_stale_ticks),
             }
         )
         return summary

@@ -27,6 +27,7 @@ from seod.clock import Clock
 from seod.config import Config
 from seod.drivers import ActuatorCommand, Frame, RadarScan
 from seod.energy import EnergyLedger
+from seod.inference import InferenceError
 from seod.scheduler import Decision, Scheduler, TickPlan
 from seod.telemetry import TickRecord
 
@@ -105,6 +106,16 @@ class OffloadPort(Protocol):
 # --- the loop ----------------------------------------------------------------------------------------
 
 
+def _as_float(value: object) -> float:
+    """`value` as a float; NaN for anything that is not a real number (a string, None, a huge int)."""
+    if isinstance(value, bool):
+        return math.nan
+    try:
+        return float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError, OverflowError):
+        return math.nan
+
+
 @dataclass
 class LoopCounters:
     stale_critical_ticks: int = 0
@@ -115,6 +126,8 @@ class LoopCounters:
     accepted_offloads: int = 0
     fallbacks: int = 0
     fallback_reasons: Counter[str] = field(default_factory=Counter)
+    critical_faults: Counter[str] = field(default_factory=Counter)  # radar scans refused, by reason
+    bad_inputs: Counter[str] = field(default_factory=Counter)  # frames a detector could not take
 
 
 class SeoLoop:
@@ -166,29 +179,47 @@ class SeoLoop:
 
         `radar` is the newest scan (None: nothing new this tick); `critical_fault` reports a CAN or
         decode error on the critical path; `frames` may be lazy (a simulator renders on access).
+
+        Fail-safe (SEO.md §5), as an invariant: a scan whose stamp or speed is non-finite, whose speed
+        is outside [0, v_max], whose stamp goes back in time or lies in the future (more than τ ahead
+        of the clock), or whose objects do not make a finite (r, ξ), is a
+        critical fault — counted in `counters.critical_faults`, δmax = 0 at this tick, and never taken
+        as the critical state (the held one keeps ageing towards `stale_after`). Nothing here raises.
         """
         now = self.clock.now()
         if radar is not None:
-            self._radar = radar
-            self._x = radar.state  # (r, ξ) per object, computed once per scan
-            try:
-                r, xi = zip(*self._x, strict=True) if self._x else ((), ())
-                self.aggregate.update_radar(
-                    RadarState(tuple(r), tuple(xi), radar.ego_speed_mps), radar.timestamp
-                )
-            except AggregateError as exc:
-                log.warning("radar scan %d rejected: %s", radar.seq, exc)
+            problem = self._check_scan(radar, now)
+            if problem is None:
+                try:
+                    state = radar.state  # (r, ξ) per object, computed once per scan
+                    r, xi = zip(*state, strict=True) if state else ((), ())
+                    self.aggregate.update_radar(
+                        RadarState(tuple(r), tuple(xi), radar.ego_speed_mps), radar.timestamp
+                    )
+                    self._radar = radar
+                    self._x = state
+                except (AggregateError, ValueError, TypeError, OverflowError) as exc:
+                    problem = ("bad_state", f"scan {radar.seq} rejected: {exc}")
+            if problem is not None:
+                self._fault(*problem)
                 critical_fault = True
         # Odometry for the motion compensation of aged outputs: the ego speed and the yaw rate of the
         # command last sent (kinematic bicycle, l_f = l_r; a vehicle with a gyro would feed that).
         if self._radar is not None:
             l_r = self.config.safety.l_r_m
-            yaw_rate = kinematic_yaw_rate(self._radar.ego_speed_mps, self._command.steering_rad, l_r, l_r)
-            self.aggregate.update_odometry(self._radar.ego_speed_mps, yaw_rate, now)
+            try:
+                steering = self._command.steering_rad
+                steering = steering if math.isfinite(steering) else 0.0  # sent as straight + full brake
+                yaw_rate = kinematic_yaw_rate(self._radar.ego_speed_mps, steering, l_r, l_r)
+                self.aggregate.update_odometry(self._radar.ego_speed_mps, yaw_rate, now)
+            except (AggregateError, ValueError, OverflowError) as exc:
+                self._fault("bad_odometry", str(exc))
+                critical_fault = True
         self._frames = frames
         self._critical_fault = critical_fault
         age = math.inf if self._radar is None else now - self._radar.timestamp
-        self._stale = critical_fault or age > self._stale_after_s
+        # `not (age <= limit)`: a NaN age is stale, never fresh.
+        self._stale = critical_fault or not (age <= self._stale_after_s)
         if self._stale != self._was_stale:
             log.warning(
                 "critical state %s (age %.0f ms)",
@@ -196,6 +227,34 @@ class SeoLoop:
                 age * 1e3,
             )
             self._was_stale = self._stale
+
+    def _check_scan(self, radar: RadarScan, now: float) -> tuple[str, str] | None:
+        """(fault kind, detail) if `radar` cannot be the critical state, else None."""
+        stamp, speed = _as_float(radar.timestamp), _as_float(radar.ego_speed_mps)
+        if not math.isfinite(stamp):
+            return "bad_stamp", f"scan {radar.seq}: non-finite stamp {radar.timestamp!r}"
+        if not math.isfinite(speed):
+            return "bad_speed", f"scan {radar.seq}: non-finite ego speed {radar.ego_speed_mps!r}"
+        if not 0.0 <= speed <= self.config.safety.v_max_mps:
+            # Ψ and T are checked at the worst-case speed v_max: beyond it their guarantee is void.
+            return "speed_out_of_range", f"scan {radar.seq}: ego speed {speed:g} m/s not in [0, v_max]"
+        held = self._radar
+        if held is not None and stamp < held.timestamp:
+            return (
+                "out_of_order",
+                f"scan {radar.seq} stamped {stamp:.6f} before the held {held.timestamp:.6f}",
+            )
+        if stamp > now + self.scheduler.tau_s:
+            # A stamp ahead of the clock would stay "fresh" for as long as it lies ahead, and would
+            # make every honest scan after it look out of order.
+            return "future_stamp", f"scan {radar.seq} stamped {stamp - now:.3f} s in the future"
+        return None
+
+    def _fault(self, kind: str, detail: str) -> None:
+        self.counters.critical_faults[kind] += 1
+        n = self.counters.critical_faults[kind]
+        if n <= 5 or n % 1000 == 0:  # rate-limited: a bad sensor must not flood the log
+            log.warning("critical fault (%s #%d): %s; δmax = 0", kind, n, detail)
 
     @property
     def critical_stale(self) -> bool:
@@ -307,7 +366,11 @@ class SeoLoop:
             self.counters.missing_frames[name] += 1
             return decision
         detector = self.detectors[name]
-        feeds = detector.prepare(frame)
+        try:
+            feeds = detector.prepare(frame)
+        except (InferenceError, ValueError, TypeError) as exc:  # e.g. a 10×10 image for a 64×128 model
+            self._bad_input(name, exc)
+            return decision  # charged as planned, like a missing frame (conservative)
         if decision is Decision.OFFLOAD_START:
             assert self.offload is not None
             last = plan.last_ticks[name]
@@ -319,10 +382,20 @@ class SeoLoop:
             return decision
         if decision is Decision.FALLBACK:
             self.counters.fallbacks += 1
-        outputs = detector.infer(feeds)
+        try:
+            outputs = detector.infer(feeds)
+        except InferenceError as exc:
+            self._bad_input(name, exc)
+            return decision
         inference_ms[name] = detector.last_latency_ms
         self._accept(name, outputs, frame.timestamp)
         return decision
+
+    def _bad_input(self, name: str, exc: Exception) -> None:
+        self.counters.bad_inputs[name] += 1
+        n = self.counters.bad_inputs[name]
+        if n <= 5 or n % 1000 == 0:
+            log.warning("%s: frame dropped (#%d): %s", name, n, exc)
 
     def _accept(self, name: str, outputs: Tensors, stamp_s: float) -> bool:
         try:
@@ -351,4 +424,6 @@ class SeoLoop:
             "stale_critical_ticks": self.counters.stale_critical_ticks,
             "missing_frames": dict(self.counters.missing_frames),
             "bad_outputs": dict(self.counters.bad_outputs),
+            "bad_inputs": dict(self.counters.bad_inputs),
+            "critical_faults": dict(self.counters.critical_faults),
         }

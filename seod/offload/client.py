@@ -574,9 +574,10 @@ class OffloadClient:
         text = err.payload.to_bytes() if err is not None else b""
         try:
             body = json.loads(text)
-            code = str(body["error"]) if isinstance(body, dict) and "error" in body else None
-        except (ValueError, UnicodeDecodeError):
-            code = None
+            code = str(body["error"])[:64] if isinstance(body, dict) and "error" in body else None
+            detail = str(body.get("detail", ""))[:200] if code is not None else ""
+        except (ValueError, RecursionError):  # (UnicodeDecodeError is a ValueError; so is str(10**5000))
+            code, detail = None, ""
         with self._lock:
             if code is None:
                 # Zenoh's own "Timeout" (the query outlived its timeout) or another transport error.
@@ -586,7 +587,7 @@ class OffloadClient:
                 return
             self.stats.replies += 1
             self.stats.error_replies += 1
-            self._warn("error_reply", f"{request.name}: the edge answered {code}: {body.get('detail', '')}")
+            self._warn("error_reply", f"{request.name}: the edge answered {code}: {detail}")
             if request.state == "sent":
                 request.problem = "error_reply"
 

@@ -183,8 +183,8 @@ def parse_header(attachment: bytes | None, *, max_bytes: int = DEFAULT_MAX_BYTES
         raise CodecError("bad_header", f"header of {len(attachment)} bytes exceeds {MAX_HEADER_BYTES}")
     try:
         body = json.loads(attachment)
-    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
-        raise CodecError("bad_header", f"not JSON: {exc}") from None
+    except (ValueError, RecursionError) as exc:  # ValueError: also a >4300-digit integer (int_max_str_digits)
+        raise CodecError("bad_header", f"not JSON: {str(exc)[:120]}") from None
     if not isinstance(body, dict):
         raise CodecError("bad_header", "not a JSON object")
     if type(body.get("seod")) is not int or body["seod"] != VERSION:  # (True == 1 in Python)

@@ -66,11 +66,11 @@ class _RateLimitedLog:
         self.every = every
         self.seen: Counter[str] = Counter()
 
-    def warn(self, code: str, message: str) -> None:
+    def warn(self, code: str, message: str, *, exc_info: bool = False) -> None:
         self.seen[code] += 1
         n = self.seen[code]
         if n <= self.first or n % self.every == 0:
-            log.warning("%s (%s #%d)", message, code, n)
+            log.warning("%s (%s #%d)", message, code, n, exc_info=exc_info and n == 1)
 
 
 def health_key(prefix: str, edge_id: str) -> str:
@@ -219,8 +219,10 @@ class EdgeServer:
             try:
                 self._serve(name, runner, query, received)
             except Exception as exc:  # never die on a request: answer it and keep serving
-                log.exception("%s: internal error", name)
-                self._reply_error(query, name, None, "internal", f"{type(exc).__name__}: {exc}")
+                # Rate-limited, with the traceback of the first one only: a fuzzer must not flood the log.
+                detail = f"{type(exc).__name__}: {str(exc)[:200]}"
+                self._log.warn("internal", f"{name}: internal error: {detail}", exc_info=True)
+                self._reply_error(query, name, None, "internal", detail, logged=True)
 
     def _serve(self, name: str, runner: OnnxRunner, query: Any, received: float) -> None:
         header: Header | None = None
@@ -303,9 +305,12 @@ class EdgeServer:
         finally:
             query.drop()
 
-    def _reply_error(self, query: Any, name: str, header: Header | None, code: str, detail: str) -> None:
+    def _reply_error(
+        self, query: Any, name: str, header: Header | None, code: str, detail: str, *, logged: bool = False
+    ) -> None:
         try:
-            self._log.warn(code, f"{name}: rejected request: {detail}")
+            if not logged:
+                self._log.warn(code, f"{name}: rejected request: {detail}")
             self._send_error(query, header.tag if header else None, code, detail)
             with self._lock:
                 self._errors[code] += 1
