@@ -4,17 +4,23 @@ vehicle's buses would carry is written to a recording directory (see seod_driver
 Per tick of `dt`: the policy's command is encoded as an ActuatorCommand frame (timestamp = the time
 it is sent), the simulator steps, and the radar scan due at the end of the step is encoded into
 EgoSpeed / RadarStatus / RadarObject frames; camera, LiDAR (when due) and ground truth (every tick)
-go to sensors.mcap. The run ends with the episode (finish, collision, road departure) or at
-`max_time_s`.
+go to sensors.mcap. The run ends with the episode (finish, collision, road departure), at
+`max_time_s`, or when `stop` is set (seo-record sets it on SIGTERM/SIGINT) — the files are finished
+in every case: can.log flushed, the MCAP summary and footer written, meta.yaml saying why it ended.
+
+Pacing: ``asap`` (default) runs the simulator as fast as it goes; ``realtime`` holds each tick to the
+drive's own time (one tick of `dt` per `dt` of wall time), as the buses of a vehicle would carry it.
 """
 
 from __future__ import annotations
 
 import importlib.metadata
 import platform
+import threading
+import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import yaml
 from seod_drivers.can_codec import ActuatorCodec, CanCodec, RadarScanEncoder
@@ -33,6 +39,11 @@ class RecordSummary:
     collided: bool
     off_road: bool
     counts: dict[str, int]
+    interrupted: bool = False
+
+
+Pace = Literal["asap", "realtime"]
+PACES: tuple[Pace, ...] = ("asap", "realtime")
 
 
 def _version(pkg: str) -> str:
@@ -49,7 +60,12 @@ def record_scenario(
     dt: float = 0.02,
     max_time_s: float = 60.0,
     dbc: Path | None = None,
+    *,
+    pace: Pace = "asap",
+    stop: threading.Event | None = None,
 ) -> RecordSummary:
+    if pace not in PACES:
+        raise ValueError(f"pace {pace!r}: expected one of {', '.join(PACES)}")
     out = Path(out_dir)
     sim = Simulator(scenario, seed=seed)
     policy = GroundTruthPolicy.for_simulator(sim)
@@ -58,9 +74,18 @@ def record_scenario(
     radar = RadarScanEncoder(codec)
     truth = sim.ground_truth()
     ticks = 0
+    interrupted = False
+    wall_start = time.monotonic()
     with RecordingWriter(out) as writer:
         writer.write_frame(truth)
         while not truth.done and sim.t < max_time_s - 1e-9:
+            if stop is not None and stop.is_set():
+                interrupted = True
+                break
+            if pace == "realtime":
+                left = wall_start + sim.t - time.monotonic()
+                if left > 0:
+                    (stop.wait if stop is not None else time.sleep)(left)
             command = policy.act(truth)
             writer.write_can(actuator.encode(command, timestamp=sim.t))
             step = sim.step(command, dt)
@@ -79,6 +104,7 @@ def record_scenario(
         "scenario_parameters": asdict_scenario(scenario),
         "seed": sim.seed,
         "dt_s": dt,
+        "pace": pace,
         "target_speed_mps": sim.target_speed_mps,
         "obstacles": [
             {"id": o.id, "x_m": o.x_m, "y_m": o.y_m, "radius_m": o.radius_m} for o in sim.obstacles
@@ -91,6 +117,7 @@ def record_scenario(
             "finished": truth.finished,
             "collided": truth.collided,
             "off_road": truth.off_road,
+            "interrupted": interrupted,  # stopped by a signal: the files are complete up to here
         },
         "versions": {
             "seod": _version("seod"),
@@ -102,5 +129,9 @@ def record_scenario(
         },
         "dbc": str(codec.path),
     }
-    (out / META).write_text(yaml.safe_dump(meta, sort_keys=False), encoding="utf-8")
-    return RecordSummary(out, ticks, sim.t, truth.finished, truth.collided, truth.off_road, counts)
+    tmp = out / (META + ".tmp")
+    tmp.write_text(yaml.safe_dump(meta, sort_keys=False), encoding="utf-8")
+    tmp.replace(out / META)
+    return RecordSummary(
+        out, ticks, sim.t, truth.finished, truth.collided, truth.off_road, counts, interrupted
+    )

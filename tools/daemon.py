@@ -1,28 +1,90 @@
-"""seod: the SEO runtime daemon — Algorithm 1 every τ against the configured drivers, in real time."""
+"""seod: the SEO runtime daemon — Algorithm 1 every τ against the configured drivers, in real time.
+
+Nothing is lost on a stop: the signal handlers are installed before anything slow (the heavy imports
+included), a SIGTERM during start-up ends it cleanly at the next step with a summary; at the end the
+summary is written first, then the rest (Rerun recording, drivers, offload client, Zenoh session) is
+closed within CLOSE_TIMEOUT_S, so a close that hangs cannot take the summary with it. With
+`--runs-dir` every run gets its own directory (recording and summary), the oldest pruned beyond
+`--keep-runs`: a restart never overwrites the evidence of the run before it.
+"""
 
 from __future__ import annotations
 
+# Only the standard library and the signal flags before main() has installed the handlers: numpy,
+# onnxruntime, rerun and zenoh take a second to import, and a SIGTERM in that second used to kill seod
+# with exit 143 and nothing written.
 import argparse
-import contextlib
 import logging
+import os
+import re
+import shutil
 import sys
+import threading
+import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from seod.clock import MonotonicClock
-from seod.config import DEFAULT_CONFIG, ConfigError, load_config
-from seod.daemon import Seod, format_summary, now_id, write_summary
-from seod.drivers import DriverError
-from seod.runtime import build_drivers, build_loop, zenoh_offload_factory
-from seod.service import ServiceNotifier, SignalFlags
-from seod.telemetry import NullTelemetry, RerunTelemetry, Telemetry
+from seod.service import SignalFlags
 
 log = logging.getLogger("seod")
 
+CLOSE_TIMEOUT_S = 3.0  # below the unit's TimeoutStopSec=5s: the summary is out long before SIGKILL
+RUN_DIR_PATTERN = re.compile(r"^\d{8}T\d{6}Z-\d+$")
+
+
+class StartupInterrupted(Exception):
+    """A stop signal arrived while seod was starting."""
+
+
+def run_id() -> str:
+    """UTC start time and pid: sortable, and unique even for a restart within the same second."""
+    return time.strftime("%Y%m%dT%H%M%SZ", time.gmtime()) + f"-{os.getpid()}"
+
+
+def prepare_run_dir(runs_dir: Path, keep: int, this_run: str) -> Path:
+    """Create runs_dir/this_run, point `latest` at it and prune the oldest runs beyond `keep`."""
+    run_dir = runs_dir / this_run
+    run_dir.mkdir(parents=True, exist_ok=False)
+    runs = sorted(
+        p for p in runs_dir.iterdir() if p.is_dir() and not p.is_symlink() and RUN_DIR_PATTERN.match(p.name)
+    )
+    for old in runs[: max(0, len(runs) - max(1, keep))]:
+        if old.name != this_run:
+            shutil.rmtree(old, ignore_errors=True)
+            log.info("pruned run %s (keeping the newest %d)", old.name, keep)
+    latest = runs_dir / "latest"
+    tmp = runs_dir / f".latest-{os.getpid()}"
+    tmp.unlink(missing_ok=True)
+    tmp.symlink_to(this_run)
+    tmp.replace(latest)
+    return run_dir
+
+
+def close_within(steps: list[tuple[str, Callable[[], Any]]], timeout_s: float) -> str | None:
+    """Run the close steps in order on a helper thread; returns the step still running at the timeout
+    (None: all done). A step that raises is logged and the next one runs."""
+    current: list[str] = []
+
+    def run() -> None:
+        for name, step in steps:
+            current[:] = [name]
+            try:
+                step()
+            except Exception:
+                log.exception("closing %s failed", name)
+        current[:] = []
+
+    closer = threading.Thread(target=run, name="seod-close", daemon=True)
+    closer.start()
+    closer.join(timeout_s)
+    return current[0] if closer.is_alive() and current else None
+
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="seod", description=__doc__)
-    parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="vehicle config (YAML)")
+    flags = SignalFlags().install()  # first: before any slow start-up step
+    parser = argparse.ArgumentParser(prog="seod", description=__doc__.splitlines()[0])
+    parser.add_argument("--config", type=Path, default=None, help="vehicle config (YAML)")
     parser.add_argument(
         "--duration-s",
         type=float,
@@ -32,61 +94,180 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rrd", type=Path, default=None, help="write a Rerun recording here")
     parser.add_argument("--summary-json", type=Path, default=None, help="write the run summary here at exit")
     parser.add_argument(
+        "--runs-dir",
+        type=Path,
+        default=None,
+        help="one directory per run here (run.rrd, summary.json; `latest` links the newest)",
+    )
+    parser.add_argument(
+        "--keep-runs", type=int, default=20, help="with --runs-dir: keep the newest N runs (default 20)"
+    )
+    parser.add_argument(
         "--no-offload", action="store_true", help="do not connect to seo-edge: offload models are gated"
     )
     parser.add_argument("--log-level", default="INFO")
     args = parser.parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    if args.keep_runs < 1:
+        print("seod: --keep-runs must be at least 1", file=sys.stderr)
+        return 2
+    if args.runs_dir is not None and (args.rrd is not None or args.summary_json is not None):
+        print(
+            "seod: --runs-dir names the recording and summary itself; drop --rrd/--summary-json",
+            file=sys.stderr,
+        )
+        return 2
+
+    from seod.config import DEFAULT_CONFIG, ConfigError, load_config
+
     try:
-        config = load_config(args.config)
+        config = load_config(args.config or DEFAULT_CONFIG)
     except ConfigError as exc:
         print(f"seod: {exc}", file=sys.stderr)
         return 2
+    rrd, summary_path = args.rrd or config.telemetry.rrd, args.summary_json
+    this_run = run_id()
+    if args.runs_dir is not None:
+        try:
+            run_dir = prepare_run_dir(args.runs_dir, args.keep_runs, this_run)
+        except OSError as exc:
+            print(f"seod: --runs-dir {args.runs_dir}: {exc.strerror or exc}", file=sys.stderr)
+            return 2
+        rrd, summary_path = run_dir / "run.rrd", run_dir / "summary.json"
+    return _run(args, config, flags, rrd, summary_path, this_run)
 
-    clock = MonotonicClock()
-    with contextlib.ExitStack() as stack:
+
+def _run(
+    args: argparse.Namespace,
+    config: Any,
+    flags: SignalFlags,
+    rrd: Path | None,
+    summary_path: Path | None,
+    this_run: str,
+) -> int:
+    from seod.telemetry import NullTelemetry, RerunTelemetry, Telemetry
+
+    # The recording first, so that even a start-up cut short leaves one (with the reason in `events`).
+    telemetry: Telemetry = (
+        RerunTelemetry(rrd, recording_id=f"{config.vehicle}-{this_run}") if rrd else NullTelemetry()
+    )
+    closers: list[tuple[str, Callable[[], Any]]] = []
+    phase = "imports"
+
+    def step(name: str) -> None:
+        nonlocal phase
+        if flags.stop.is_set():
+            raise StartupInterrupted(phase)
+        phase = name
+
+    daemon: Any = None
+    loop: Any = None
+    try:
+        from seod.clock import MonotonicClock
+        from seod.daemon import Seod
+        from seod.drivers import DriverError
+        from seod.runtime import build_drivers, build_loop, zenoh_offload_factory
+        from seod.service import ServiceNotifier
+
+        clock = MonotonicClock()
         offload_factory = None
         wants_offload = any(p.optimization == "offload" for p in config.optimizable)
         if wants_offload and not args.no_offload and config.offload.zenoh is not None:
+            step("opening the Zenoh session")
             from seod.offload.session import open_session
 
             session = open_session(config.offload.zenoh)
-            stack.callback(session.close)
+            closers.append(("the Zenoh session", session.close))
             offload_factory = zenoh_offload_factory(config, clock, session)
+        step("loading the models and the table")
         loop = build_loop(config, clock, offload_factory=offload_factory)
         if loop.offload is not None and hasattr(loop.offload, "close"):
-            stack.callback(loop.offload.close)
+            closers.insert(0, ("the offload client", loop.offload.close))
+        step("starting the drivers")
         try:
             drivers = build_drivers(config, clock)
         except DriverError as exc:
             print(f"seod: {exc}", file=sys.stderr)
+            telemetry.event(0, f"start-up failed: {exc}")
+            _close(telemetry, closers)
             return 3
-        rrd = args.rrd or config.telemetry.rrd
-        telemetry: Telemetry = (
-            RerunTelemetry(rrd, recording_id=f"{config.vehicle}-{now_id()}") if rrd else NullTelemetry()
-        )
-        flags = SignalFlags().install()
+        step("starting the loop")
         daemon = Seod.from_drivers(loop, drivers, clock, telemetry=telemetry, notifier=ServiceNotifier())
-        log.info(
-            "seod %s: τ = %g ms, %d optimizable models, offloading %s",
-            config.vehicle,
-            config.runtime.tau_ms,
-            len(config.optimizable),
-            "on" if offload_factory else "off",
-        )
-        try:
-            daemon.run(duration_s=args.duration_s, flags=flags)
-        finally:
-            summary: dict[str, Any] = daemon.summary()
-            if loop.offload is not None and hasattr(loop.offload, "counters"):
-                summary["offload_client"] = loop.offload.counters()
-            daemon.close()
-            if args.summary_json:
-                write_summary(args.summary_json, summary)
+    except StartupInterrupted as stop:
+        log.warning("stop signal during start-up (%s): exiting cleanly", stop)
+        telemetry.event(0, f"stopped during start-up ({stop})")
+        summary = {
+            "run": this_run,
+            "vehicle": config.vehicle,
+            "ticks": 0,
+            "stopped_during_startup": str(stop),
+        }
+        _write(summary_path, summary)
+        _close(telemetry, closers)
+        print(f"seod: stopped during start-up ({stop})")
+        return 0
+
+    log.info(
+        "seod %s (run %s): τ = %g ms, %d optimizable models, offloading %s",
+        config.vehicle,
+        this_run,
+        config.runtime.tau_ms,
+        len(config.optimizable),
+        "on" if offload_factory else "off",
+    )
+    code = 0
+    try:
+        daemon.run(duration_s=args.duration_s, flags=flags)
+    except Exception:  # the loop itself died: the evidence still goes out, and systemd restarts us
+        log.exception("the loop died at tick %d", daemon.stats.ticks)
+        code = 1
+    summary = _summary(daemon, loop, this_run, code)
+    _write(summary_path, summary)  # first: whatever happens while closing, the summary is out
+    stuck = _close(daemon, closers)
+    if stuck is not None:
+        summary["close_timed_out"] = stuck
+        _write(summary_path, summary)
+        logging.shutdown()
+        os._exit(code)  # a hung close (a Zenoh thread, a bus) must not keep the process past TimeoutStopSec
+    if "energy_j" in summary:
+        from seod.daemon import format_summary
+
         print(format_summary(summary))
-        if rrd:
-            print(f"Rerun recording: {rrd}  (view: rerun {rrd})")
-    return 0
+    if rrd:
+        print(f"Rerun recording: {rrd}  (view: rerun {rrd})")
+    return code
+
+
+def _summary(daemon: Any, loop: Any, this_run: str, code: int) -> dict[str, Any]:
+    summary: dict[str, Any] = {"run": this_run}
+    try:
+        summary.update(daemon.summary())
+        if loop.offload is not None and hasattr(loop.offload, "counters"):
+            summary["offload_client"] = loop.offload.counters()
+    except Exception as exc:  # a summary with less in it beats none
+        log.exception("building the summary failed")
+        summary.update({"ticks": daemon.stats.ticks, "summary_error": f"{type(exc).__name__}: {exc}"})
+    if code != 0:
+        summary["loop_died"] = True
+    return summary
+
+
+def _write(path: Path | None, summary: dict[str, Any]) -> None:
+    if path is None:
+        return
+    from seod.daemon import write_summary
+
+    try:
+        write_summary(path, summary)
+    except OSError as exc:
+        log.error("could not write the summary to %s: %s", path, exc)
+
+
+def _close(first: Any, closers: list[tuple[str, Callable[[], Any]]]) -> str | None:
+    stuck = close_within([("the daemon", first.close), *closers], CLOSE_TIMEOUT_S)
+    if stuck is not None:
+        log.error("closing %s did not finish within %.0f s: exiting anyway", stuck, CLOSE_TIMEOUT_S)
+    return stuck
 
 
 if __name__ == "__main__":
