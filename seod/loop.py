@@ -305,6 +305,7 @@ class SeoLoop:
             offload_eta_ticks=offload.eta_ticks if offload is not None else (lambda _: None),
             offload_ready=offload.ready_now() if offload is not None else (),
             critical_stale=self._stale,
+            now_s=now,  # the wall-clock rule: Δmax is a promise in seconds (SEO.md §5)
         )
         inference_ms: dict[str, float] = {}
         offload_ms: dict[str, float] = {}
@@ -422,6 +423,7 @@ class SeoLoop:
             "fallback_reasons": dict(self.counters.fallback_reasons),
             "filter_interventions": self.counters.filter_interventions,
             "stale_critical_ticks": self.counters.stale_critical_ticks,
+            "late_window_ends": self.scheduler.late_window_ends,
             "missing_frames": dict(self.counters.missing_frames),
             "bad_outputs": dict(self.counters.bad_outputs),
             "bad_inputs": dict(self.counters.bad_inputs),

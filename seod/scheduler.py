@@ -12,6 +12,12 @@
 The critical pipelines (Λ'') always run at full rate and are not scheduled here. The caller (the
 daemon, replay or evaluation) provides Δmax lazily — it is sampled only when a window starts — and,
 for offloading models, the estimated response time and whether a reply has arrived.
+
+Wall-clock rule (SEO.md §5): Δmax is a promise in seconds, windows count ticks. Given the clock
+(`now_s`), a window whose ticks run late ends early: when the time elapsed since Δmax was sampled
+plus the ticks still to come, (δmax − n)·τ, would pass Δmax, every model still owing its output
+computes at this tick (or takes its offload reply, or falls back), and `late_window_ends` counts it.
+A model done this way delivers no later than Δmax plus the lateness of the one tick that woke late.
 """
 
 from __future__ import annotations
@@ -93,9 +99,11 @@ class TickPlan:
     last_ticks: Mapping[str, int | None]  # last_i per model (None: done at once)
     window_ends: bool  # every model is done: the next tick starts a new window
     stale: bool = False  # the fail-safe forced δmax = 0 at this tick
+    late_end: bool = False  # the wall-clock rule ended this window early
 
 
 OffloadEstimate = Callable[[str], "int | None"]
+LATE_TOLERANCE_S = 1e-6  # float noise of a virtual clock summing τ: not lateness
 
 
 def _no_offload(_: str) -> int | None:
@@ -121,6 +129,9 @@ class Scheduler:
         self._done: dict[str, bool] = {}
         self._offload_decided: dict[str, bool] = {}
         self._offloaded: dict[str, bool] = {}
+        self._sampled_at: float | None = None  # clock time Δmax of this window was sampled
+        self._promise_s = math.inf  # that Δmax, in seconds
+        self.late_window_ends = 0
 
     @classmethod
     def from_config(cls, config: Config) -> Scheduler:
@@ -134,8 +145,10 @@ class Scheduler:
         """Whether `name` has an offload in flight (or accepted) in the current window."""
         return self._offloaded.get(name, False)
 
-    def _start_window(self, delta_max: int) -> None:
+    def _start_window(self, delta_max: int, promise_s: float = 0.0, now_s: float | None = None) -> None:
         self.window += 1
+        self._promise_s = promise_s
+        self._sampled_at = now_s
         self._window_start = self.tick
         self._delta_max = delta_max
         self._new_window = False
@@ -153,6 +166,7 @@ class Scheduler:
         offload_eta_ticks: OffloadEstimate = _no_offload,
         offload_ready: Container[str] = (),
         critical_stale: bool = False,
+        now_s: float | None = None,
     ) -> TickPlan:
         """Plan the current tick and advance to the next.
 
@@ -160,18 +174,26 @@ class Scheduler:
         offload_eta_ticks: δ̂ for a model at its first sample tick (None: cannot offload now).
         offload_ready: models whose edge reply for this window has arrived.
         critical_stale: the fail-safe: end the current window and use δmax = 0 for this tick.
+        now_s: the clock time of this tick, for the wall-clock rule (None: ticks only, no rule).
         """
         started = False
         if critical_stale:
-            self._start_window(0)
+            self._start_window(0, 0.0, now_s)
             started = True
         elif self._new_window:
-            self._start_window(delta_max_ticks(delta_max_s(), self.tau_s, self.max_window))
+            promise = delta_max_s()
+            self._start_window(delta_max_ticks(promise, self.tau_s, self.max_window), promise, now_s)
             started = True
         n = self.tick - self._window_start
+        late = not started and self._late(n, now_s)
         decisions: dict[str, Decision] = {}
         for m in self.models:
-            decisions[m.name] = self._decide(m, n, offload_eta_ticks, offload_ready)
+            if late and not self._done[m.name]:
+                decisions[m.name] = self._owed_now(m, offload_ready)
+            else:
+                decisions[m.name] = self._decide(m, n, offload_eta_ticks, offload_ready)
+        if late:
+            self.late_window_ends += 1
         window_ends = all(self._done.values())
         plan = TickPlan(
             tick=self.tick,
@@ -183,10 +205,27 @@ class Scheduler:
             last_ticks=dict(self._last),
             window_ends=window_ends,
             stale=critical_stale,
+            late_end=late,
         )
         self._new_window = window_ends
         self.tick += 1
         return plan
+
+    def _late(self, n: int, now_s: float | None) -> bool:
+        """The wall-clock rule: would the rest of this window, at τ per tick, end after Δmax?"""
+        if now_s is None or self._sampled_at is None or not math.isfinite(self._promise_s):
+            return False
+        if all(self._done.values()):
+            return False
+        remaining = (self._delta_max - n) * self.tau_s
+        return (now_s - self._sampled_at) + remaining > self._promise_s + LATE_TOLERANCE_S
+
+    def _owed_now(self, m: ModelSpec, offload_ready: Container[str]) -> Decision:
+        """A model still owing its output when its window ends early: it delivers at this tick."""
+        self._done[m.name] = True
+        if self._offloaded[m.name]:
+            return Decision.ACCEPT_OFFLOAD if m.name in offload_ready else Decision.FALLBACK
+        return Decision.COMPUTE
 
     def _decide(
         self, m: ModelSpec, n: int, offload_eta_ticks: OffloadEstimate, offload_ready: Container[str]
