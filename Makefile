@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test lint typecheck pytest bench models luts replay-ref clean
+.PHONY: run test lint typecheck pytest bench models luts replay-ref clean fuzz
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -50,3 +50,8 @@ replay-ref: $(STAMP)
 
 clean:
 	rm -rf $(VENV) out build *.egg-info .mypy_cache .ruff_cache .pytest_cache
+
+# The long fuzz campaign (issue 13): ≥ 10^5 inputs per input boundary, counts per outcome; fails on any
+# crash, hang or memory beyond its bound. A short campaign runs in make test (tests/test_fuzz_boundaries.py).
+fuzz: $(STAMP)
+	$(BIN)/python -m tests.fuzz --inputs 100000

@@ -26,14 +26,15 @@ truncated or corrupt file is read up to the damage; `damage` then names the file
 where the readable part ends and why. Reading is bounded whatever the bytes: a can.log line longer
 than `MAX_LINE_BYTES` or stamped with a non-finite time is damage; an MCAP chunk is inflated by this
 module, never beyond its declared size nor beyond `MAX_CHUNK_BYTES` (a crafted lz4 chunk whose
-declared size is ignored would otherwise inflate to gigabytes); meta.yaml is bounded in size and
-its YAML aliases in expansion (`RecordingError`, naming the file).
+declared size is ignored would otherwise inflate to gigabytes); meta.yaml is bounded in size
+(`RecordingError`, naming the file).
 """
 
 from __future__ import annotations
 
 import base64
 import dataclasses
+import functools
 import io
 import json
 import math
@@ -300,6 +301,22 @@ class _Lines:
         pass
 
 
+class _ClampedReads:
+    """A file whose reads never ask for more than what is left: a length field inside a record (not
+    bounded by the record size limit) must not make the reader allocate gigabytes."""
+
+    def __init__(self, f: io.BufferedReader, size: int) -> None:
+        self.f = f
+        self.size = size
+
+    def read(self, n: int = -1) -> bytes:
+        left = max(0, self.size - self.f.tell())
+        return self.f.read(left if n is None or n < 0 else min(n, left))
+
+    def tell(self) -> int:
+        return self.f.tell()
+
+
 def _inflate(chunk: Any) -> bytes:
     """A chunk's records, inflated by us with the output capped at its declared size."""
     size = chunk.uncompressed_size
@@ -334,6 +351,11 @@ def _chunk_records(chunk: Any) -> list[Any]:
     return list(breakup_chunk(inflated))
 
 
+@functools.lru_cache(maxsize=8)
+def _codec(dbc: str | None) -> CanCodec:
+    return CanCodec(dbc)
+
+
 class RecordingReader:
     """Reads a recording directory (see the module doc). Nothing is read until asked for."""
 
@@ -341,8 +363,16 @@ class RecordingReader:
         self.dir = Path(directory)
         if not self.dir.is_dir():
             raise FileNotFoundError(f"{self.dir}: not a recording directory")
-        self.codec = CanCodec(dbc)
+        self._dbc = dbc
+        self._codec: CanCodec | None = None
         self.damage: list[Damage] = []
+
+    @property
+    def codec(self) -> CanCodec:
+        """The DBC, loaded when can.log is first read (it costs more than reading a small MCAP)."""
+        if self._codec is None:
+            self._codec = _codec(str(self._dbc) if self._dbc is not None else None)
+        return self._codec
 
     def meta(self) -> dict[str, Any]:
         """meta.yaml as a mapping; `RecordingError` (naming the file) when it cannot be read as one."""
@@ -355,8 +385,12 @@ class RecordingReader:
             raise RecordingError(f"{path}: {exc.strerror}") from None
         if len(raw) > MAX_META_BYTES:
             raise RecordingError(f"{path}: {len(raw)} bytes, more than {MAX_META_BYTES}")
+        # libyaml's safe loader where present: ~10× faster, and its scanner refuses deep nesting at
+        # once (the pure-Python one recurses for a second before a RecursionError). Aliases are never
+        # expanded into copies (they share one object), so an alias "bomb" costs no memory here.
+        loader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
         try:
-            data = yaml.load(raw.decode("utf-8"), Loader=_BoundedLoader)
+            data = yaml.load(raw.decode("utf-8"), Loader=loader)
         except (yaml.YAMLError, UnicodeDecodeError, RecursionError, ValueError) as exc:
             raise RecordingError(f"{path}: not valid YAML: {str(exc)[:200]}") from None
         if not isinstance(data, dict):
@@ -423,7 +457,8 @@ class RecordingReader:
         channels: dict[int, str] = {}
         good = 0
         footer = False
-        with open(path, "rb") as f:
+        with open(path, "rb") as raw:
+            f = _ClampedReads(raw, size)
             reader = StreamReader(f, emit_chunks=True, validate_crcs=True, record_size_limit=size)
             try:
                 for record in reader.records:
@@ -457,27 +492,6 @@ class RecordingReader:
     def _note(self, damage: Damage) -> None:
         if damage not in self.damage:
             self.damage.append(damage)
-
-
-def _bounded_loader() -> type:
-    import yaml
-
-    class BoundedLoader(yaml.SafeLoader):
-        """SafeLoader that refuses alias bombs ("billion laughs"): at most 100 alias uses per file."""
-
-        aliases = 0
-
-        def compose_node(self, parent: Any, index: Any) -> Any:
-            if self.check_event(yaml.AliasEvent):
-                self.aliases += 1
-                if self.aliases > 100:
-                    raise yaml.YAMLError("more than 100 YAML aliases")
-            return super().compose_node(parent, index)
-
-    return BoundedLoader
-
-
-_BoundedLoader = _bounded_loader()
 
 
 def finite_or_none(x: float) -> float | None:

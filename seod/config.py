@@ -77,8 +77,12 @@ def load_yaml(path: Path) -> Any:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ConfigError(path, "", "a readable YAML file", exc.strerror) from None
+    except UnicodeDecodeError as exc:  # found by make fuzz: a traceback, not a config error
+        raise ConfigError(path, "", "UTF-8 text", f"a byte that is not UTF-8 at offset {exc.start}") from None
     try:
         return yaml.safe_load(text)
+    except RecursionError:  # found by make fuzz: YAML nested thousands deep
+        raise ConfigError(path, "", "valid YAML", "nesting too deep") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1}, column {mark.column + 1}" if mark is not None else "?"

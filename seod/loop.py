@@ -34,6 +34,7 @@ from seod.telemetry import TickRecord
 log = logging.getLogger(__name__)
 
 Tensors = dict[str, np.ndarray]
+MIN_RANGE_M = 0.01  # a radar object closer than this is not a measurement
 Obstacles = Sequence[tuple[float, float]]  # (r, ξ) per obstacle, SEO.md §3
 
 
@@ -238,6 +239,10 @@ class SeoLoop:
         if not 0.0 <= speed <= self.config.safety.v_max_mps:
             # Ψ and T are checked at the worst-case speed v_max: beyond it their guarantee is void.
             return "speed_out_of_range", f"scan {radar.seq}: ego speed {speed:g} m/s not in [0, v_max]"
+        for o in radar.objects:
+            r = _as_float(getattr(o, "r", math.nan))
+            if not r >= MIN_RANGE_M:  # NaN too; below 1 cm is no measurement (and Ψ divides by r²)
+                return "bad_state", f"scan {radar.seq}: object {getattr(o, 'id', '?')} at range {r!r} m"
         held = self._radar
         if held is not None and stamp < held.timestamp:
             return (

@@ -43,7 +43,7 @@ class TableSafety:
     def shield(self, obstacles: Obstacles, steering_rad: float) -> Shielded:
         try:
             steering, result = self.filter.filter_steering(obstacles, steering_rad)
-        except ValueError as exc:  # a bad critical state: keep the command, the fail-safe handles Δmax
+        except (ValueError, ArithmeticError) as exc:  # a bad critical state: the fail-safe handles Δmax
             log.warning("safety filter skipped: %s", exc)
             return Shielded(steering_rad, False, [])
         return Shielded(steering, result.intervened, list(result.h))

@@ -227,7 +227,9 @@ def test_property_any_bad_stamp_or_speed_is_a_counted_fault_never_fresh(
             radar = RadarScan(
                 stamp, seq, tuple(RadarObject(i, x, y, 0.0, 0.0) for i, (x, y) in enumerate(objects)), speed
             )
-            finite_objects = all(math.isfinite(o.r) and math.isfinite(o.xi) for o in radar.objects)
+            finite_objects = all(
+                o.r >= 0.01 and math.isfinite(o.r) and math.isfinite(o.xi) for o in radar.objects
+            )
             bad = (
                 not math.isfinite(stamp)
                 or not math.isfinite(speed)
