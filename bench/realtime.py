@@ -1,15 +1,24 @@
-"""Real-time behaviour of the main job: a 60 s drive at τ = 20 ms across processes on this machine.
+"""Real-time behaviour of the main job: a 60 s drive at τ = 20 ms across processes on this machine,
+with and without seod's real-time settings (seod/realtime.py), beside N CPU hogs.
+
+    python bench/realtime.py [--load N] [--duration-s S]
 
 seo-run starts the CAN hub, seo-edge, seod and seo-plant on free loopback ports, on a 700 m road (so the
-drive outlasts the 60 s). Reports seod's tick jitter (wake-up lateness) p50/p99 and overruns from its
-summary, and the CPU use of each process (sampled from /proc). Baseline, measured in the same run:
-a bare Ratekeeper loop with no work for 10 s — the timing floor of this machine; the ratio is seod's
-p99 jitter over the floor's. Last line: one JSON object.
+drive outlasts the 60 s). `--load N` starts N busy-looping processes first (each stops itself when the
+bench should be over, and is ended by the bench). The drive runs twice in the same load: with the
+settings (SEOD_REALTIME=auto: SCHED_FIFO for the loop thread, mlockall, gc frozen and run in slack
+time, a 1 ms GIL switch interval — each when permitted), then without (SEOD_REALTIME=off). Reports
+seod's tick jitter (wake-up lateness) p50/p99, overruns and late window ends from its summary, and
+the CPU use of each process (sampled from /proc). Baselines, measured in the same run: a bare
+Ratekeeper loop with no work for 10 s under the same load (the timing floor), and the drive without
+the settings; the ratio is the p99 jitter without over with. Last line: one JSON object.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
+import multiprocessing
 import os
 import sys
 import tempfile
@@ -81,9 +90,17 @@ def sample_cpu(stop: threading.Event, cpu: dict[str, float], started: dict[str, 
         stop.wait(0.5)
 
 
-def main() -> dict[str, object]:
-    floor_p50, floor_p99 = bare_floor(10.0)
-    sleep_p99, sleep_fifo_p99 = sleep_overshoot_p99_ms(False), sleep_overshoot_p99_ms(True)
+def hog(deadline: float) -> None:
+    """Burn one core until `deadline` (monotonic): a bounded load that stops itself."""
+    x = 0
+    while time.monotonic() < deadline:
+        for _ in range(100_000):
+            x = (x * 1103515245 + 12345) & 0x7FFFFFFF
+
+
+def drive(seconds: float, realtime: str) -> tuple[dict[str, object], dict[str, float], float]:
+    """One main-job drive with SEOD_REALTIME=`realtime`; (seod's summary, CPU s per process, wall s)."""
+    os.environ["SEOD_REALTIME"] = realtime  # seo-run's children inherit it: seod reads it
     with tempfile.TemporaryDirectory() as tmp:
         scenario = Path(tmp) / "long_road.yaml"
         scenario.write_text("name: long_road\nseed: 3\nroad_length_m: 700\nobstacles: 4\n")
@@ -95,39 +112,88 @@ def main() -> dict[str, object]:
         sampler = threading.Thread(target=sample_cpu, args=(stop, cpu, started), daemon=True)
         sampler.start()
         wall_start = time.monotonic()
-        code = run_cli.main(["--config", str(config), "--out", str(out), "--max-duration-s", str(DURATION_S)])
+        code = run_cli.main(["--config", str(config), "--out", str(out), "--max-duration-s", str(seconds)])
         wall = time.monotonic() - wall_start
         stop.set()
         sampler.join()
         if code != 0:
             print(f"seo-run failed with {code}", file=sys.stderr)
             raise SystemExit(1)
-        summary = json.loads((out / "summary.json").read_text())
+        summary: dict[str, object] = json.loads((out / "summary.json").read_text())
+    return summary, cpu, wall
+
+
+def main(argv: list[str] | None = None) -> dict[str, object]:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--load", type=int, default=0, help="CPU hogs running beside the main job")
+    parser.add_argument("--duration-s", type=float, default=DURATION_S, help="each drive (default 60)")
+    args = parser.parse_args(argv)
+    hogs: list[multiprocessing.Process] = []
+    if args.load > 0:
+        deadline = time.monotonic() + 10.0 + 2 * (args.duration_s + 30.0)
+        context = multiprocessing.get_context("fork")
+        hogs = [context.Process(target=hog, args=(deadline,), daemon=True) for _ in range(args.load)]
+        for h in hogs:
+            h.start()
+    try:
+        floor_p50, floor_p99 = bare_floor(10.0)
+        sleep_p99, sleep_fifo_p99 = sleep_overshoot_p99_ms(False), sleep_overshoot_p99_ms(True)
+        rt, cpu, wall = drive(args.duration_s, "auto")
+        no_rt, _, _ = drive(args.duration_s, "off")
+    finally:
+        for h in hogs:
+            h.terminate()
+            h.join(5.0)
+
+    def f(summary: dict[str, object], key: str) -> float:
+        return round(float(summary[key]), 3)  # type: ignore[arg-type]
+
     cpu_share = {name: round(seconds / wall, 3) for name, seconds in sorted(cpu.items())}
+    p99, p99_no = f(rt, "tick_jitter_p99_ms"), f(no_rt, "tick_jitter_p99_ms")
     result: dict[str, object] = {
-        "ticks": summary["ticks"],
-        "jitter_p50_ms": round(summary["tick_jitter_p50_ms"], 3),
-        "jitter_p99_ms": round(summary["tick_jitter_p99_ms"], 3),
-        "overruns": summary["overruns"],
-        "tick_work_p99_ms": round(summary["tick_work_p99_ms"], 3),
+        "load": args.load,
+        "duration_s": args.duration_s,
+        "ticks": rt["ticks"],
+        "jitter_p50_ms": f(rt, "tick_jitter_p50_ms"),
+        "jitter_p99_ms": p99,
+        "overruns": rt["overruns"],
+        "late_window_ends": rt.get("late_window_ends", 0),
+        "tick_work_p99_ms": f(rt, "tick_work_p99_ms"),
+        "realtime": rt.get("realtime", {}),
+        "ticks_no_rt": no_rt["ticks"],
+        "jitter_p50_ms_no_rt": f(no_rt, "tick_jitter_p50_ms"),
+        "jitter_p99_ms_no_rt": p99_no,
+        "overruns_no_rt": no_rt["overruns"],
+        "late_window_ends_no_rt": no_rt.get("late_window_ends", 0),
+        "ratio_p99_no_rt_to_rt": round(p99_no / p99, 2) if p99 > 0 else None,
         "floor_jitter_p50_ms": round(floor_p50, 3),
         "floor_jitter_p99_ms": round(floor_p99, 3),
         "sleep_10ms_overshoot_p99_ms": sleep_p99,
         "sleep_10ms_overshoot_p99_ms_fifo": sleep_fifo_p99,
-        "ratio_p99_to_floor": round(summary["tick_jitter_p99_ms"] / floor_p99, 2) if floor_p99 > 0 else None,
         "cpu_share": cpu_share,
-        "combined_gain": round(summary["gain"]["combined"], 4),
+        "combined_gain": round(float(rt["gain"]["combined"]), 4),  # type: ignore[index]
     }
-    print(f"{summary['ticks']} ticks in {DURATION_S:g} s at τ = 20 ms; overruns {summary['overruns']}")
     print(
-        f"tick jitter p50 {result['jitter_p50_ms']} ms, p99 {result['jitter_p99_ms']} ms "
-        f"(bare Ratekeeper floor p50 {result['floor_jitter_p50_ms']} ms, p99 {result['floor_jitter_p99_ms']} ms; "
-        f"ratio {result['ratio_p99_to_floor']}×); work per tick p99 {result['tick_work_p99_ms']} ms"
+        f"load: {args.load} CPU hog(s) on {os.cpu_count()} cores; each drive {args.duration_s:g} s at τ = 20 ms"
     )
     print(
-        f"a plain time.sleep(10 ms) wakes late by {sleep_p99} ms at p99 ({sleep_fifo_p99} ms under SCHED_FIFO)"
+        f"with real-time settings ({', '.join(f'{k} {v}' for k, v in result['realtime'].items())}):"  # type: ignore[union-attr]
+        f" jitter p50 {result['jitter_p50_ms']} ms, p99 {p99} ms, overruns {result['overruns']},"
+        f" late window ends {result['late_window_ends']}, work per tick p99 {result['tick_work_p99_ms']} ms"
     )
-    print("CPU share of one core per process: " + ", ".join(f"{k} {v:.0%}" for k, v in cpu_share.items()))
+    print(
+        f"without them: jitter p50 {result['jitter_p50_ms_no_rt']} ms, p99 {p99_no} ms,"
+        f" overruns {result['overruns_no_rt']}, late window ends {result['late_window_ends_no_rt']}"
+        f" (ratio of p99s {result['ratio_p99_no_rt_to_rt']}×)"
+    )
+    print(
+        f"bare Ratekeeper floor under the same load: p50 {result['floor_jitter_p50_ms']} ms, p99 {result['floor_jitter_p99_ms']} ms;"
+        f" a plain time.sleep(10 ms) wakes late by {sleep_p99} ms at p99 ({sleep_fifo_p99} ms under SCHED_FIFO)"
+    )
+    print(
+        "CPU share of one core per process (with the settings): "
+        + ", ".join(f"{k} {v:.0%}" for k, v in cpu_share.items())
+    )
     print(json.dumps(result))
     return result
 

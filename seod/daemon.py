@@ -30,6 +30,7 @@ from seod.drivers import (
     SensorSource,
 )
 from seod.loop import SeoLoop
+from seod.realtime import Realtime
 from seod.runtime import Drivers
 from seod.service import ServiceNotifier, SignalFlags
 from seod.telemetry import NullTelemetry, Scene, Telemetry, TickRecord
@@ -82,6 +83,7 @@ class Seod:
         self._tick_started = clock.now()
         self._radar_errors_seen = 0
         self._was_stale = False
+        self._realtime: Realtime | None = None
 
     @classmethod
     def from_drivers(
@@ -179,8 +181,31 @@ class Seod:
 
     # -- running -------------------------------------------------------------------------------------
 
-    def run(self, *, duration_s: float | None = None, flags: SignalFlags | None = None) -> None:
-        """Tick until `duration_s` of clock time, a stop signal, or the plant says the drive is over."""
+    def run(
+        self,
+        *,
+        duration_s: float | None = None,
+        flags: SignalFlags | None = None,
+        realtime: Realtime | None = None,
+    ) -> None:
+        """Tick until `duration_s` of clock time, a stop signal, or the plant says the drive is over.
+
+        `realtime`: the loop thread's real-time settings (seod.realtime), applied here — on the thread
+        that runs the loop, after the drivers and sessions have started theirs — and undone at the end.
+        """
+        self._realtime = realtime
+        if realtime is not None:
+            realtime.apply()
+        try:
+            self._run(duration_s, flags, realtime)
+        finally:
+            if realtime is not None:
+                realtime.restore()
+
+    def _run(self, duration_s: float | None, flags: SignalFlags | None, realtime: Realtime | None) -> None:
+        # The first deadline is τ after the loop starts, not after construction: the time spent
+        # between the two (READY, the real-time settings) is start-up, not an overrun of tick 0.
+        self.keeper = Ratekeeper(self.loop.config.runtime.tau_s, self.clock)
         start = self.clock.now()
         if self.notifier is not None:
             self.notifier.ready(f"running, τ = {self.loop.config.runtime.tau_ms:g} ms")
@@ -206,6 +231,8 @@ class Seod:
             if self.notifier is not None and self.clock.now() - last_status >= 1.0:
                 last_status = self.clock.now()
                 self.notifier.status(self.status_line())
+            if realtime is not None:
+                realtime.in_slack(self.keeper.remaining)  # garbage collection only in slack time
             if self.keeper.keep_time():
                 overruns = self.keeper.stats.overruns
                 self.telemetry.event(self.stats.ticks, f"overrun at tick {self.stats.ticks}")
@@ -236,6 +263,11 @@ class Seod:
                 "finished": self.stats.finished,
                 "driver_errors": {"radar": radar.errors, **{n: s.errors for n, s in statuses.items()}},
                 "source_stale_ticks": dict(self.stats.source_stale_ticks),
+                "realtime": (
+                    dict(self._realtime.report) | {"gc_collections_in_slack": str(self._realtime.collections)}
+                    if self._realtime is not None
+                    else {"applied": "no"}
+                ),
             }
         )
         return summary

@@ -105,6 +105,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--no-offload", action="store_true", help="do not connect to seo-edge: offload models are gated"
     )
+    parser.add_argument(
+        "--realtime",
+        choices=("auto", "off"),
+        default=os.environ.get("SEOD_REALTIME", "auto"),
+        help="auto: SCHED_FIFO for the loop thread, mlockall, gc frozen, each when permitted (default; "
+        "env SEOD_REALTIME); off: none of them",
+    )
     parser.add_argument("--log-level", default="INFO")
     args = parser.parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
@@ -217,7 +224,11 @@ def _run(
     )
     code = 0
     try:
-        daemon.run(duration_s=args.duration_s, flags=flags)
+        from seod.realtime import Realtime
+
+        daemon.run(
+            duration_s=args.duration_s, flags=flags, realtime=Realtime() if args.realtime == "auto" else None
+        )
     except Exception:  # the loop itself died: the evidence still goes out, and systemd restarts us
         log.exception("the loop died at tick %d", daemon.stats.ticks)
         code = 1
