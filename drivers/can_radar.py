@@ -5,7 +5,8 @@ Registered as driver ``can_radar``. Options (``pipelines[].driver_options``): ``
 returns the scans they complete, stamped with the driver clock's time of reception. Bad frames (bad
 checksum, wrong DLC, unknown id, out-of-range value …) are counted per kind in `status().errors`,
 logged and dropped; a bus error is counted as ``bus_error`` and the loop goes on. `status().stale`
-turns true when no complete scan arrived for `stale_after` — the scheduler's fail-safe (SEO.md §5).
+turns true when no complete scan arrived for `stale_after`; seod then trips the fail-safe (δmax = 0,
+SEO.md §5), so ``stale_after_ms`` may only make the loop's own `runtime.stale_after_ms` stricter.
 """
 
 from __future__ import annotations

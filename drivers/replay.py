@@ -14,7 +14,9 @@ Pacing (option ``pace``):
 Option ``timestamps``: ``clock`` (default) restamps frames onto the driver clock (clock start +
 recorded offset), ``recorded`` keeps the recorded times. A damaged recording replays up to the
 damage; `status()` then reports it in ``errors["damaged_log"]`` and ``detail`` (file and byte offset).
-Options: ``recording`` (directory, required), ``pace``, ``timestamps``, ``stale_after_ms``.
+Options: ``recording`` (directory, required), ``pace``, ``timestamps``, ``stale_after_ms`` (how long
+without a frame before `status().stale`: for the radar a critical fault, for the others counted in
+seod's `source_stale_ticks`).
 """
 
 from __future__ import annotations

@@ -6,7 +6,8 @@ the daemon subscribes with the drivers ``zenoh_camera``, ``zenoh_lidar``, ``zeno
 
 Driver options: ``zenoh_config`` (JSON5 file; default config/zenoh/plant_peer.json5), ``connect``
 (an endpoint such as ``tcp/127.0.0.1:7450`` overriding the file's), ``key`` (default from the config's
-vehicle name and the offload key prefix), ``stale_after_ms``. Whatever the file says, multicast
+vehicle name and the offload key prefix), ``stale_after_ms`` (how long without a frame before
+`status().stale`; seod counts the stale ticks per source, `source_stale_ticks`). Whatever the file says, multicast
 scouting and gossip are switched off and only loopback endpoints are accepted.
 `read()` never blocks: it drains the subscriber's queue; malformed payloads are counted
 (``bad_payload``), logged and dropped.
