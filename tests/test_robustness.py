@@ -394,3 +394,14 @@ def test_an_lz4_chunk_bomb_is_damage_in_bounded_memory(tmp_path: Path) -> None:
     assert result.damage is not None and result.damage.offset == offset
     assert "declared 64" in result.damage.reason
     assert peak < 32 * 1024 * 1024  # the chunk was never inflated beyond its declared size
+
+
+@pytest.mark.parametrize("field", ["budget_ms", "server_ms"])
+def test_a_huge_integer_duration_is_a_bad_header(field: str) -> None:
+    # 10**400 parses as JSON, but math.isfinite() of it raised OverflowError (found by make fuzz)
+    header = json.loads(
+        codec.encode("request", {}, vehicle="ego1", model="camera", window=1, seq=1).attachment
+    )
+    with pytest.raises(codec.CodecError) as info:
+        codec.parse_header(json.dumps(header | {field: 10**400}).encode())
+    assert info.value.code == "bad_header"

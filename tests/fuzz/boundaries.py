@@ -62,6 +62,8 @@ INTERESTING = [
     b"\xc3\x28",
 ]
 JUNK: list[Any] = [
+    10**400,
+    -(10**400),
     None,
     True,
     False,
