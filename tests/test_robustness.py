@@ -405,3 +405,51 @@ def test_a_huge_integer_duration_is_a_bad_header(field: str) -> None:
     with pytest.raises(codec.CodecError) as info:
         codec.parse_header(json.dumps(header | {field: 10**400}).encode())
     assert info.value.code == "bad_header"
+
+
+def test_the_radar_driver_s_stale_after_ms_trips_the_fail_safe(tmp_path: Path) -> None:
+    """The can_radar option stale_after_ms (40 ms) makes the fail-safe stricter than runtime's 100 ms."""
+    import dataclasses
+
+    from seod_drivers.can_codec import RadarScanEncoder
+
+    from seod.config import DriverRef
+    from seod.daemon import Seod
+    from seod.runtime import build_drivers
+
+    base = load_config(Path(__file__).parents[1] / "config" / "inprocess.yaml")
+    channel = f"robust-stale-{tmp_path.name}"
+    pipelines = [
+        dataclasses.replace(p, driver="can_radar", driver_options={"stale_after_ms": 40})
+        if p.subset == "critical"
+        else p
+        for p in base.pipelines
+    ]
+    config = base.replace(
+        pipelines=pipelines,
+        can=CanConfig("virtual", channel),
+        actuator=DriverRef("sim_actuator"),
+        ground_truth=None,
+    )
+    assert config.runtime.stale_after_ms == 100
+    clock = VirtualClock()
+    loop = build_loop(config, clock)
+    drivers = build_drivers(config, clock)
+    daemon = Seod(loop, radar=drivers.radar, sources=drivers.sources, actuator=drivers.actuator, clock=clock)
+    sender = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+    encoder = RadarScanEncoder(CODEC)
+    stale = []
+    try:
+        for k in range(60):
+            if k < 40:
+                for msg in encoder.encode(scan(clock.now(), k, x=60.0, y=3.0), clock.now()):
+                    sender.send(msg)
+                time.sleep(0.002)  # the virtual bus delivers on its own thread
+            daemon.step()
+            stale.append(loop.critical_stale)
+            clock.advance(TAU)
+    finally:
+        sender.shutdown()
+        daemon.close()
+    assert not any(stale[10:40])
+    assert all(stale[40 + 3 :])  # 40 ms without a scan: stale from the third silent tick (not the sixth)
