@@ -185,8 +185,8 @@ class SeoLoop:
 
         Fail-safe (SEO.md §5), as an invariant: a scan whose stamp or speed is non-finite, whose speed
         is outside [0, v_max], whose stamp goes back in time or lies in the future (more than τ ahead
-        of the clock), or whose objects do not make a finite (r, ξ), is a
-        critical fault — counted in `counters.critical_faults`, δmax = 0 at this tick, and never taken
+        of the clock), or with an object closer than 1 cm or without a finite (r, ξ), is a critical
+        fault — counted by kind in `counters.critical_faults`, δmax = 0 at this tick, and never taken
         as the critical state (the held one keeps ageing towards `stale_after`). Nothing here raises.
         """
         now = self.clock.now()
