@@ -589,6 +589,7 @@ class OffloadEdge(Boundary):
         ]
         self.valid_ok = 0
         self.valid_sent = 0
+        self.valid_errors: list[str] = []
 
     def generate(self, rng: random.Random) -> tuple[str, bytes | None, bytes]:
         model, seed = rng.choice(self.seeds)
@@ -618,8 +619,11 @@ class OffloadEdge(Boundary):
                     counts["HANG"] += 1  # Zenoh's own timeout: the edge never answered
 
         for i in range(n):
-            if i % 500 == 0:
+            if i % 500 == 0:  # with nothing in flight (the edge's EDF queue may refuse a full queue)
+                held = sum(slots.acquire(timeout=3 * HANG_S) for _ in range(self.in_flight))
                 self._valid(codec, offload_key)
+                for _ in range(held):
+                    slots.release()
             model, attachment, payload = self.generate(rng)
             if not slots.acquire(timeout=3 * HANG_S):
                 counts["HANG"] += 1
@@ -650,12 +654,14 @@ class OffloadEdge(Boundary):
         self.valid_sent += 1
         if replies and replies[0].ok is not None:
             self.valid_ok += 1
+        elif replies:
+            self.valid_errors.append(replies[0].err.payload.to_bytes()[:200].decode(errors="replace"))
 
     def check(self) -> str | None:
         if not self.edge.alive():
             return "seo-edge died"
         if self.valid_ok != self.valid_sent:
-            return f"valid requests served {self.valid_ok}/{self.valid_sent}"
+            return f"valid requests served {self.valid_ok}/{self.valid_sent}: {self.valid_errors[:3]}"
         return None
 
     def close(self) -> None:
