@@ -40,7 +40,6 @@ FRAME_ERROR_KINDS = (
     "counter_skip",  # rolling counter jumped: frames were lost (counted, frame still used)
     "bus_error",  # the bus raised on receive or send
     "invalid_command",  # a non-finite actuator command (sent as straight + full brake instead)
-    "no_ego_speed",  # a complete scan before any EgoSpeed frame: x without v is no critical state
 )
 
 log = logging.getLogger(__name__)
@@ -204,6 +203,7 @@ class RadarScanDecoder:
         self.codec = codec
         self.errors = errors or ErrorCounts()
         self.ego_speed_mps: float | None = None
+        self.scans_before_ego_speed = 0
         self.frames = 0
         self._pending: _PendingScan | None = None
         self._counters: dict[str, int] = {}
@@ -244,7 +244,12 @@ class RadarScanDecoder:
             return None
         self._pending = None
         if self.ego_speed_mps is None:
-            self.errors.add("no_ego_speed", f"scan {p.meas}: no EgoSpeed frame received yet")
+            # x without v is no critical state: dropped. Not an error — a receiver that joins the bus
+            # between an EgoSpeed frame and its scan sees exactly this once — but counted, and a radar
+            # whose EgoSpeed never comes delivers no scan at all, so the fail-safe's staleness trips.
+            self.scans_before_ego_speed += 1
+            if self.scans_before_ego_speed == 1:
+                log.info("radar scan %d dropped: no EgoSpeed frame received yet", p.meas)
             return None
         return RadarScan(timestamp, p.meas, tuple(p.objects), self.ego_speed_mps)
 

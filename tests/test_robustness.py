@@ -157,7 +157,7 @@ def test_a_scan_before_any_ego_speed_is_a_critical_fault_not_a_crash(
     tx.send(CODEC.encode(RADAR_STATUS, {"NofObjects": 0, "MeasCounter": 0, "Counter": 0}))
     time.sleep(0.05)
     assert radar.read() == []  # no scan without v
-    assert radar.status().errors == {"no_ego_speed": 1}
+    assert radar.decoder.scans_before_ego_speed == 1 and radar.status().stale
     # The loop itself, handed such a scan (another driver, a replay): faulted, never fresh, no raise.
     loop = make_loop(detectors, clock)
     plan = tick(loop, clock, RadarScan(clock.now(), 0, (), math.nan), {})

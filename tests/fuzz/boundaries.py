@@ -305,9 +305,12 @@ class CanRadar(Boundary):
 
     def feed(self, msg: can.Message) -> str:
         before = Counter(self.decoder.errors.counts)
+        waiting = self.decoder.scans_before_ego_speed
         self.clock.advance(0.001)
         scan = self.decoder.feed(msg, self.clock.now())
         errors = Counter(self.decoder.errors.counts) - before
+        if self.decoder.scans_before_ego_speed > waiting:
+            return "scan_before_ego_speed"
         if scan is None:
             return next(iter(errors), "no_scan") if errors else "no_scan"
         faults = sum(self.loop.counters.critical_faults.values())
