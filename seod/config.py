@@ -83,6 +83,8 @@ def load_yaml(path: Path) -> Any:
         return yaml.safe_load(text)
     except RecursionError:  # found by make fuzz: YAML nested thousands deep
         raise ConfigError(path, "", "valid YAML", "nesting too deep") from None
+    except ValueError as exc:  # an integer of more than 4300 digits (int_max_str_digits)
+        raise ConfigError(path, "", "valid YAML", str(exc)[:100]) from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1}, column {mark.column + 1}" if mark is not None else "?"
@@ -169,7 +171,10 @@ def _convert(tp: Any, value: Any, file: Path, key: str) -> Any:
         raise ConfigError(file, key, "an integer", value)
     if tp is float:
         if isinstance(value, (int, float)) and not isinstance(value, bool):
-            number = float(value)
+            try:
+                number = float(value)
+            except OverflowError:  # found by make fuzz: an integer beyond a float's range
+                raise ConfigError(file, key, "a number in a float's range", "an integer too large") from None
             if math.isnan(number):
                 raise ConfigError(file, key, "a number", value)
             return number

@@ -453,3 +453,14 @@ def test_the_radar_driver_s_stale_after_ms_trips_the_fail_safe(tmp_path: Path) -
         daemon.close()
     assert not any(stale[10:40])
     assert all(stale[40 + 3 :])  # 40 ms without a scan: stale from the third silent tick (not the sixth)
+
+
+@pytest.mark.parametrize("value", ["1" + "0" * 400, "9" * 5000])
+def test_a_huge_integer_in_a_config_file_is_a_config_error(tmp_path: Path, value: str) -> None:
+    from seod.config import ConfigError
+
+    shutil.copytree(Path(__file__).parents[1] / "config", tmp_path / "config")
+    path = tmp_path / "config" / "site.yaml"
+    path.write_text(f"extends: default.yaml\nruntime: {{stale_after_ms: {value}}}\n")
+    with pytest.raises(ConfigError, match=r"site\.yaml"):
+        load_config(path)
