@@ -22,12 +22,14 @@ from typing import Protocol
 
 import numpy as np
 
-from seod.aggregate import Aggregate, AggregateError, RadarState, Theta, kinematic_yaw_rate
+from seod.aggregate import Aggregate, AggregateError, Lane, RadarState, Theta, kinematic_yaw_rate
 from seod.clock import Clock
 from seod.config import Config
 from seod.drivers import ActuatorCommand, Frame, RadarScan
 from seod.energy import EnergyLedger
 from seod.inference import InferenceError
+from seod.safety.memory import ObstacleMemory
+from seod.safety.road import RoadView
 from seod.scheduler import Decision, Scheduler, TickPlan
 from seod.telemetry import TickRecord
 
@@ -36,6 +38,7 @@ log = logging.getLogger(__name__)
 Tensors = dict[str, np.ndarray]
 MIN_RANGE_M = 0.01  # a radar object closer than this is not a measurement
 Obstacles = Sequence[tuple[float, float]]  # (r, ξ) per obstacle, SEO.md §3
+TRUSTED_LANE_HEADING_RAD = 0.1  # the camera's lane estimate re-anchors the road view only this near alignment
 
 
 # --- ports -------------------------------------------------------------------------------------------
@@ -48,12 +51,15 @@ class Shielded:
     steering_rad: float
     intervened: bool
     barrier_h: list[float]
+    brake: bool = False  # the braking fallback: full brake (no admissible steering keeps the road)
 
 
 class SafetyPort(Protocol):
     """Ψ and the table T, in steering terms (the port converts to the slip angle β)."""
 
-    def shield(self, obstacles: Obstacles, steering_rad: float) -> Shielded: ...
+    def shield(self, obstacles: Obstacles, steering_rad: float, road: RoadView | None = None) -> Shielded:
+        """Ψ, and with `road` the braking fallback of the filtered control (seod.safety.road)."""
+        ...
 
     def expiration_s(self, obstacles: Obstacles, steering_rad: float, speed_mps: float) -> float:
         """Δmax for holding this control; 0 for bad input, ∞ with nothing in range."""
@@ -121,6 +127,7 @@ def _as_float(value: object) -> float:
 class LoopCounters:
     stale_critical_ticks: int = 0
     filter_interventions: int = 0
+    braking_ticks: int = 0
     missing_frames: Counter[str] = field(default_factory=Counter)
     bad_outputs: Counter[str] = field(default_factory=Counter)
     offloads: int = 0
@@ -161,6 +168,8 @@ class SeoLoop:
         self._stale_after_s = config.runtime.stale_after_ms / 1000.0
         self._radar: RadarScan | None = None
         self._x: Obstacles = []
+        self._memory = ObstacleMemory(config.safety.memory_s)
+        self._lane_anchor: tuple[Lane, float] | None = None
         self._frames: Mapping[str, Frame] = {}
         self._critical_fault = False
         self._stale = True
@@ -200,7 +209,7 @@ class SeoLoop:
                         RadarState(tuple(r), tuple(xi), radar.ego_speed_mps), radar.timestamp
                     )
                     self._radar = radar
-                    self._x = state
+                    self._memory.observe(radar)
                 except (AggregateError, ValueError, TypeError, OverflowError) as exc:
                     problem = ("bad_state", f"scan {radar.seq} rejected: {exc}")
             if problem is not None:
@@ -218,6 +227,8 @@ class SeoLoop:
             except (AggregateError, ValueError, OverflowError) as exc:
                 self._fault("bad_odometry", str(exc))
                 critical_fault = True
+        # x: the scan's objects and those it no longer sees (left the field of view), dead-reckoned.
+        self._x = self._memory.state(self.aggregate, now)
         self._frames = frames
         self._critical_fault = critical_fault
         age = math.inf if self._radar is None else now - self._radar.timestamp
@@ -280,15 +291,45 @@ class SeoLoop:
         theta = self.aggregate.snapshot(self.clock.now())
         self.theta = theta
         desired = self.controller.control(theta)
-        shielded = self.safety.shield(
-            self._obstacles(), desired.steering_rad
-        )  # passes u through if unfiltered
+        road = self._road_view(theta)
+        shielded = self.safety.shield(self._obstacles(), desired.steering_rad, road)  # passes u if unfiltered
         if shielded.intervened:
             self.counters.filter_interventions += 1
+        self.braking = shielded.brake
+        if shielded.brake:
+            self.counters.braking_ticks += 1
         self._desired = desired
         self._shielded = shielded
-        self._command = ActuatorCommand(shielded.steering_rad, desired.throttle, desired.brake)
+        throttle, brake = (0.0, 1.0) if shielded.brake else (desired.throttle, desired.brake)
+        self._command = ActuatorCommand(shielded.steering_rad, throttle, brake)
         return self._command
+
+    def _road_view(self, theta: Theta) -> RoadView:
+        """Where the car is on the road, for the braking fallback (seod.safety.road).
+
+        Dead-reckoned by the odometry (radar ego speed, steering sent) from an anchor: the camera's lane
+        estimate, taken as the anchor only while both it and the dead-reckoned heading say the car is
+        nearly aligned with the road (|heading| ≤ TRUSTED_LANE_HEADING_RAD) — the lane regression is
+        validated near alignment, not in a swerve, where it underestimates the heading.
+        """
+        lane = Lane(0.0, 0.0)  # until the camera has delivered: centred and aligned (as π assumes)
+        if self._lane_anchor is not None:
+            anchor, stamp = self._lane_anchor
+            m = self.aggregate.motion_since(stamp, theta.now_s)
+            c, s = math.cos(anchor.heading_rad), math.sin(anchor.heading_rad)
+            lane = Lane(anchor.offset_m + m.dx_m * s + m.dy_m * c, anchor.heading_rad + m.dyaw_rad)
+        timed = theta.lane()
+        if (
+            timed is not None
+            and abs(timed.value.heading_rad) <= TRUSTED_LANE_HEADING_RAD
+            and abs(lane.heading_rad) <= TRUSTED_LANE_HEADING_RAD
+            and (self._lane_anchor is None or timed.stamp_s > self._lane_anchor[1])
+        ):
+            self._lane_anchor = (timed.value, timed.stamp_s)
+            m = timed.motion
+            c, s = math.cos(timed.value.heading_rad), math.sin(timed.value.heading_rad)
+            lane = Lane(timed.value.offset_m + m.dx_m * s + m.dy_m * c, timed.value.heading_rad + m.dyaw_rad)
+        return RoadView(lane.offset_m, lane.heading_rad, self._speed(), self._command.steering_rad)
 
     # -- phase 3 ------------------------------------------------------------------------------------
 
@@ -430,6 +471,7 @@ class SeoLoop:
             "fallbacks": self.counters.fallbacks,
             "fallback_reasons": dict(self.counters.fallback_reasons),
             "filter_interventions": self.counters.filter_interventions,
+            "braking_ticks": self.counters.braking_ticks,
             "stale_critical_ticks": self.counters.stale_critical_ticks,
             "late_window_ends": self.scheduler.late_window_ends,
             "missing_frames": dict(self.counters.missing_frames),

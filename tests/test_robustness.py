@@ -85,17 +85,17 @@ def test_crafted_frames_are_format_errors(name: str) -> None:
         decode_frame(CRASHERS[name])
 
 
-def test_crafted_frames_over_zenoh_are_counted_and_dropped() -> None:
-    import zenoh
-    from seod_drivers.zenoh_frames import PEER_CONFIG, zenoh_config
+def test_crafted_frames_over_zenoh_are_counted_and_dropped(test_pki: Any) -> None:
+    from seod_drivers.zenoh_frames import PEER_CONFIG, PLANT_CONFIG
 
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    from seod.offload.session import open_session
+
+    endpoint = f"tls/127.0.0.1:{free_port()}"
     clock = VirtualClock()
-    with (
-        zenoh.open(zenoh_config(PEER_CONFIG, listen=[endpoint], connect=[])) as sub_session,
-        zenoh.open(zenoh_config(PEER_CONFIG, listen=[], connect=[endpoint])) as pub_session,
-    ):
-        key = f"seo/fuzz-{uuid.uuid4().hex[:8]}/sensor/camera"
+    pub_session = open_session(PLANT_CONFIG, listen=[endpoint], security=test_pki.plant())
+    sub_session = open_session(PEER_CONFIG, connect=[endpoint], security=test_pki.vehicle("ego1"))
+    try:
+        key = "seo/ego1/sensor/camera"
         source = ZenohFrameSource(sub_session, key, clock, 1.0)
         good = encode_frame(CameraFrame(0.0, 1, np.zeros((64, 128, 3), np.uint8)))
         publisher = pub_session.declare_publisher(key)
@@ -113,6 +113,9 @@ def test_crafted_frames_over_zenoh_are_counted_and_dropped() -> None:
             time.sleep(0.02)
             frames += source.read()
         source.close()
+    finally:
+        sub_session.close()
+        pub_session.close()
     assert source.errors.counts["bad_payload"] == len(CRASHERS)
     assert isinstance(frames[-1], CameraFrame)
 
@@ -269,7 +272,7 @@ def test_a_huge_integer_header_is_a_bad_header() -> None:
 
 
 def test_the_edge_answers_a_huge_integer_header_with_bad_header(
-    caplog: pytest.LogCaptureFixture, tmp_path: Path
+    caplog: pytest.LogCaptureFixture, tmp_path: Path, test_pki: Any
 ) -> None:
     from test_inference_models import detector_model
 
@@ -278,11 +281,11 @@ def test_the_edge_answers_a_huge_integer_header_with_bad_header(
     from seod.offload.session import EDGE_ZENOH, VEHICLE_ZENOH, open_session
 
     runner = OnnxRunner(detector_model(tmp_path / "camera.onnx", side=8, seed=0), name="camera")
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    edge_session = open_session(EDGE_ZENOH, listen=[endpoint])
+    endpoint = f"tls/127.0.0.1:{free_port()}"
+    edge_session = open_session(EDGE_ZENOH, listen=[endpoint], security=test_pki.edge())
     server = EdgeServer(edge_session, {"camera": runner})
     server.start()
-    vehicle = open_session(VEHICLE_ZENOH, connect=[endpoint])
+    vehicle = open_session(VEHICLE_ZENOH, connect=[endpoint], security=test_pki.vehicle("ego1"))
     try:
         deadline = time.monotonic() + 10
         while not list(vehicle.get("seo/edge/edge0/health", timeout=0.5)):
@@ -305,7 +308,7 @@ def test_the_edge_answers_a_huge_integer_header_with_bad_header(
     assert len(logged) <= 5 and not any(r.exc_info for r in logged)  # rate-limited, no traceback
 
 
-def test_the_vehicle_drops_a_reply_with_a_huge_integer_header(tmp_path: Path) -> None:
+def test_the_vehicle_drops_a_reply_with_a_huge_integer_header(tmp_path: Path, test_pki: Any) -> None:
     from test_inference_models import detector_model
 
     from seod.clock import MonotonicClock
@@ -317,8 +320,8 @@ def test_the_vehicle_drops_a_reply_with_a_huge_integer_header(tmp_path: Path) ->
     from seod.offload.session import EDGE_ZENOH, VEHICLE_ZENOH, open_session
 
     runner = OnnxRunner(detector_model(tmp_path / "camera.onnx", side=8, seed=0), name="camera")
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    edge = open_session(EDGE_ZENOH, listen=[endpoint])
+    endpoint = f"tls/127.0.0.1:{free_port()}"
+    edge = open_session(EDGE_ZENOH, listen=[endpoint], security=test_pki.edge())
     answered = threading.Event()
 
     def reply_badly(query: Any) -> None:
@@ -327,7 +330,7 @@ def test_the_vehicle_drops_a_reply_with_a_huge_integer_header(tmp_path: Path) ->
         answered.set()
 
     queryable = edge.declare_queryable(offload_key("seo", "ego1", "camera"), reply_badly)
-    vehicle = open_session(VEHICLE_ZENOH, connect=[endpoint])
+    vehicle = open_session(VEHICLE_ZENOH, connect=[endpoint], security=test_pki.vehicle("ego1"))
     clock = MonotonicClock()
     client = OffloadClient(
         vehicle,

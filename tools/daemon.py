@@ -181,9 +181,17 @@ def _run(
         wants_offload = any(p.optimization == "offload" for p in config.optimizable)
         if wants_offload and not args.no_offload and config.offload.zenoh is not None:
             step("opening the Zenoh session")
-            from seod.offload.session import open_session
+            from seod.config import ConfigError
+            from seod.offload.session import ZenohConfigError, node_security, open_session
 
-            session = open_session(config.offload.zenoh)
+            try:
+                security = node_security(config, "vehicle", config.vehicle)
+                session = open_session(config.offload.zenoh, security=security)
+            except (ConfigError, ZenohConfigError) as exc:
+                print(f"seod: {exc}", file=sys.stderr)
+                telemetry.event(0, f"start-up failed: {exc}")
+                _close(telemetry, closers)
+                return 2
             closers.append(("the Zenoh session", session.close))
             offload_factory = zenoh_offload_factory(config, clock, session)
         step("loading the models and the table")

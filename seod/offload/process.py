@@ -1,8 +1,11 @@
 """Start and stop a `seo-edge` process on a free loopback port (tests, benchmarks, the demo).
 
 with EdgeProcess({"camera": path}) as edge:     # returns once the server printed "ready"
-    session = open_session(VEHICLE_ZENOH, connect=[edge.endpoint])
+    session = open_session(VEHICLE_ZENOH, connect=[edge.endpoint], security=vehicle_security)
     edge.wait_reachable(session)                # its health key answers through this session
+
+The child finds its certificate and the fleet roster as seo-edge does: the config's `security`
+section, or $SEOD_PKI / $SEOD_ROSTER (the tests' PKI fixture sets both).
 # leaving the block sends SIGTERM (then SIGKILL after a grace period)
 """
 
@@ -40,8 +43,10 @@ class EdgeProcess:
         extra_args: Sequence[str] = (),
         startup_timeout_s: float = 20.0,
         env: Mapping[str, str] | None = None,
+        plaintext: bool = False,
     ) -> None:
         self.models = dict(models)
+        self.plaintext = plaintext  # benchmarks only: tcp/, no TLS, no access control
         self.port = port or free_port()
         self.edge_id = edge_id
         self.extra_args = list(extra_args)
@@ -54,7 +59,7 @@ class EdgeProcess:
 
     @property
     def endpoint(self) -> str:
-        return f"tcp/127.0.0.1:{self.port}"
+        return f"{'tcp' if self.plaintext else 'tls'}/127.0.0.1:{self.port}"
 
     @property
     def pid(self) -> int | None:
@@ -62,6 +67,8 @@ class EdgeProcess:
 
     def command(self) -> list[str]:
         cmd = [sys.executable, "-m", "seod_tools.edge", "--listen", self.endpoint, "--id", self.edge_id]
+        if self.plaintext:
+            cmd.append("--allow-plaintext")
         for name, path in self.models.items():
             cmd += ["--model", f"{name}={path}"]
         return cmd + self.extra_args

@@ -175,6 +175,32 @@ def json_text_mutation(rng: random.Random, body: Any) -> bytes:
     return mutate_bytes(rng, text.encode())
 
 
+# --- authenticated sessions ---------------------------------------------------------------------------------
+
+FUZZ_FLEET = {"key_prefix": "seo", "vehicles": ["ego1", "fz"], "edges": ["edge0"], "plants": ["plant"]}
+
+
+def security(workdir: Path, role: str, name: str) -> Any:
+    """The Security (certificate + ACL) of node `name`: from $SEOD_PKI/$SEOD_ROSTER when set (pytest's
+    session PKI), else a fuzzing PKI created once under `workdir` (and exported for child processes)."""
+    import os
+
+    import yaml
+
+    from seod import pki
+    from seod.offload.session import PKI_ENV, ROSTER_ENV, Security
+    from seod.roster import edge_acl, load_roster, plant_acl, vehicle_acl
+
+    if not (os.environ.get(PKI_ENV) and os.environ.get(ROSTER_ENV)):
+        directory, roster_path = workdir / "pki", workdir / "fleet.yaml"
+        roster_path.write_text(yaml.safe_dump(FUZZ_FLEET))
+        pki.ensure(directory, load_roster(roster_path).nodes())  # type: ignore[arg-type]
+        os.environ[PKI_ENV], os.environ[ROSTER_ENV] = str(directory), str(roster_path)
+    roster = load_roster(Path(os.environ[ROSTER_ENV]))
+    acl = {"vehicle": vehicle_acl, "edge": edge_acl, "plant": plant_acl}[role](roster, name)
+    return Security(pki.Identity.of(Path(os.environ[PKI_ENV]), name), acl)
+
+
 # --- the runner -------------------------------------------------------------------------------------------
 
 
@@ -391,18 +417,23 @@ class ZenohFrames(Boundary):
         super().setup(workdir)
         import zenoh
         from seod_drivers.frame_codec import encode_frame
-        from seod_drivers.zenoh_frames import PEER_CONFIG, ZenohFrameSource, zenoh_config
+        from seod_drivers.zenoh_frames import PEER_CONFIG, PLANT_CONFIG, ZenohFrameSource
 
         from seod.clock import MonotonicClock
         from seod.config import load_config
         from seod.drivers import CameraFrame, GroundTruth, LidarFrame, ObstacleTruth, RadarObject, RadarScan
         from seod.offload.process import free_port
+        from seod.offload.session import open_session
         from seod.runtime import build_detectors
 
-        endpoint = f"tcp/127.0.0.1:{free_port()}"
-        self.sub = zenoh.open(zenoh_config(PEER_CONFIG, listen=[endpoint], connect=[]))
-        self.pub_session = zenoh.open(zenoh_config(PEER_CONFIG, listen=[], connect=[endpoint]))
-        key = "seo/fuzz/sensor/any"
+        endpoint = f"tls/127.0.0.1:{free_port()}"  # as on the vehicle: mutual TLS, the roster's ACL
+        self.pub_session = open_session(
+            PLANT_CONFIG, listen=[endpoint], security=security(workdir, "plant", "plant")
+        )
+        self.sub = open_session(
+            PEER_CONFIG, connect=[endpoint], security=security(workdir, "vehicle", "ego1")
+        )
+        key = "seo/ego1/sensor/camera"
         self.source = ZenohFrameSource(self.sub, key, MonotonicClock(), 1.0, maxlen=4096)
         self.source.errors.logger = _quiet("zenoh")
         # BLOCK, not Zenoh's default DROP: every payload must reach the driver, so a loss means a stall.
@@ -582,8 +613,9 @@ class OffloadEdge(Boundary):
         from seod.offload.session import VEHICLE_ZENOH, open_session
 
         paths, self.feeds, _ = _offload_seeds()
-        self.edge = EdgeProcess(paths, extra_args=["--log-level", "ERROR"]).start()
-        self.session = open_session(VEHICLE_ZENOH, connect=[self.edge.endpoint])
+        vehicle = security(workdir, "vehicle", "fz")  # (also creates the PKI the edge process uses)
+        self.edge = EdgeProcess(paths, extra_args=["--log-level", "ERROR", "--vehicle-quota", "64"]).start()
+        self.session = open_session(VEHICLE_ZENOH, connect=[self.edge.endpoint], security=vehicle)
         self.edge.wait_reachable(self.session)
         self.seeds = [
             (name, codec.encode("request", feeds, vehicle="fz", model=name, window=1, seq=1, encoding=enc))
@@ -610,6 +642,9 @@ class OffloadEdge(Boundary):
         counts: Counter[str] = Counter()
         lock = threading.Lock()
         slots = threading.BoundedSemaphore(self.in_flight)
+        queriers = {
+            m: self.session.declare_querier(offload_key("seo", "fz", m), timeout=HANG_S) for m in self.feeds
+        }
 
         def on_reply(reply: Any) -> None:
             with lock:
@@ -631,28 +666,31 @@ class OffloadEdge(Boundary):
             if not slots.acquire(timeout=3 * HANG_S):
                 counts["HANG"] += 1
                 continue
-            kwargs: dict[str, Any] = {"payload": payload, "timeout": HANG_S}
+            kwargs: dict[str, Any] = {"payload": payload}
             if attachment is not None:
                 kwargs["attachment"] = attachment
-            self.session.get(
-                offload_key("seo", "fz", model), zenoh.handlers.Callback(on_reply, slots.release), **kwargs
+            querier = queriers[model]  # with source info: the edge matches the sender to its certificate
+            querier.get(
+                zenoh.handlers.Callback(on_reply, slots.release),
+                source_info=zenoh.SourceInfo(querier.id, i),
+                **kwargs,
             )
             if progress is not None and i % 1000 == 0:
                 progress(i)
         for _ in range(self.in_flight):
             slots.acquire(timeout=3 * HANG_S)
         self._valid(codec, offload_key)
+        for querier in queriers.values():
+            querier.undeclare()
         return counts, {}
 
     def _valid(self, codec: Any, offload_key: Any) -> None:
         message = self.seeds[0][1]
-        replies = list(
-            self.session.get(
-                offload_key("seo", "fz", "camera"),
-                payload=message.payload,
-                attachment=message.attachment,
-                timeout=HANG_S,
-            )
+        from seod.offload.session import get_as_self
+
+        key = offload_key("seo", "fz", "camera")
+        replies = get_as_self(
+            self.session, key, payload=message.payload, attachment=message.attachment, timeout=HANG_S
         )
         self.valid_sent += 1
         if replies and replies[0].ok is not None:
@@ -712,7 +750,7 @@ class OffloadReply(Boundary):
         from seod.offload.session import VEHICLE_ZENOH, open_session
 
         _, self.feeds, detectors = _offload_seeds()
-        self.session = open_session(VEHICLE_ZENOH, connect=[])
+        self.session = open_session(VEHICLE_ZENOH, connect=[], security=security(workdir, "vehicle", "fz"))
         self.client = OffloadClient(
             self.session,
             vehicle="fz",
