@@ -203,6 +203,7 @@ class RadarScanDecoder:
         self.codec = codec
         self.errors = errors or ErrorCounts()
         self.ego_speed_mps: float | None = None
+        self.scans_before_ego_speed = 0
         self.frames = 0
         self._pending: _PendingScan | None = None
         self._counters: dict[str, int] = {}
@@ -242,8 +243,15 @@ class RadarScanDecoder:
         if p is None or len(p.objects) < p.expected:
             return None
         self._pending = None
-        speed = self.ego_speed_mps if self.ego_speed_mps is not None else math.nan
-        return RadarScan(timestamp, p.meas, tuple(p.objects), speed)
+        if self.ego_speed_mps is None:
+            # x without v is no critical state: dropped. Not an error — a receiver that joins the bus
+            # between an EgoSpeed frame and its scan sees exactly this once — but counted, and a radar
+            # whose EgoSpeed never comes delivers no scan at all, so the fail-safe's staleness trips.
+            self.scans_before_ego_speed += 1
+            if self.scans_before_ego_speed == 1:
+                log.info("radar scan %d dropped: no EgoSpeed frame received yet", p.meas)
+            return None
+        return RadarScan(timestamp, p.meas, tuple(p.objects), self.ego_speed_mps)
 
     def _check_counter(self, name: str, counter: int) -> None:
         last = self._counters.get(name)

@@ -79,8 +79,14 @@ def load_yaml(path: Path) -> Any:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ConfigError(path, "", "a readable YAML file", exc.strerror) from None
+    except UnicodeDecodeError as exc:  # found by make fuzz: a traceback, not a config error
+        raise ConfigError(path, "", "UTF-8 text", f"a byte that is not UTF-8 at offset {exc.start}") from None
     try:
         return yaml.safe_load(text)
+    except RecursionError:  # found by make fuzz: YAML nested thousands deep
+        raise ConfigError(path, "", "valid YAML", "nesting too deep") from None
+    except ValueError as exc:  # an integer of more than 4300 digits (int_max_str_digits)
+        raise ConfigError(path, "", "valid YAML", str(exc)[:100]) from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1}, column {mark.column + 1}" if mark is not None else "?"
@@ -167,7 +173,10 @@ def _convert(tp: Any, value: Any, file: Path, key: str) -> Any:
         raise ConfigError(file, key, "an integer", value)
     if tp is float:
         if isinstance(value, (int, float)) and not isinstance(value, bool):
-            number = float(value)
+            try:
+                number = float(value)
+            except OverflowError:  # found by make fuzz: an integer beyond a float's range
+                raise ConfigError(file, key, "a number in a float's range", "an integer too large") from None
             if math.isnan(number):
                 raise ConfigError(file, key, "a number", value)
             return number

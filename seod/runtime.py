@@ -61,7 +61,7 @@ class TableSafety:
         obstacles = self.closer(obstacles)
         try:
             steering, result = self.filter.filter_steering(obstacles, steering_rad)
-        except ValueError as exc:  # a bad critical state: keep the command, the fail-safe handles Δmax
+        except (ValueError, ArithmeticError) as exc:  # a bad critical state: the fail-safe handles Δmax
             log.warning("safety filter skipped: %s", exc)
             return Shielded(steering_rad, False, [])
         h = list(result.h)

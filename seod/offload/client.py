@@ -698,9 +698,10 @@ class OffloadClient:
         text = err.payload.to_bytes() if err is not None else b""
         try:
             body = json.loads(text)
-            code = str(body["error"]) if isinstance(body, dict) and "error" in body else None
-        except (ValueError, UnicodeDecodeError):
-            code = None
+            code = str(body["error"])[:64] if isinstance(body, dict) and "error" in body else None
+            detail = str(body.get("detail", ""))[:200] if code is not None else ""
+        except (ValueError, RecursionError):  # (UnicodeDecodeError is a ValueError; so is str(10**5000))
+            code, detail = None, ""
         with self._lock:
             if code is None:
                 # Zenoh's own "Timeout" (the query outlived its timeout) or another transport error.
@@ -721,7 +722,7 @@ class OffloadClient:
                 if request.state == "sent":
                     request.problem = "edge_full"
                 return
-            self._warn("error_reply", f"{request.name}: the edge answered {code}: {body.get('detail', '')}")
+            self._warn("error_reply", f"{request.name}: the edge answered {code}: {detail}")
             if request.state == "sent":
                 request.problem = "error_reply"
 
@@ -849,7 +850,11 @@ def _querier(session: Any, key: str) -> Any:
 
 def _seconds(ms: Any) -> float | None:
     """A non-negative finite number of milliseconds from a peer's JSON, in seconds; None otherwise."""
-    if isinstance(ms, bool) or not isinstance(ms, (int, float)) or not math.isfinite(ms) or ms < 0:
+    if isinstance(ms, bool) or not isinstance(ms, (int, float)):
+        return None
+    if isinstance(ms, int) and not 0 <= ms <= 10**12:  # (math.isfinite(10**400) raises OverflowError)
+        return None
+    if not math.isfinite(ms) or ms < 0:
         return None
     return float(ms) / 1000.0
 

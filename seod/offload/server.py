@@ -88,11 +88,11 @@ class _RateLimitedLog:
         self.every = every
         self.seen: Counter[str] = Counter()
 
-    def warn(self, code: str, message: str) -> None:
+    def warn(self, code: str, message: str, *, exc_info: bool = False) -> None:
         self.seen[code] += 1
         n = self.seen[code]
         if n <= self.first or n % self.every == 0:
-            log.warning("%s (%s #%d)", message, code, n)
+            log.warning("%s (%s #%d)", message, code, n, exc_info=exc_info and n == 1)
 
 
 def health_key(prefix: str, edge_id: str) -> str:
@@ -265,8 +265,10 @@ class EdgeServer:
                 self._reply_error(query, name, None, exc.code, exc.detail)
                 return
             except Exception as exc:  # never let a request take Zenoh's thread down
-                log.exception("%s: internal error while queueing", name)
-                self._reply_error(query, name, None, "internal", f"{type(exc).__name__}: {exc}")
+                # Rate-limited, with the traceback of the first one only: a fuzzer must not flood the log.
+                detail = f"{type(exc).__name__}: {str(exc)[:200]}"
+                self._log.warn("internal", f"{name}: internal error while queueing: {detail}", exc_info=True)
+                self._reply_error(query, name, None, "internal", detail, logged=True)
                 return
             budget_s = (
                 header.budget_ms if header.budget_ms is not None else self.limits.default_budget_ms
@@ -367,10 +369,9 @@ class EdgeServer:
             try:
                 self._serve(job)
             except Exception as exc:  # never die on a request: answer it and keep serving
-                log.exception("%s: internal error", job.model)
-                self._reply_error(
-                    job.item.query, job.model, job.item.header, "internal", f"{type(exc).__name__}: {exc}"
-                )
+                detail = f"{type(exc).__name__}: {str(exc)[:200]}"  # rate-limited, one traceback
+                self._log.warn("internal", f"{job.model}: internal error: {detail}", exc_info=True)
+                self._reply_error(job.item.query, job.model, job.item.header, "internal", detail, logged=True)
             finally:
                 with self._ready:
                     self._queue.done(job, self._clock())
@@ -494,9 +495,10 @@ class EdgeServer:
         *,
         backlog_ms: float | None = None,
         service_ms: float | None = None,
+        logged: bool = False,
     ) -> None:
         try:
-            if code not in ("would_miss", "expired"):  # the edge being full is load, not a fault
+            if not logged and code not in ("would_miss", "expired"):  # the edge being full is load, not a fault
                 self._log.warn(code, f"{name}: rejected request: {detail}")
             self._send_error(query, header.tag if header else None, code, detail, backlog_ms, service_ms)
             with self._lock:
