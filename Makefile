@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test lint typecheck pytest bench models luts replay-ref clean
+.PHONY: run test lint typecheck pytest bench models luts replay-ref screenshot clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -47,6 +47,13 @@ replay-ref: $(STAMP)
 	rm -rf tests/data/drive
 	$(BIN)/seo-record --scenario tests/data/short_drive.yaml --out tests/data/drive --seed 5
 	$(BIN)/seo-replay tests/data/drive --out tests/data/drive.decisions.jsonl
+
+# The README's picture of the Rerun viewer: an in-process drive (straight_2), rendered headless in
+# Debian's chromium (apt-get install chromium) — see tools/viewer_screenshot.py.
+screenshot: $(STAMP)
+	mkdir -p out
+	$(BIN)/seod --config config/inprocess.yaml --no-offload --rrd out/screenshot.rrd --summary-json out/screenshot.json
+	$(BIN)/python -m seod_tools.viewer_screenshot out/screenshot.rrd --out docs/viewer.png
 
 clean:
 	rm -rf $(VENV) out build *.egg-info .mypy_cache .ruff_cache .pytest_cache

@@ -26,6 +26,7 @@ from seod_sim.world import SENSORS, Simulator
 
 from seod.clock import Clock
 from seod.drivers import ActuatorCommand, DriverContext, DriverStatus, Frame
+from seod.telemetry import RoadGeometry
 
 WORLD_KEY = "sim_world"
 STREAMS = (*SENSORS, "truth")
@@ -78,6 +79,10 @@ class SimSource:
         self.stream = stream
         self.stale_after_s = stale_after_s
         self._last: float | None = None
+
+    @property
+    def road(self) -> RoadGeometry:
+        return self.world.sim.scenario.road_geometry()
 
     def read(self) -> list[Frame]:
         frames = self.world.take(self.stream)

@@ -32,7 +32,7 @@ from seod.drivers import (
 from seod.loop import SeoLoop
 from seod.runtime import Drivers
 from seod.service import ServiceNotifier, SignalFlags
-from seod.telemetry import NullTelemetry, Scene, Telemetry, TickRecord
+from seod.telemetry import NullTelemetry, RoadGeometry, Scene, Telemetry, TickRecord
 
 log = logging.getLogger(__name__)
 
@@ -62,7 +62,7 @@ class Seod:
         telemetry: Telemetry | None = None,
         notifier: ServiceNotifier | None = None,
         ground_truth: SensorSource | None = None,
-        road: tuple[float, float] = (100.0, 3.5),
+        road: RoadGeometry | None = None,
     ) -> None:
         self.loop = loop
         self.radar = radar
@@ -72,7 +72,7 @@ class Seod:
         self.telemetry: Telemetry = telemetry if telemetry is not None else NullTelemetry()
         self.notifier = notifier
         self.ground_truth = ground_truth
-        self.road = road
+        self.road = road  # for the scene in telemetry; None: not drawn
         self.keeper = Ratekeeper(loop.config.runtime.tau_s, clock)
         self.stats = DaemonStats()
         self._frames: dict[str, Frame] = {}
@@ -102,6 +102,7 @@ class Seod:
             telemetry=telemetry,
             notifier=notifier,
             ground_truth=drivers.ground_truth,
+            road=drivers.road,
         )
 
     @property
@@ -147,8 +148,7 @@ class Seod:
                 (truth.x_m, truth.y_m),
                 truth.yaw_rad,
                 [(o.x_m, o.y_m, o.radius_m) for o in truth.obstacles],
-                self.road[0],
-                self.road[1],
+                self.road,
             )
             self.stats.collisions = int(truth.collided)
             self.stats.off_road = int(truth.off_road)

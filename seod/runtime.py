@@ -28,6 +28,7 @@ from seod.safety.expiration import true_delta_max
 from seod.safety.filter import SafetyFilter
 from seod.safety.model import beta_from_steering
 from seod.safety.table import ExpirationTable, default_table
+from seod.telemetry import RoadGeometry
 
 log = logging.getLogger(__name__)
 
@@ -130,6 +131,7 @@ class Drivers:
     ground_truth: SensorSource | None = None
     context: DriverContext | None = None
     extra: dict[str, Any] = field(default_factory=dict)
+    road: RoadGeometry | None = None  # the simulated road, for drawing the scene
 
     def close(self) -> None:
         for driver in (self.radar, *self.sources.values(), self.actuator, self.ground_truth):
@@ -173,4 +175,21 @@ def build_drivers(config: Config, clock: Clock, shared: dict[str, Any] | None = 
             raise TypeError(f"driver for {name} is not a sensor source: {type(driver).__name__}")
     if not isinstance(actuator, ActuatorSink):
         raise TypeError(f"actuator driver {config.actuator.driver!r} is not an actuator sink")
-    return Drivers(radar, sources, actuator, truth, context)
+    return Drivers(radar, sources, actuator, truth, context, road=road_geometry(config, truth))
+
+
+def road_geometry(config: Config, truth: SensorSource | None) -> RoadGeometry | None:
+    """The road the ground truth comes from: the truth driver's own (`road` attribute: the in-process
+    simulator, a recording), else the config's scenario (a separate plant runs it); None without a
+    ground truth (a real vehicle: no road is drawn)."""
+    if truth is None:
+        return None
+    road = getattr(truth, "road", None)
+    if isinstance(road, RoadGeometry):
+        return road
+    if config.scenario is None:
+        return None
+    from seod_sim.scenario import load_scenario  # the simulated world: only where there is one
+
+    geometry: RoadGeometry = load_scenario(config.scenario).road_geometry()
+    return geometry

@@ -6,10 +6,10 @@ Entity paths (all scalars are `rr.Scalars`, on the timelines `tick` (sequence) a
     seo/delta_max_s               Δmax sampled at a window's start (s; capped at max_window·τ when ∞)
     seo/window_tick               n, the tick inside the window
     seo/stale                     1 when the fail-safe forced δmax = 0
-    decision/<model>              the model's decision code (see DECISION_CODES; -1 idle)
+    decision/<model>              the model's decision code (DECISION_CODES; labels in the annotation context)
     energy/<model>/seo            cumulative SEO energy (J)
     energy/<model>/baseline       cumulative baseline energy (J)
-    energy/total/seo, energy/total/baseline, energy/gain
+    energy/total/seo, energy/total/baseline;  energy/gain: 1 − SEO/baseline so far
     timing/tick_ms                work time of the tick;  timing/lag_ms: wake-up lateness
     timing/inference_ms/<model>   local inference latency, when it ran
     timing/offload_ms/<model>     offload round trip, when a reply arrived
@@ -17,9 +17,18 @@ Entity paths (all scalars are `rr.Scalars`, on the timelines `tick` (sequence) a
     safety/intervention           1 when Ψ changed the controller's steering
     control/steering_rad          Ψ's output;  control/steering_desired_rad: the controller's
     control/throttle, control/brake   the command sent
-    scene/road, scene/ego, scene/obstacles   the 2-D scene (world frame, m), when a ground truth exists
+    scene/world/road              road edges, lane lines and the finish line, true to size (static)
+    scene/world/ego               the vehicle's body outline, rotated by its yaw
+    scene/world/obstacles         obstacles as discs of their true radius
+    scene/world/decisions         one labelled marker per model, beside the road level with the ego
     camera/image                  the camera frame, when one was computed or offloaded this tick
     events                        text log: stale critical state, overruns, dropped frames
+
+`scene/world` is in the world frame (x along the road, y to the left, metres); a static transform on it
+flips y for the 2-D view, whose y axis points down, so the picture is not mirrored. Every recording
+carries a default blueprint (`blueprint()`) and, at the root, the annotation context that names and
+colours the decision codes. The codes are fixed here, not derived from the enum's order: a recording
+keeps its meaning when `Decision` is reordered or extended.
 """
 
 from __future__ import annotations
@@ -33,10 +42,60 @@ from typing import Any, Protocol
 import numpy as np
 import numpy.typing as npt
 import rerun as rr
+import rerun.blueprint as rrb
 
 from seod.scheduler import Decision
 
-DECISION_CODES: dict[str, int] = {d.value: i - 1 for i, d in enumerate(Decision)}  # idle = -1
+# Stable codes: never renumber one; a new decision gets the next free code (and a test fails until it has one).
+DECISION_CODES: dict[str, int] = {
+    Decision.IDLE.value: 0,
+    Decision.COMPUTE.value: 1,
+    Decision.GATE.value: 2,
+    Decision.SENSOR_GATE.value: 3,
+    Decision.OFFLOAD_START.value: 4,
+    Decision.ACCEPT_OFFLOAD.value: 5,
+    Decision.FALLBACK.value: 6,
+}
+DECISION_COLORS: dict[str, tuple[int, int, int]] = {
+    "idle": (130, 130, 130),
+    "compute": (66, 133, 244),
+    "gate": (52, 168, 83),
+    "sensor_gate": (0, 110, 60),
+    "offload_start": (251, 140, 0),
+    "accept_offload": (253, 216, 53),
+    "fallback": (219, 50, 54),
+}
+
+
+def decision_legend() -> rr.TextDocument:
+    """The decision codes as a table, for the viewer's legend panel."""
+    rows = "\n".join(f"| {code} | {name} |" for name, code in DECISION_CODES.items())
+    return rr.TextDocument(
+        "Decision codes (`decision/<model>`; markers in the scene):\n\n| code | decision |\n|---|---|\n"
+        + rows,
+        media_type=rr.MediaType.MARKDOWN,
+    )
+
+
+def decision_annotations() -> rr.AnnotationContext:
+    """The legend of the decision codes: label and colour per code."""
+    return rr.AnnotationContext(
+        [
+            rr.ClassDescription(info=rr.AnnotationInfo(id=code, label=name, color=DECISION_COLORS[name]))
+            for name, code in DECISION_CODES.items()
+        ]
+    )
+
+
+@dataclass(frozen=True)
+class RoadGeometry:
+    """The road and the ego body, for drawing the scene true to size (from the scenario)."""
+
+    length_m: float
+    width_m: float
+    lanes: int = 1
+    vehicle_length_m: float = 4.6
+    vehicle_width_m: float = 1.8
 
 
 @dataclass
@@ -78,13 +137,57 @@ class TickRecord:
 
 @dataclass(frozen=True)
 class Scene:
-    """The world for drawing: ego pose, obstacles (x, y, radius), road extent."""
+    """The world for drawing: ego pose, obstacles (x, y, radius) and, when known, the road."""
 
     ego_xy: tuple[float, float]
     ego_yaw: float
     obstacles: Sequence[tuple[float, float, float]]
-    road_length_m: float
-    road_half_width_m: float
+    road: RoadGeometry | None = None
+
+
+def blueprint(models: Sequence[str] = ()) -> rrb.Blueprint:
+    """The default layout: the scene, the camera and the event log on the left; time series grouped
+    by concern on the right. `models` (the Λ' pipeline names) only orders the decision legend."""
+    del models  # the panels select by entity path; every model of the run shows up in them
+    scene = rrb.Spatial2DView(
+        name="scene (top view, m; x along the road, y left)", origin="/scene", background=(40, 40, 40)
+    )
+    left = rrb.Vertical(
+        scene,
+        rrb.Spatial2DView(name="camera", origin="/camera"),
+        rrb.Horizontal(
+            rrb.TextLogView(name="events", origin="/events"),
+            rrb.TextDocumentView(name="legend", origin="/legend"),
+            column_shares=[3, 2],
+        ),
+        row_shares=[2, 3, 2],
+    )
+    right = rrb.Grid(
+        rrb.TimeSeriesView(name="δmax and window", origin="/seo"),
+        rrb.TimeSeriesView(name="decisions (codes: see legend)", origin="/decision"),
+        rrb.TimeSeriesView(name="energy (J, cumulative)", contents=["+ /energy/**", "- /energy/gain"]),
+        rrb.TimeSeriesView(name="energy gain", origin="/energy/gain"),
+        rrb.TimeSeriesView(name="timing (ms)", origin="/timing"),
+        rrb.TimeSeriesView(name="safety and control", contents=["+ /safety/**", "+ /control/**"]),
+        grid_columns=2,
+    )
+    return rrb.Blueprint(
+        rrb.Horizontal(left, right, column_shares=[2, 3]),
+        rrb.TimePanel(timeline="tick", state="collapsed", play_state="following"),  # opens at the end
+        collapse_panels=True,
+    )
+
+
+# Series names in the plot legends (the last path element is ambiguous: `energy/camera/seo`).
+def _series_name(path: str) -> str:
+    parts = path.split("/")
+    if parts[0] in ("decision", "energy") and len(parts) >= 2:
+        return " ".join(parts[1:])
+    if parts[0] == "timing" and len(parts) == 3:
+        return f"{parts[1].removesuffix('_ms')} {parts[2]}"
+    if parts[0] == "safety" and parts[1] == "h":
+        return f"h obstacle {parts[2]}"
+    return "/".join(parts[1:]) or path
 
 
 class Telemetry(Protocol):
@@ -129,23 +232,39 @@ class RerunTelemetry:
     """
 
     def __init__(
-        self, path: Path | None, *, recording_id: str, app_id: str = "seod", batch_ticks: int = 10
+        self,
+        path: Path | None,
+        *,
+        recording_id: str,
+        app_id: str = "seod",
+        batch_ticks: int = 10,
+        layout: rrb.Blueprint | None = None,
     ) -> None:
         self.stream = rr.RecordingStream(app_id, recording_id=recording_id)
+        default_blueprint = layout if layout is not None else blueprint()
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
-            self.stream.save(str(path))
+            self.stream.save(str(path), default_blueprint=default_blueprint)
+        else:
+            self.stream.send_blueprint(default_blueprint)
         self.batch_ticks = max(1, batch_ticks)
         self._series: dict[str, _Series] = {}
         self._tick = 0
         self._time = 0.0
-        self._road_logged = False
+        self._road: RoadGeometry | None = None
         self._obstacles: Sequence[tuple[float, float, float]] | None = None
+        self.stream.log("/", decision_annotations(), static=True)
+        self.stream.log("legend", decision_legend(), static=True)
+        self.stream.log("scene/world", rr.Transform3D(scale=[1.0, -1.0, 1.0]), static=True)  # y left → up
 
-    def _scalar(self, path: str, value: float) -> None:
+    def _scalar(self, path: str, value: float, *, stepped: bool = False) -> None:
         series = self._series.get(path)
         if series is None:
             series = self._series[path] = _Series(slot=len(self._series) % self.batch_ticks)
+            mode = rr.components.InterpolationMode.StepAfter if stepped else None
+            self.stream.log(
+                path, rr.SeriesLines(names=_series_name(path), interpolation_mode=mode), static=True
+            )
         series.ticks.append(self._tick)
         series.times.append(self._time)
         series.values.append(float(value))
@@ -174,13 +293,13 @@ class RerunTelemetry:
         self._tick, self._time = record.tick, record.time_s
         s.set_time("tick", sequence=record.tick)  # for the row-wise logs: scene, image
         s.set_time("time", duration=record.time_s)
-        self._scalar("seo/delta_max_ticks", record.delta_max_ticks)
-        self._scalar("seo/window_tick", record.window_tick)
-        self._scalar("seo/stale", 1.0 if record.stale else 0.0)
+        self._scalar("seo/delta_max_ticks", record.delta_max_ticks, stepped=True)
+        self._scalar("seo/window_tick", record.window_tick, stepped=True)
+        self._scalar("seo/stale", 1.0 if record.stale else 0.0, stepped=True)
         if record.delta_max_s is not None and math.isfinite(record.delta_max_s):
-            self._scalar("seo/delta_max_s", record.delta_max_s)
+            self._scalar("seo/delta_max_s", record.delta_max_s, stepped=True)
         for model, decision in record.decisions.items():
-            self._scalar(f"decision/{model}", DECISION_CODES[decision])
+            self._scalar(f"decision/{model}", DECISION_CODES[decision], stepped=True)
         for model, energy in record.energy_seo_j.items():
             self._scalar(f"energy/{model}/seo", energy)
             self._scalar(f"energy/{model}/baseline", record.energy_baseline_j[model])
@@ -198,33 +317,78 @@ class RerunTelemetry:
             self._scalar(f"timing/offload_ms/{model}", ms)
         for j, h in enumerate(record.barrier_h):
             self._scalar(f"safety/h/{j}", h)
-        self._scalar("safety/intervention", 1.0 if record.intervened else 0.0)
+        self._scalar("safety/intervention", 1.0 if record.intervened else 0.0, stepped=True)
         self._scalar("control/steering_rad", record.steering_rad)
         self._scalar("control/steering_desired_rad", record.steering_desired_rad)
         self._scalar("control/throttle", record.throttle)
         self._scalar("control/brake", record.brake)
         if scene is not None:
-            self._log_scene(scene)
+            self._log_scene(scene, record.decisions)
         if image is not None:
             s.log("camera/image", rr.Image(image))
         self._send_due()
 
-    def _log_scene(self, scene: Scene) -> None:
+    def _log_road(self, road: RoadGeometry) -> None:
+        half, length = road.width_m / 2.0, road.length_m
+        lane_ys = [-half + k * road.width_m / road.lanes for k in range(1, road.lanes)]
+        self.stream.log(
+            "scene/world/road",
+            rr.LineStrips2D(
+                [[[0.0, -half], [length, -half]], [[0.0, half], [length, half]]]
+                + [[[0.0, y], [length, y]] for y in lane_ys]
+                + [[[length, -half], [length, half]]],
+                radii=[0.12, 0.12] + [0.04] * len(lane_ys) + [0.25],
+                colors=[(230, 230, 230)] * 2 + [(150, 150, 150)] * len(lane_ys) + [(240, 240, 240)],
+            ),
+            static=True,
+        )
+
+    def _log_scene(self, scene: Scene, decisions: Mapping[str, str]) -> None:
         s = self.stream
-        if not self._road_logged:
-            w, length = scene.road_half_width_m, scene.road_length_m
-            s.log(
-                "scene/road", rr.LineStrips2D([[[0, -w], [length, -w]], [[0, w], [length, w]]]), static=True
-            )
-            self._road_logged = True
+        road = scene.road
+        if road is not None and road != self._road:
+            self._log_road(road)
+            self._road = road
+        half_l = (road.vehicle_length_m if road else 4.6) / 2.0
+        half_w = (road.vehicle_width_m if road else 1.8) / 2.0
         x, y = scene.ego_xy
-        s.log("scene/ego", rr.Boxes2D(centers=[[x, y]], half_sizes=[[2.0, 0.9]]))
+        c, sn = math.cos(scene.ego_yaw), math.sin(scene.ego_yaw)
+        corners = [
+            (half_l, half_w),
+            (-half_l, half_w),
+            (-half_l, -half_w),
+            (half_l, -half_w),
+            (half_l, half_w),
+        ]
+        outline = [[x + dx * c - dy * sn, y + dx * sn + dy * c] for dx, dy in corners]
+        nose = [[x, y], [x + half_l * c, y + half_l * sn]]
+        s.log(
+            "scene/world/ego",
+            rr.LineStrips2D([outline, nose], radii=0.08, colors=(90, 200, 250)),
+        )
+        if decisions:
+            # One marker per model beside the road (left of it), level with the ego: coloured and
+            # labelled by the decision through the annotation context, clear of the ego and obstacles.
+            names = list(decisions)
+            base = (road.width_m / 2.0 if road else 5.0) + 1.5
+            s.log(
+                "scene/world/decisions",
+                rr.Points2D(
+                    [[x, base + 1.6 * k] for k in range(len(names))],
+                    radii=0.6,
+                    class_ids=[DECISION_CODES[decisions[n]] for n in names],
+                    labels=[f"{n}: {decisions[n]}" for n in names],
+                    show_labels=True,
+                ),
+            )
         if scene.obstacles and scene.obstacles != self._obstacles:  # static: log when they change
             self._obstacles = scene.obstacles
             s.log(
-                "scene/obstacles",
+                "scene/world/obstacles",
                 rr.Points2D(
-                    [[ox, oy] for ox, oy, _ in scene.obstacles], radii=[r for *_, r in scene.obstacles]
+                    [[ox, oy] for ox, oy, _ in scene.obstacles],
+                    radii=[r for *_, r in scene.obstacles],
+                    colors=(235, 80, 60),
                 ),
             )
 
@@ -250,6 +414,8 @@ def read_scalars(path: Path, entity: str) -> dict[int, float]:
         if chunk.entity_path != wanted:
             continue
         batch = chunk.to_record_batch()
+        if "Scalars:scalars" not in batch.schema.names:  # the static series style (name, interpolation)
+            continue
         ticks = batch.column("tick").to_pylist()
         values = batch.column("Scalars:scalars").to_pylist()
         for t, v in zip(ticks, values, strict=True):
@@ -265,3 +431,53 @@ def entity_paths(path: Path) -> Mapping[str, int]:
     for chunk in RrdReader(str(path)).stream().to_chunks():
         counts[chunk.entity_path] = counts.get(chunk.entity_path, 0) + chunk.to_record_batch().num_rows
     return counts
+
+
+def blueprint_views(path: Path) -> dict[str, tuple[str, str]]:
+    """The default blueprint stored in a `.rrd` file: view name → (view class, space origin)."""
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(str(path))
+    views: dict[str, tuple[str, str]] = {}
+    for store in reader.blueprints():
+        for chunk in reader.stream(store=store).to_chunks():
+            batch = chunk.to_record_batch()
+            if "ViewBlueprint:display_name" not in batch.schema.names:
+                continue
+            names = batch.column("ViewBlueprint:display_name").to_pylist()
+            kinds = batch.column("ViewBlueprint:class_identifier").to_pylist()
+            origins = batch.column("ViewBlueprint:space_origin").to_pylist()
+            for name, kind, origin in zip(names, kinds, origins, strict=True):
+                views[name[0]] = (kind[0], origin[0])
+    return views
+
+
+def annotation_labels(path: Path, entity: str = "/") -> dict[int, str]:
+    """The class labels of the annotation context logged at `entity` in a `.rrd` file: code → label."""
+    from rerun.chunk import RrdReader
+
+    labels: dict[int, str] = {}
+    for chunk in RrdReader(str(path)).stream().to_chunks():
+        batch = chunk.to_record_batch()
+        if chunk.entity_path != entity or "AnnotationContext:context" not in batch.schema.names:
+            continue
+        for row in batch.column("AnnotationContext:context").to_pylist():
+            for entry in (e for context in row or [] for e in context):
+                labels[int(entry["class_id"])] = entry["class_description"]["info"]["label"]
+    return labels
+
+
+def read_components(path: Path, entity: str, component: str) -> dict[int, Any]:
+    """One component of one entity, row by row: tick → value (-1 for static rows)."""
+    from rerun.chunk import RrdReader
+
+    wanted = "/" + entity.strip("/")
+    rows: dict[int, Any] = {}
+    for chunk in RrdReader(str(path)).stream().to_chunks():
+        batch = chunk.to_record_batch()
+        if chunk.entity_path != wanted or component not in batch.schema.names:
+            continue
+        ticks = batch.column("tick").to_pylist() if "tick" in batch.schema.names else [-1] * batch.num_rows
+        for t, v in zip(ticks, batch.column(component).to_pylist(), strict=True):
+            rows[int(t)] = v
+    return rows

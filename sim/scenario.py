@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from seod.config import PROJECT_ROOT, ConfigError, build, in_range, load_yaml, meta, non_negative, positive
+from seod.telemetry import RoadGeometry
 
 SCENARIO_DIR = PROJECT_ROOT / "config" / "scenarios"
 
@@ -102,6 +103,12 @@ class Scenario:
     @property
     def speed_band_mps(self) -> tuple[float, float]:
         return self.speed_min_kmh / 3.6, self.speed_max_kmh / 3.6
+
+    def road_geometry(self) -> RoadGeometry:
+        """The road and the ego body, for drawing the scene (telemetry)."""
+        return RoadGeometry(
+            self.road_length_m, self.road_width_m, self.lanes, self.vehicle.length_m, self.vehicle.width_m
+        )
 
     def with_seed(self, seed: int) -> Scenario:
         from dataclasses import replace

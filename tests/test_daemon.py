@@ -46,7 +46,7 @@ def test_inprocess_drive_summary_is_consistent_and_the_rrd_holds_the_series(tmp_
     assert sorted(delta_max) == list(range(ticks))
     cumulative = read_scalars(rrd, "energy/total/seo")
     assert cumulative[ticks - 1] == pytest.approx(energy["seo"])
-    assert "/scene/ego" in entity_paths(rrd) and "/camera/image" in entity_paths(rrd)
+    assert "/scene/world/ego" in entity_paths(rrd) and "/camera/image" in entity_paths(rrd)
 
 
 def test_radar_silence_on_a_real_bus_trips_the_fail_safe(tmp_path: Path) -> None:

@@ -2,11 +2,30 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
+import pytest
 
-from seod.telemetry import DECISION_CODES, RerunTelemetry, Scene, TickRecord, entity_paths, read_scalars
+from seod.clock import VirtualClock
+from seod.config import PROJECT_ROOT, load_config
+from seod.runtime import build_drivers
+from seod.scheduler import Decision
+from seod.telemetry import (
+    DECISION_CODES,
+    RerunTelemetry,
+    RoadGeometry,
+    Scene,
+    TickRecord,
+    annotation_labels,
+    blueprint_views,
+    entity_paths,
+    read_components,
+    read_scalars,
+)
+
+ROAD = RoadGeometry(length_m=100.0, width_m=10.5, lanes=3, vehicle_length_m=4.6, vehicle_width_m=1.8)
 
 
 def record(tick: int) -> TickRecord:
@@ -30,7 +49,7 @@ def record(tick: int) -> TickRecord:
 def test_ticks_are_read_back_from_the_rrd_file(tmp_path: Path) -> None:
     path = tmp_path / "run.rrd"
     telemetry = RerunTelemetry(path, recording_id="test")
-    scene = Scene((1.0, 0.0), 0.0, [(80.0, 1.0, 0.5)], 100.0, 3.5)
+    scene = Scene((1.0, 0.0), 0.0, [(80.0, 1.0, 0.5)], ROAD)
     for tick in range(8):
         telemetry.log_tick(record(tick), scene, np.zeros((64, 128, 3), np.uint8))
     telemetry.event(3, "radar stale")
@@ -43,11 +62,71 @@ def test_ticks_are_read_back_from_the_rrd_file(tmp_path: Path) -> None:
     assert read_scalars(path, "energy/camera/baseline")[7] == 0.1 * 7
     paths = entity_paths(path)
     for entity in (
-        "/scene/road",
-        "/scene/ego",
-        "/scene/obstacles",
+        "/scene/world/road",
+        "/scene/world/ego",
+        "/scene/world/obstacles",
+        "/scene/world/decisions",
         "/camera/image",
         "/events",
         "/safety/h/0",
     ):
         assert entity in paths, entity
+
+
+def test_decision_codes_are_stable_and_cover_every_decision() -> None:
+    # Pinned: a recording made today must mean the same after the enum is reordered or extended.
+    assert DECISION_CODES == {
+        "idle": 0,
+        "compute": 1,
+        "gate": 2,
+        "sensor_gate": 3,
+        "offload_start": 4,
+        "accept_offload": 5,
+        "fallback": 6,
+    }
+    assert {d.value for d in Decision} == set(DECISION_CODES)
+
+
+def test_the_recording_carries_the_blueprint_the_labels_and_a_true_to_size_scene(tmp_path: Path) -> None:
+    path = tmp_path / "run.rrd"
+    telemetry = RerunTelemetry(path, recording_id="test")
+    yaw = 0.3
+    telemetry.log_tick(record(0), Scene((10.0, 1.0), yaw, [(80.0, 1.0, 0.5)], ROAD))
+    telemetry.close()
+
+    views = blueprint_views(path)
+    kinds = sorted(kind for kind, _ in views.values())
+    assert kinds.count("TimeSeries") == 6 and kinds.count("2D") == 2
+    assert {"TextLog", "TextDocument"} <= set(kinds)
+    origins = {origin for _, origin in views.values()}
+    assert {"/scene", "/camera", "/events", "/seo", "/decision", "/timing"} <= origins
+
+    labels = annotation_labels(path)
+    assert labels == {code: name for name, code in DECISION_CODES.items()}
+    markers = read_components(path, "scene/world/decisions", "Points2D:class_ids")
+    assert markers[0] == [DECISION_CODES["gate"]]
+
+    # The y axis of the 2-D view points down; the world's y points left: a static flip, not mirrored data.
+    assert read_components(path, "scene/world", "Transform3D:scale")[-1] == [[1.0, -1.0, 1.0]]
+    road = read_components(path, "scene/world/road", "LineStrips2D:strips")[-1]
+    edge_ys = sorted({round(y, 6) for strip in road for _, y in strip})
+    assert edge_ys[0] == pytest.approx(-5.25) and edge_ys[-1] == pytest.approx(5.25)
+    assert any(abs(y - (-5.25 + 3.5)) < 1e-6 for y in edge_ys)  # lane lines at width/lanes
+    outline = np.array(read_components(path, "scene/world/ego", "LineStrips2D:strips")[0][0])
+    sides = np.diff(outline, axis=0)
+    lengths = np.hypot(sides[:, 0], sides[:, 1])
+    assert sorted(lengths.round(5)) == pytest.approx([1.8, 1.8, 4.6, 4.6], abs=1e-4)
+    long_side = sides[np.argmax(lengths)]
+    assert abs(math.atan2(long_side[1], long_side[0])) % math.pi == pytest.approx(yaw, abs=1e-5)
+    assert outline[:4].mean(axis=0) == pytest.approx([10.0, 1.0], abs=1e-5)
+    names = read_components(path, "energy/camera/seo", "SeriesLines:names")
+    assert names[-1] == ["camera seo"]
+
+
+def test_the_daemon_draws_the_scenario_road_not_a_default() -> None:
+    config = load_config(PROJECT_ROOT / "config" / "inprocess.yaml")  # straight_2: 10.5 m, 3 lanes
+    drivers = build_drivers(config, VirtualClock())
+    try:
+        assert drivers.road == RoadGeometry(100.0, 10.5, 3, 4.6, 1.8)
+    finally:
+        drivers.close()
