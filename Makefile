@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test lint typecheck pytest bench models luts replay-ref screenshot clean
+.PHONY: run test lint typecheck pytest bench models luts replay-ref screenshot wheel-check clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -37,9 +37,9 @@ luts: $(STAMP)
 # the `train` extra; ~10 min on 2 cores). The .onnx files and their cards are committed.
 models: $(STAMP)
 	$(BIN)/pip install --quiet --disable-pip-version-check 'torch==2.13.0'
-	$(BIN)/python -m models.train_detectors
-	$(BIN)/python -m models.train_policy
-	$(BIN)/python -m models.model_cards
+	$(BIN)/python -m seod.share.models.train_detectors
+	$(BIN)/python -m seod.share.models.train_policy
+	$(BIN)/python -m seod.share.models.model_cards
 
 # The replay reference (tests/data): a short recorded drive and seod's decisions on it. Re-run after
 # changing the models, the table or the loop on purpose, and review the diff of the decisions.
@@ -54,6 +54,16 @@ screenshot: $(STAMP)
 	mkdir -p out
 	$(BIN)/seod --config config/inprocess.yaml --no-offload --rrd out/screenshot.rrd --summary-json out/screenshot.json
 	$(BIN)/python -m seod_tools.viewer_screenshot out/screenshot.rrd --out docs/viewer.png
+
+# The product as a user gets it: build the wheel, install it into a fresh venv, run the commands from
+# an empty directory (no checkout on the path). ~1 min and ~1 GB in $(WHEEL_CHECK); not part of `make test`.
+WHEEL_CHECK ?= /tmp/seod-wheel-check
+wheel-check: $(STAMP)
+	rm -rf $(WHEEL_CHECK) && mkdir -p $(WHEEL_CHECK)/empty
+	$(BIN)/pip wheel --quiet --disable-pip-version-check --no-deps -w $(WHEEL_CHECK)/dist .
+	$(PYTHON) -m venv $(WHEEL_CHECK)/venv
+	$(WHEEL_CHECK)/venv/bin/pip install --quiet --disable-pip-version-check $(WHEEL_CHECK)/dist/*.whl
+	cd $(WHEEL_CHECK)/empty && sh $(CURDIR)/tools/wheel_check.sh $(WHEEL_CHECK)/venv/bin
 
 clean:
 	rm -rf $(VENV) out build *.egg-info .mypy_cache .ruff_cache .pytest_cache

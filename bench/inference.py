@@ -16,14 +16,12 @@ import time
 from pathlib import Path
 
 import numpy as np
+from seod.share.models.dataset import generate
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))  # models/ (dataset generation) is not an installed package
-
-from models.dataset import generate  # noqa: E402
-from seod.config import load_config  # noqa: E402
-from seod.controller import features  # noqa: E402
-from seod.inference import OnnxRunner  # noqa: E402
+from seod import resources
+from seod.config import load_config
+from seod.controller import features
+from seod.inference import OnnxRunner
 
 
 def percentiles(samples: list[float]) -> tuple[float, float]:
@@ -57,14 +55,14 @@ def main(argv: list[str] | None = None) -> int:
         feats[-1]["features"][0, i % config.controller.profile_bins] = 0.3
     models = {
         "camera_detector": (
-            ROOT / "models" / "camera_detector.onnx",
+            resources.model("camera_detector.onnx"),
             [{"image": im[None]} for im in samples.images],
         ),
         "lidar_detector": (
-            ROOT / "models" / "lidar_detector.onnx",
+            resources.model("lidar_detector.onnx"),
             [{"ranges": r[None]} for r in samples.ranges],
         ),
-        "policy": (ROOT / "models" / "policy.onnx", feats),
+        "policy": (resources.model("policy.onnx"), feats),
     }
     result: dict[str, dict[str, float]] = {}
     for name, (path, feeds) in models.items():

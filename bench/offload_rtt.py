@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from seod import resources
 from seod.clock import MonotonicClock
 from seod.config import OffloadConfig, RadioConfig
 from seod.energy import WifiRadio
@@ -38,7 +39,6 @@ from seod.offload.process import EdgeProcess
 from seod.offload.server import offload_key
 from seod.offload.session import VEHICLE_ZENOH, open_session
 
-ROOT = Path(__file__).resolve().parent.parent
 ROUNDS = 600
 WARMUP = 50
 
@@ -82,7 +82,7 @@ def pct(values: list[float], q: float) -> float:
 
 def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
-        model_path = ROOT / "models" / "camera_detector.onnx"
+        model_path = resources.model("camera_detector.onnx")
         if not model_path.is_file():
             model_path = stand_in_model(Path(tmp) / "camera_stand_in.onnx")
         runner = OnnxRunner(model_path, name="camera")

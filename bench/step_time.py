@@ -15,8 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
+from seod import resources
 from seod.clock import VirtualClock
-from seod.config import PROJECT_ROOT, load_config
+from seod.config import load_config
 from seod.daemon import Seod
 from seod.runtime import build_drivers, build_loop
 from seod.telemetry import NullTelemetry, RerunTelemetry, Telemetry
@@ -25,7 +26,7 @@ TICKS = 450  # one 100 m drive at ~11 m/s
 
 
 def drive(telemetry: Telemetry) -> np.ndarray:
-    config = load_config(PROJECT_ROOT / "config" / "inprocess.yaml")
+    config = load_config(resources.shipped_config("inprocess.yaml"))
     clock = VirtualClock()
     daemon = Seod.from_drivers(
         build_loop(config, clock), build_drivers(config, clock), clock, telemetry=telemetry

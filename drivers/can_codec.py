@@ -23,10 +23,10 @@ import can
 import cantools
 import cantools.database
 
-from seod.config import PROJECT_ROOT
+from seod import resources
 from seod.drivers import ActuatorCommand, RadarObject, RadarScan
 
-DEFAULT_DBC = PROJECT_ROOT / "config" / "seod.dbc"
+DEFAULT_DBC = resources.dbc()
 RADAR_STATUS, RADAR_OBJECT, EGO_SPEED, ACTUATOR = "RadarStatus", "RadarObject", "EgoSpeed", "ActuatorCommand"
 FRAME_ERROR_KINDS = (
     "unknown_id",  # an id the DBC does not know

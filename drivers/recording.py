@@ -44,6 +44,7 @@ from seod_drivers.can_codec import ActuatorCodec, CanCodec, ErrorCounts, RadarSc
 from seod_drivers.frame_codec import truth_from_meta, truth_meta
 
 from seod.drivers import ActuatorCommand, CameraFrame, Frame, GroundTruth, LidarFrame
+from seod.resources import portable_name
 
 CAN_LOG, SENSORS_MCAP, META = "can.log", "sensors.mcap", "meta.yaml"
 CAN_CHANNEL = "sim"
@@ -373,6 +374,6 @@ def finite_or_none(x: float) -> float | None:
 
 def asdict_scenario(scenario: Any) -> dict[str, Any]:
     d = dataclasses.asdict(scenario)
-    d["source"] = str(d["source"]) if d.get("source") is not None else None
+    d["source"] = portable_name(d["source"]) if d.get("source") is not None else None  # no machine paths
     d["obstacle_zone"] = list(d["obstacle_zone"])
     return d

@@ -27,13 +27,13 @@ import zenoh
 from seod_drivers.can_codec import ErrorCounts
 from seod_drivers.frame_codec import FrameFormatError, decode_frame, encode_frame
 
+from seod import resources
 from seod.clock import Clock
-from seod.config import PROJECT_ROOT
 from seod.drivers import DriverContext, DriverStatus, Frame
 
 log = logging.getLogger(__name__)
 
-ZENOH_DIR = PROJECT_ROOT / "config" / "zenoh"
+ZENOH_DIR = resources.zenoh_dir()
 PLANT_CONFIG = ZENOH_DIR / "plant.json5"
 PEER_CONFIG = ZENOH_DIR / "plant_peer.json5"
 

@@ -13,7 +13,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from models.dataset import SectorLayout
+from .dataset import SectorLayout
 
 LANE_SCALE = (4.0, 0.3)  # typical magnitudes of offset (m) and heading (rad): the lane head's units
 CROP_TOP = 16  # camera rows above this are sky for any pose on the road (horizon at row 20)

@@ -10,8 +10,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from models.common import MODELS_DIR
-from models.dataset import CAMERA_SECTORS, LIDAR_SECTORS, RANGE_MAX_M, SectorLayout
+from .common import MODELS_DIR
+from .dataset import CAMERA_SECTORS, LIDAR_SECTORS, RANGE_MAX_M, SectorLayout
 
 DATA = """\
 ## Data

@@ -18,8 +18,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from models.common import MODELS_DIR, export, seed_all, train
-from models.dataset import (
+from .common import MODELS_DIR, export, seed_all, train
+from .dataset import (
     CAMERA_SECTORS,
     LIDAR_SECTORS,
     Samples,
@@ -28,7 +28,7 @@ from models.dataset import (
     metrics,
     sector_labels,
 )
-from models.detectors import CameraDetector, LidarDetector
+from .detectors import CameraDetector, LidarDetector
 
 HELD_OUT_SEED = 1_000_003
 TRAIN_SEED = 11

@@ -22,10 +22,11 @@ import numpy as np
 import torch
 from torch import nn
 
-from models.common import MODELS_DIR, export, seed_all, train
-from models.policy_data import labels, synthetic_features
 from seod.config import DEFAULT_CONFIG, ControllerConfig, load_config
 from seod.controller import EXTRA_FEATURES, feature_count
+
+from .common import MODELS_DIR, export, seed_all, train
+from .policy_data import labels, synthetic_features
 
 HIDDEN = 96
 
@@ -75,9 +76,10 @@ def dagger_states(
 
     from seod_sim.scenario import load_scenario
 
-    from models.closed_loop import drive, safety_shield
     from seod.controller import NeuralController
     from seod.detectors import OnnxDetector
+
+    from .closed_loop import drive, safety_shield
 
     detectors = {n: OnnxDetector(detector_dir / f"{n}_detector.onnx", name=n) for n in ("camera", "lidar")}
     policy = NeuralController(dataclasses.replace(config, kind="neural", model=policy_path))

@@ -35,11 +35,12 @@ from typing import Protocol
 import numpy as np
 import numpy.typing as npt
 
+from seod import resources
 from seod.aggregate import Lane, Theta
-from seod.config import PROJECT_ROOT, ControllerConfig
+from seod.config import ControllerConfig
 from seod.drivers import ActuatorCommand
 
-DEFAULT_POLICY = PROJECT_ROOT / "models" / "policy.onnx"
+DEFAULT_POLICY = resources.model("policy.onnx")
 BEHIND_M = 2.0  # an obstacle is still avoided until it is this far behind the reference point
 EXTRA_FEATURES = 3  # offset, heading, speed after the profile
 

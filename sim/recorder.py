@@ -23,6 +23,8 @@ from seod_sim.autopilot import GroundTruthPolicy
 from seod_sim.scenario import Scenario
 from seod_sim.world import Simulator
 
+from seod.resources import portable_name
+
 
 @dataclass
 class RecordSummary:
@@ -75,7 +77,7 @@ def record_scenario(
         counts = dict(writer.counts)
     meta: dict[str, Any] = {
         "format": "seod-recording/1",
-        "scenario": {"name": scenario.name, "file": str(scenario.source) if scenario.source else None},
+        "scenario": {"name": scenario.name, "file": portable_name(scenario.source) if scenario.source else None},
         "scenario_parameters": asdict_scenario(scenario),
         "seed": sim.seed,
         "dt_s": dt,
@@ -100,7 +102,7 @@ def record_scenario(
             "cantools": _version("cantools"),
             "mcap": _version("mcap"),
         },
-        "dbc": str(codec.path),
+        "dbc": portable_name(codec.path),
     }
     (out / META).write_text(yaml.safe_dump(meta, sort_keys=False), encoding="utf-8")
     return RecordSummary(out, ticks, sim.t, truth.finished, truth.collided, truth.off_road, counts)

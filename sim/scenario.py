@@ -14,10 +14,11 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from seod.config import PROJECT_ROOT, ConfigError, build, in_range, load_yaml, meta, non_negative, positive
+from seod import resources
+from seod.config import ConfigError, build, in_range, load_yaml, meta, non_negative, positive
 from seod.telemetry import RoadGeometry
 
-SCENARIO_DIR = PROJECT_ROOT / "config" / "scenarios"
+SCENARIO_DIR = resources.scenario_dir()
 
 
 @dataclass(frozen=True)

@@ -5,13 +5,13 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from seod import resources
 from seod.aggregate import Aggregate, RadarState
 from seod.config import ControllerConfig, load_config
 from seod.controller import (
@@ -26,7 +26,6 @@ from seod.controller import (
 )
 from seod.inference import InputMismatch
 
-ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ControllerConfig(use_radar=False)
 
 
@@ -118,14 +117,16 @@ def test_radar_objects_are_avoided_when_configured() -> None:
 
 
 def random_features(n: int, seed: int, config: ControllerConfig) -> np.ndarray:
-    from models.policy_data import synthetic_features  # torch-free: training is not a test dependency
+    from seod.share.models.policy_data import (
+        synthetic_features,  # torch-free: training is not a test dependency
+    )
 
     return synthetic_features(n, config, seed)
 
 
 def test_policy_runs_through_onnxruntime_and_clones_the_classical_law() -> None:
     config = load_config().controller
-    card = json.loads((ROOT / "models" / "policy.json").read_text())
+    card = json.loads((resources.model("policy.json")).read_text())
     policy = NeuralController(dataclasses.replace(config, kind="neural"))
     x = random_features(600, seed=424242, config=config)
     pred = np.array([policy.runner.run({"features": f[None]})["command"][0] for f in x])

@@ -10,9 +10,9 @@ from __future__ import annotations
 import dataclasses
 
 import pytest
+from seod.share.models.closed_loop import DriveResult, drive, safety_shield
 from seod_sim.scenario import load_scenario
 
-from models.closed_loop import DriveResult, drive, safety_shield
 from seod.config import load_config
 from seod.controller import ClassicalController, NeuralController
 from seod.detectors import OnnxDetector

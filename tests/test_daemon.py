@@ -9,14 +9,15 @@ import can
 import pytest
 from seod_drivers.can_codec import CanCodec, RadarScanEncoder
 
+from seod import resources
 from seod.clock import VirtualClock
-from seod.config import PROJECT_ROOT, CanConfig, DriverRef, load_config
+from seod.config import CanConfig, DriverRef, load_config
 from seod.daemon import Seod
 from seod.drivers import RadarObject, RadarScan
 from seod.runtime import build_drivers, build_loop
 from seod.telemetry import RerunTelemetry, entity_paths, read_scalars
 
-INPROCESS = PROJECT_ROOT / "config" / "inprocess.yaml"
+INPROCESS = resources.shipped_config("inprocess.yaml")
 
 
 def test_inprocess_drive_summary_is_consistent_and_the_rrd_holds_the_series(tmp_path: Path) -> None:

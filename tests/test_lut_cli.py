@@ -11,15 +11,16 @@ from pathlib import Path
 import pytest
 from seod_tools.lut import main
 
-from seod.config import PROJECT_ROOT, load_config
+from seod import resources
+from seod.config import load_config
 from seod.safety.table import load_table
 
 SEO_LUT = [sys.executable, "-m", "seod_tools.lut"]
 
 SMALL_YAML = """
 vehicle: test
-platform: {root}/config/platforms/px2.yaml
-sensors: {root}/config/sensors.yaml
+platform: {root}/platforms/px2.yaml
+sensors: {root}/sensors.yaml
 pipelines:
   - {{name: radar, subset: critical, period_ms: 20, sensor: navtech_cts350x, driver: sim_radar}}
 safety:
@@ -31,7 +32,7 @@ safety:
 
 def write_config(directory: Path, name: str, sigma: float = 0.48) -> Path:
     path = directory / name
-    path.write_text(SMALL_YAML.format(root=PROJECT_ROOT, sigma=sigma), encoding="utf-8")
+    path.write_text(SMALL_YAML.format(root=resources.config_dir(), sigma=sigma), encoding="utf-8")
     return path
 
 

@@ -18,7 +18,7 @@ import pytest
 from seod_tools import run as run_cli
 from seod_tools.testbed import config_tree
 
-from seod.config import PROJECT_ROOT
+from seod import resources
 from seod.telemetry import read_scalars
 
 BIN = Path(sys.executable).parent
@@ -71,7 +71,7 @@ def test_seod_notifies_systemd_and_stops_cleanly_on_sigterm(tmp_path: Path) -> N
         [
             str(BIN / "seod"),
             "--config",
-            str(PROJECT_ROOT / "config" / "inprocess.yaml"),
+            str(resources.shipped_config("inprocess.yaml")),
             "--no-offload",
             "--rrd",
             str(rrd),

@@ -11,14 +11,14 @@ from pathlib import Path
 import numpy as np
 import onnx
 import pytest
+from seod.share.models.dataset import CAMERA_SECTORS, LIDAR_SECTORS, Samples, generate, metrics, sector_labels
 
-from models.dataset import CAMERA_SECTORS, LIDAR_SECTORS, Samples, generate, metrics, sector_labels
+from seod import resources
 from seod.detectors import OnnxDetector
 from seod.drivers import CameraFrame, LidarFrame
 from seod.inference import InputMismatch
 
-ROOT = Path(__file__).resolve().parent.parent
-MODELS = ROOT / "models"
+MODELS = resources.models_dir()
 FRESH_SEED = 20261212  # neither the training seed nor the model card's held-out seed
 FRESH_FRAMES = 300
 
@@ -107,11 +107,11 @@ def test_models_are_small_opset_17_files() -> None:
         assert {o.domain: o.version for o in model.opset_import}[""] == 17
 
 
-def test_runtime_modules_do_not_import_torch() -> None:
+def test_runtime_modules_do_not_import_torch(tmp_path: Path) -> None:
     code = (
-        "import sys, seod.aggregate, seod.controller, seod.detectors, seod_sim.world, models.closed_loop;"
+        "import sys, seod.aggregate, seod.controller, seod.detectors, seod_sim.world, seod.share.models.closed_loop;"
         "from seod.config import load_config; from seod.controller import make_controller;"
         "make_controller(load_config().controller);"
         "sys.exit('torch' in sys.modules)"
     )
-    subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT, timeout=60)
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=tmp_path, timeout=60)

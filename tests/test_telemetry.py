@@ -8,8 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from seod import resources
 from seod.clock import VirtualClock
-from seod.config import PROJECT_ROOT, load_config
+from seod.config import load_config
 from seod.runtime import build_drivers
 from seod.scheduler import Decision
 from seod.telemetry import (
@@ -124,7 +125,7 @@ def test_the_recording_carries_the_blueprint_the_labels_and_a_true_to_size_scene
 
 
 def test_the_daemon_draws_the_scenario_road_not_a_default() -> None:
-    config = load_config(PROJECT_ROOT / "config" / "inprocess.yaml")  # straight_2: 10.5 m, 3 lanes
+    config = load_config(resources.shipped_config("inprocess.yaml"))  # straight_2: 10.5 m, 3 lanes
     drivers = build_drivers(config, VirtualClock())
     try:
         assert drivers.road == RoadGeometry(100.0, 10.5, 3, 4.6, 1.8)

@@ -6,20 +6,16 @@ import json
 from pathlib import Path
 from typing import Any
 
-from seod_tools.supervise import free_port
-
-from seod.config import PROJECT_ROOT
+from seod import resources
+from seod.ports import free_port
 
 
 def config_tree(tmp: Path, **overrides: Any) -> tuple[Path, list[int]]:
-    """Link the shipped config files and models under `tmp`; write `test.yaml`, the default config
-    with every endpoint (plant, edge, CAN hub) on a free port of 127.0.0.1. Returns it and the ports.
+    """Write `tmp/config/test.yaml`: the shipped default config (`extends: default.yaml`) with every
+    endpoint (plant, edge, CAN hub) on a free port of 127.0.0.1. Returns it and the ports.
     `overrides` are more top-level keys of the variant (e.g. ``scenario=...``)."""
     config = tmp / "config"
     config.mkdir(parents=True)
-    for item in (PROJECT_ROOT / "config").iterdir():
-        (config / item.name).symlink_to(item, target_is_directory=item.is_dir())
-    (tmp / "models").symlink_to(PROJECT_ROOT / "models", target_is_directory=True)
     plant, edge, hub = free_port(), free_port(), free_port()
     (config / "test_vehicle.json5").write_text(
         json.dumps(
@@ -37,7 +33,7 @@ def config_tree(tmp: Path, **overrides: Any) -> tuple[Path, list[int]]:
         return {
             "name": name, "subset": "optimizable", "period_ms": period, "sensor": sensor,
             "driver": f"zenoh_{name}", "driver_options": connect,
-            "model": f"../models/{name}_detector.onnx", "optimization": "offload",
+            "model": str(resources.model(f"{name}_detector.onnx")), "optimization": "offload",
         }  # fmt: skip
 
     variant = {

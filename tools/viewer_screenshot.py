@@ -12,10 +12,12 @@ from __future__ import annotations
 
 import argparse
 import base64
+import contextlib
 import http.server
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -53,6 +55,18 @@ def _wait_http(url: str, timeout_s: float) -> bytes:
             if time.monotonic() > deadline:
                 raise TimeoutError(f"{url} did not answer within {timeout_s:g} s") from None
             time.sleep(0.2)
+
+
+def _stop_group(proc: subprocess.Popen[bytes]) -> None:
+    """Stop a process started with start_new_session=True and everything it spawned (the `rerun`
+    wrapper starts the viewer binary; Chromium its renderers)."""
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(proc.pid, signal.SIGTERM)
+    with contextlib.suppress(subprocess.TimeoutExpired):
+        proc.wait(timeout=10)
+    with contextlib.suppress(ProcessLookupError):  # whatever of the group is left
+        os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
 
 
 def _serve_file(path: Path, port: int) -> http.server.ThreadingHTTPServer:
@@ -159,12 +173,12 @@ def main(argv: list[str] | None = None) -> int:
             [str(rerun), "--web-viewer", "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port", str(web_port),
              "--port", str(free_port())],
             env={**env, "BROWSER": "true"},  # nothing to open: the browser below is ours
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
         )  # fmt: skip
         browser = subprocess.Popen(
             [args.chromium, *CHROMIUM_FLAGS, f"--remote-debugging-port={devtools_port}",
              f"--user-data-dir={tmp}/chromium", f"--window-size={width},{height}", "about:blank"],
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
         )  # fmt: skip
         try:
             _wait_http(f"http://127.0.0.1:{file_port}/recording.rrd", 30)
@@ -176,12 +190,8 @@ def main(argv: list[str] | None = None) -> int:
             png = _capture(page["webSocketDebuggerUrl"], url, args.settle_s, width, height)
         finally:
             files.shutdown()
-            for proc in (browser, viewer):
-                proc.terminate()
-                try:
-                    proc.wait(timeout=10)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
+            for proc in (browser, viewer):  # each in its own session: its helpers go with it
+                _stop_group(proc)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_bytes(png)
     print(f"{args.out}: {len(png)} bytes, {width}x{height}")

@@ -14,9 +14,9 @@ from typing import Any
 
 import zenoh
 
-from seod.config import PROJECT_ROOT
+from seod import resources
 
-ZENOH_CONFIG_DIR = PROJECT_ROOT / "config" / "zenoh"
+ZENOH_CONFIG_DIR = resources.zenoh_dir()
 EDGE_ZENOH = ZENOH_CONFIG_DIR / "edge.json5"
 VEHICLE_ZENOH = ZENOH_CONFIG_DIR / "vehicle.json5"
 _WILDCARDS = ("0.0.0.0", "[::]", "::")

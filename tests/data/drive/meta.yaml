@@ -1,7 +1,7 @@
 format: seod-recording/1
 scenario:
   name: short_drive
-  file: /work/main/tests/data/short_drive.yaml
+  file: short_drive.yaml
 scenario_parameters:
   name: short_drive
   seed: 5
@@ -50,7 +50,7 @@ scenario_parameters:
     angle_noise_std_deg: 0.3
     velocity_noise_std_mps: 0.1
     ego_speed_noise_std_mps: 0.02
-  source: /work/main/tests/data/short_drive.yaml
+  source: short_drive.yaml
 seed: 5
 dt_s: 0.02
 target_speed_mps: 10.495365817665645
@@ -84,4 +84,4 @@ versions:
   python-can: 4.6.1
   cantools: 45.1.0
   mcap: 1.6.0
-dbc: /work/main/config/seod.dbc
+dbc: shipped:config/seod.dbc

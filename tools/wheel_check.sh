@@ -1,0 +1,18 @@
+#!/bin/sh
+# Run from an empty directory with the bin/ of a venv that has only the seod wheel installed
+# (make wheel-check). Every command must work without a checkout; outputs land in this directory.
+set -eu
+B="$1"
+test -z "$(ls -A .)" || { echo "wheel_check: run me in an empty directory" >&2; exit 2; }
+for cmd in seod seo-edge seo-plant seo-lut seo-record seo-replay seo-eval seo-demo seo-run; do
+    "$B/$cmd" --help > /dev/null
+done
+"$B/seo-record" --scenario straight_2 --out rec
+"$B/seo-replay" rec --out d.jsonl
+test -s d.jsonl
+printf 'r,xi,beta,v\n10,3.0,0.0,10\n' > q.csv
+"$B/seo-lut" query q.csv
+"$B/seod" --config "$("$B/python" -c 'import seod.resources as r; print(r.shipped_config("inprocess.yaml"))')" \
+    --no-offload --duration-s 1 --summary-json summary.json > /dev/null
+test -s summary.json
+echo "wheel-check: ok"
