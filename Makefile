@@ -30,8 +30,8 @@ bench: $(STAMP)
 	for b in bench/*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
 
 luts: $(STAMP)
-	$(BIN)/seo-lut build --config config/default.yaml --method path --out models/luts/path.npz
-	$(BIN)/seo-lut build --config config/default.yaml --method lipschitz --out models/luts/lipschitz.npz
+	$(BIN)/seo-lut build --config config/default.yaml --method path --out models/luts/path.npz --force
+	$(BIN)/seo-lut build --config config/default.yaml --method lipschitz --out models/luts/lipschitz.npz --force
 
 # The project's own ONNX models (detectors, neural policy), trained on simulator data with torch (CPU,
 # the `train` extra; ~10 min on 2 cores). The .onnx files and their cards are committed.

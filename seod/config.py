@@ -11,7 +11,7 @@ import dataclasses
 import math
 import types
 import typing
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, TypeVar, get_args, get_origin
@@ -559,14 +559,3 @@ def _check_references(config: Config, path: Path) -> None:
         if p.optimization != "none" and p.model is None:
             raise ConfigError(path, f"{key}.model", f"a model file for optimization {p.optimization!r}")
 
-
-def describe(config: Config) -> Mapping[str, Any]:
-    """A plain summary for logs and `meta.yaml` files."""
-    return {
-        "vehicle": config.vehicle,
-        "source": str(config.source),
-        "tau_ms": config.runtime.tau_ms,
-        "pipelines": [
-            dataclasses.asdict(p) | {"model": str(p.model) if p.model else None} for p in config.pipelines
-        ],
-    }

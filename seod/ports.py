@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import socket
-import time
 
 
 def free_port() -> int:
@@ -13,14 +12,3 @@ def free_port() -> int:
         port: int = s.getsockname()[1]
         return port
 
-
-def wait_listening(port: int, host: str = "127.0.0.1", timeout_s: float = 10.0) -> None:
-    """Block until something accepts TCP connections on host:port; TimeoutError otherwise."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-            s.settimeout(0.2)
-            if s.connect_ex((host, port)) == 0:
-                return
-        time.sleep(0.05)
-    raise TimeoutError(f"nothing listens on {host}:{port} after {timeout_s:g} s")

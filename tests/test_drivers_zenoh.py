@@ -15,7 +15,7 @@ import pytest
 import zenoh
 from seod_drivers.can_bus import open_bus
 from seod_drivers.can_codec import ActuatorCodec, CanCodec
-from seod_drivers.can_hub import CanHub, free_port
+from seod_drivers.can_hub import CanHub
 from seod_drivers.can_radar import CanRadarSource
 from seod_drivers.zenoh_frames import (
     PEER_CONFIG,
@@ -31,6 +31,7 @@ from seod_sim.world import Simulator
 from seod.clock import MonotonicClock, VirtualClock
 from seod.config import CanConfig, load_config
 from seod.drivers import ActuatorCommand, CameraFrame, DriverContext, GroundTruth, LidarFrame, create_driver
+from seod.ports import free_port
 
 
 @pytest.fixture

@@ -20,9 +20,10 @@ from seod_tools.edge import parse_args, served_models
 from test_inference_models import detector_model, detector_reference, reshape_model, smooth_image
 
 from seod.offload import codec
-from seod.offload.process import EdgeProcess, free_port
+from seod.offload.process import EdgeProcess
 from seod.offload.server import offload_key
 from seod.offload.session import VEHICLE_ZENOH, open_session
+from seod.ports import free_port
 
 pytestmark = pytest.mark.integration
 

@@ -133,5 +133,21 @@ def test_query_rejects_corrupted_and_missing_files(built: tuple[Path, Path], tmp
     proc = run(["query", "--config", str(config), "--lut", str(broken)], "12,3,0,10\n")
     assert proc.returncode == 2 and "not a readable seod table file" in proc.stderr
     proc = run(["query", "--config", str(config), "--lut", str(tmp_path / "none.npz")], "12,3,0,10\n")
-    assert proc.returncode == 2 and "no such table file" in proc.stderr
+    assert proc.returncode == 2 and "none.npz: no such file" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
     assert main(["query", "--config", str(tmp_path / "none.yaml")]) == 2
+
+
+def test_build_writes_only_where_out_says_and_never_over_a_file(built: tuple[Path, Path]) -> None:
+    config, out = built
+    proc = run(["build", "--config", str(config)])
+    assert proc.returncode == 2 and "--out" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    before = out.read_bytes()
+    proc = run(["build", "--config", str(config), "--method", "path", "--out", str(out), "--workers", "1"])
+    assert proc.returncode == 2 and "exists; pass --force" in proc.stderr
+    assert out.read_bytes() == before
+    proc = run(
+        ["build", "--config", str(config), "--method", "path", "--out", str(out), "--workers", "1", "--force"]
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert load_table(out, load_config(config).safety, "path").values.shape

@@ -20,7 +20,7 @@ from seod.energy import EnergyLedger, ModelEnergy, WifiRadio
 from seod.inference import OnnxRunner
 from seod.offload.channel import EmulatedChannel, MovingAverage, ResponseEstimator
 from seod.offload.client import OffloadClient
-from seod.offload.process import EdgeProcess, free_port
+from seod.offload.process import EdgeProcess
 from seod.offload.session import (
     EDGE_ZENOH,
     VEHICLE_ZENOH,
@@ -29,6 +29,7 @@ from seod.offload.session import (
     load_zenoh_config,
     open_session,
 )
+from seod.ports import free_port
 
 
 def test_rayleigh_rates_are_seeded_and_have_the_rayleigh_mean() -> None:

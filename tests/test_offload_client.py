@@ -23,8 +23,9 @@ from seod.config import OffloadConfig
 from seod.energy import EnergyLedger, ModelEnergy, WifiRadio
 from seod.inference import OnnxRunner
 from seod.offload.client import OffloadClient, OffloadError, fallback_deadline
-from seod.offload.process import EdgeProcess, free_port
+from seod.offload.process import EdgeProcess
 from seod.offload.session import VEHICLE_ZENOH, open_session
+from seod.ports import free_port
 from seod.scheduler import Decision, ModelSpec, Scheduler
 
 pytestmark = pytest.mark.integration

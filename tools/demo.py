@@ -10,11 +10,11 @@ from __future__ import annotations
 import argparse
 import functools
 import math
-import sys
-from pathlib import Path
+
+from seod_tools import cli
 
 from seod.clock import Ratekeeper, VirtualClock
-from seod.config import DEFAULT_CONFIG, ConfigError, load_config
+from seod.config import load_config
 from seod.energy import EnergyLedger
 from seod.scheduler import Scheduler
 
@@ -26,19 +26,22 @@ def head_on_delta_max(distance_m: float, speed_mps: float, r_bar: float = 4.0, s
     return max(0.0, (distance_m - r_min) / speed_mps)
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="seo-demo", description=__doc__.splitlines()[0])
-    parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG)
-    parser.add_argument("--speed-kmh", type=float, default=40.0)
-    parser.add_argument("--road-m", type=float, default=100.0)
-    parser.add_argument("--obstacle-m", type=float, default=80.0)
-    args = parser.parse_args(argv)
-    try:
-        config = load_config(args.config)
-    except ConfigError as exc:
-        print(f"seo-demo: {exc}", file=sys.stderr)
-        return 2
+def parser() -> argparse.ArgumentParser:
+    p = cli.parser("seo-demo", __doc__.split("\n\n")[0])
+    cli.add_config(p)
+    p.add_argument("--speed-kmh", type=cli.positive_float, default=40.0, help="constant speed (default: 40)")
+    p.add_argument("--road-m", type=cli.positive_float, default=100.0, help="road length (default: 100)")
+    p.add_argument(
+        "--obstacle-m",
+        type=cli.non_negative_float,
+        default=80.0,
+        help="obstacle position on the road (default: 80)",
+    )
+    return p
 
+
+def demo(args: argparse.Namespace) -> int:
+    config = load_config(args.config)
     clock = VirtualClock()
     keeper = Ratekeeper(config.runtime.tau_s, clock)
     scheduler = Scheduler.from_config(config)
@@ -71,6 +74,10 @@ def main(argv: list[str] | None = None) -> int:
         f"{'combined':<10}{ledger.baseline_j:>12.3f}{ledger.seo_j:>10.3f}{summary['gain']['combined']:>8.1%}"
     )
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    return cli.run(parser(), demo, argv)
 
 
 if __name__ == "__main__":

@@ -1,9 +1,11 @@
 """seo-lut: build the safety expiration table T, or query it (SEO.md §4).
 
-    seo-lut build [--config F] [--method path|lipschitz] [--out F] [--workers N]
+    seo-lut build --out F [--config F] [--method path|lipschitz] [--workers N] [--force]
     seo-lut query [--config F] [--lut F] [--method path|lipschitz] [CSV]
 
-`query` reads rows `r,xi,beta,v` (header optional) from CSV or stdin and prints one JSON object per row.
+`build` writes only where `--out` says and never over an existing file without `--force` (the shipped
+tables change through `make luts`). `query` reads rows `r,xi,beta,v` (header optional) from CSV or
+stdin and prints one JSON object per row.
 """
 
 from __future__ import annotations
@@ -20,31 +22,37 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import TextIO
 
+from seod_tools import cli
 from tqdm import tqdm
 
-from seod.config import DEFAULT_CONFIG, ConfigError, SafetyConfig, load_config
+from seod.config import SafetyConfig, load_config
 from seod.safety.expiration import Method
-from seod.safety.table import ExpirationTable, LutError, build_table, build_work, load_table
+from seod.safety.table import ExpirationTable, build_table, build_work, load_table
 
 FIELDS = ("r", "xi", "beta", "v")
 
 
-class InputError(ValueError):
+class InputError(cli.UsageError):
     """A query row that is not four finite numbers in range."""
 
 
-def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="seo-lut", description=__doc__.split("\n\n")[0])
-    sub = p.add_subparsers(dest="command", required=True)
+def parser() -> argparse.ArgumentParser:
+    p = cli.parser("seo-lut", __doc__.split("\n\n")[0])
+    sub = cli.subparsers(p)
     b = sub.add_parser("build", help="build a table from the configured safety parameters")
     q = sub.add_parser("query", help="print Δmax for rows r,xi,beta,v")
     for s in (b, q):
-        s.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="vehicle config (YAML)")
-        s.add_argument("--method", choices=("path", "lipschitz"), help="default: safety.method")
-    b.add_argument("--out", type=Path, help="output .npz; default: the configured/shipped table")
-    b.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1), help="processes")
-    q.add_argument("--lut", type=Path, help="table file; default: the configured table")
-    q.add_argument("csv", nargs="?", type=Path, help="CSV file; default: stdin")
+        cli.add_config(s)
+        s.add_argument(
+            "--method", choices=("path", "lipschitz"), help="expiration method (default: safety.method)"
+        )
+    b.add_argument("--out", type=Path, required=True, help="output .npz file")
+    b.add_argument("--force", action="store_true", help="replace --out if it exists")
+    b.add_argument(
+        "--workers", type=cli.positive_int, default=min(2, os.cpu_count() or 1), help="processes (default: 2)"
+    )
+    q.add_argument("--lut", type=cli.existing_file, help="table file (default: the configured table)")
+    q.add_argument("csv", nargs="?", type=cli.existing_file, help="CSV file (default: stdin)")
     return p
 
 
@@ -59,7 +67,9 @@ def _safety(config: Path, method: str | None) -> SafetyConfig:
 def build(args: argparse.Namespace) -> int:
     cfg = _safety(args.config, args.method)
     method: Method = cfg.method
-    out: Path = args.out or cfg.lut_path
+    out: Path = args.out
+    if out.exists() and not args.force:
+        raise cli.UsageError(f"{out} exists; pass --force to replace it")
     start = time.monotonic()
     with tqdm(total=build_work(cfg, method), unit="node", unit_scale=True, desc=f"T[{method}]") as bar:
         table = build_table(cfg, method, out, workers=max(1, args.workers), progress=bar.update)
@@ -128,12 +138,7 @@ def query(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
-    try:
-        return build(args) if args.command == "build" else query(args)
-    except (ConfigError, LutError, InputError) as exc:
-        print(f"seo-lut: error: {exc}", file=sys.stderr)
-        return 2
+    return cli.run(parser(), lambda args: build(args) if args.command == "build" else query(args), argv)
 
 
 if __name__ == "__main__":

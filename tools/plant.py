@@ -1,7 +1,7 @@
 """seo-plant: the simulated vehicle as its own process — radar out / actuators in over CAN, camera,
 LiDAR and ground truth out over Zenoh, in real time. Stops on SIGTERM/SIGINT or after --duration-s.
 
-    python -m can_remote -i virtual -c vbus -H 127.0.0.1 -p 54701 &
+    python -m can_remote -i virtual -c vbus -H 127.0.0.1 -p 54701 &     # or seod_drivers.can_hub.CanHub
     seo-plant --scenario straight_2 --can-interface remote --can-channel ws://127.0.0.1:54701/ \
               --zenoh-listen tcp/127.0.0.1:7450 --duration-s 10
 
@@ -12,53 +12,73 @@ from __future__ import annotations
 
 import argparse
 import json
-import logging
 import signal
 import sys
-from pathlib import Path
 from types import FrameType
 
+from seod_tools import cli
+
 from seod.clock import MonotonicClock
-from seod.config import DEFAULT_CONFIG, CanConfig, ConfigError, load_config
+from seod.config import CanConfig, load_config
+
+
+def parser() -> argparse.ArgumentParser:
+    from seod_drivers.zenoh_frames import PLANT_CONFIG
+
+    p = cli.parser("seo-plant", __doc__.split("\n\n")[0])
+    cli.add_config(p)
+    p.add_argument(
+        "--scenario", default=None, help="scenario file or name (default: the config's, else straight_0)"
+    )
+    p.add_argument("--seed", type=int, default=None, help="obstacle seed (default: the scenario's)")
+    p.add_argument("--vehicle", default=None, help="vehicle name in the Zenoh keys (default: the config's)")
+    cli.add_tau(p)
+    p.add_argument(
+        "--can-interface",
+        choices=["socketcan", "virtual", "remote"],
+        default=None,
+        help="default: the config's",
+    )
+    p.add_argument(
+        "--can-channel",
+        default=None,
+        help="vcan0, a virtual channel or ws://127.0.0.1:PORT/ (default: the config's)",
+    )
+    cli.add_zenoh(p, PLANT_CONFIG)
+    p.add_argument("--no-zenoh", action="store_true", help="CAN only: no camera, LiDAR or ground truth out")
+    cli.add_duration(
+        p, "stop after this long (s; default: until SIGTERM or the episode's end with --exit-at-end)"
+    )
+    p.add_argument(
+        "--command-timeout-ms",
+        type=cli.positive_float,
+        default=200.0,
+        help="no actuator command for this long: --until-command takes over (default: 200)",
+    )
+    p.add_argument(
+        "--until-command",
+        choices=["autopilot", "coast", "brake"],
+        default="autopilot",
+        help="who drives before the first command and after a timeout (default: autopilot)",
+    )
+    p.add_argument("--exit-at-end", action="store_true", help="stop when the episode ends")
+    return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="seo-plant", description=__doc__.splitlines()[0])
-    parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="vehicle config (name, τ, CAN)")
-    parser.add_argument(
-        "--scenario", default=None, help="scenario file or name (default: config's, else straight_0)"
-    )
-    parser.add_argument("--seed", type=int, default=None)
-    parser.add_argument("--vehicle", default=None, help="vehicle name in the Zenoh keys (default: config's)")
-    parser.add_argument("--tau-ms", type=float, default=None, help="tick period (default: config's τ)")
-    parser.add_argument("--can-interface", choices=["socketcan", "virtual", "remote"], default=None)
-    parser.add_argument("--can-channel", default=None)
-    parser.add_argument("--zenoh-config", type=Path, default=None, help="default: config/zenoh/plant.json5")
-    parser.add_argument("--zenoh-listen", default=None, help="endpoint, e.g. tcp/127.0.0.1:7450")
-    parser.add_argument("--no-zenoh", action="store_true", help="CAN only")
-    parser.add_argument("--duration-s", type=float, default=None)
-    parser.add_argument("--command-timeout-ms", type=float, default=200.0)
-    parser.add_argument("--until-command", choices=["autopilot", "coast", "brake"], default="autopilot")
-    parser.add_argument("--exit-at-end", action="store_true", help="stop when the episode ends")
-    parser.add_argument("-v", "--verbose", action="store_true")
-    args = parser.parse_args(argv)
-    logging.basicConfig(
-        level=logging.INFO if args.verbose else logging.WARNING, format="%(name)s: %(message)s"
-    )
+    return cli.run(parser(), plant, argv)
 
+
+def plant(args: argparse.Namespace) -> int:
     import zenoh
     from seod_drivers.can_bus import open_bus
-    from seod_drivers.zenoh_frames import PLANT_CONFIG, ZenohFramePublisher, zenoh_config
+    from seod_drivers.zenoh_frames import ZenohFramePublisher, zenoh_config
     from seod_sim.plant import Plant
     from seod_sim.scenario import load_scenario
     from seod_sim.world import Simulator
 
-    try:
-        config = load_config(args.config)
-        scenario = load_scenario(args.scenario or config.scenario or "straight_0")
-    except ConfigError as exc:
-        print(f"seo-plant: {exc}", file=sys.stderr)
-        return 2
+    config = load_config(args.config)
+    scenario = load_scenario(args.scenario or config.scenario or "straight_0")
     can_cfg = CanConfig(
         interface=args.can_interface or config.can.interface,
         channel=args.can_channel or config.can.channel,
@@ -68,14 +88,17 @@ def main(argv: list[str] | None = None) -> int:
     try:
         bus = open_bus(can_cfg)
     except Exception as exc:  # python-can raises several kinds (CanError, OSError, ValueError …)
-        print(f"seo-plant: cannot open CAN {can_cfg.interface}:{can_cfg.channel}: {exc}", file=sys.stderr)
-        return 3
+        raise cli.UsageError(f"cannot open CAN {can_cfg.interface}:{can_cfg.channel}: {exc}") from None
     session = None
     publisher = None
     try:
         if not args.no_zenoh:
-            listen = [args.zenoh_listen] if args.zenoh_listen else None
-            session = zenoh.open(zenoh_config(args.zenoh_config or PLANT_CONFIG, listen=listen))
+            try:
+                session = zenoh.open(zenoh_config(args.zenoh_config, listen=args.zenoh_listen))
+            except (zenoh.ZError, ValueError) as exc:  # ValueError: an endpoint off loopback
+                raise cli.UsageError(
+                    f"cannot open the Zenoh session ({args.zenoh_config.name}): {exc}"
+                ) from None
             publisher = ZenohFramePublisher(
                 session, args.vehicle or config.vehicle, config.offload.key_prefix
             )

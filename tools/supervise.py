@@ -9,7 +9,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 
 
@@ -38,12 +38,6 @@ class Supervisor:
         )
         self.children.append((name, proc))
         return proc
-
-    def check_alive(self) -> None:
-        for name, proc in self.children:
-            if proc.poll() is not None:
-                hint = f" (see {self.log_dir / (name + '.log')})" if self.log_dir else ""
-                raise RuntimeError(f"{name} exited early with code {proc.returncode}{hint}")
 
     def stop_all(self) -> None:
         for _, proc in reversed(self.children):
@@ -82,38 +76,7 @@ def wait_for_port(
     raise TimeoutError(f"nothing listens on {host}:{port} after {timeout_s:g} s")
 
 
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
-
-
 def bin_path(name: str) -> str:
     """A console script of this environment (next to the running interpreter)."""
     candidate = Path(sys.executable).parent / name
     return str(candidate) if candidate.exists() else name
-
-
-@contextlib.contextmanager
-def can_hub(port: int, channel: str = "vbus") -> Iterator[subprocess.Popen[bytes]]:
-    """A python-can-remote hub on 127.0.0.1:port over an in-process virtual bus."""
-    with Supervisor() as group:
-        proc = group.start(
-            "can-hub",
-            [
-                sys.executable,
-                "-m",
-                "can_remote",
-                "-i",
-                "virtual",
-                "-c",
-                channel,
-                "-H",
-                "127.0.0.1",
-                "-p",
-                str(port),
-            ],
-        )
-        wait_for_port("127.0.0.1", port, proc=proc)
-        yield proc

@@ -1,0 +1,142 @@
+"""The one CLI convention (seod_tools.cli): --version/--help, checked values, one-line errors, exit codes."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from seod_tools import cli
+
+from seod import __version__
+from seod.config import ConfigError
+
+# Commands on the convention: console script → module with parser() and main().
+COMMANDS = {"seo-demo": "seod_tools.demo", "seo-lut": "seod_tools.lut", "seo-plant": "seod_tools.plant"}
+BIN = Path(sys.executable).parent
+
+
+def run(command: str, *args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [str(BIN / command), *args], capture_output=True, text=True, timeout=60, check=False, cwd=cwd
+    )
+
+
+def one_line_error(proc: subprocess.CompletedProcess[str], command: str) -> str:
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    head, sep, _ = lines[0].partition(": error: ")
+    assert sep and head.split()[0] == command, lines[0]  # `seo-lut query: error: …` for a sub-command
+    assert "Traceback" not in proc.stderr
+    return lines[0]
+
+
+def _actions(p: argparse.ArgumentParser) -> list[tuple[str, argparse.Action]]:
+    found = [(p.prog, a) for a in p._actions]
+    for a in p._actions:
+        if isinstance(a, argparse._SubParsersAction):
+            for sub in a.choices.values():
+                found += _actions(sub)
+    return found
+
+
+@pytest.mark.parametrize("command", sorted(COMMANDS))
+def test_version_and_help_exit_0(command: str, tmp_path: Path) -> None:
+    proc = run(command, "--version", cwd=tmp_path)
+    assert proc.returncode == 0 and proc.stdout.strip() == f"{command} (seod) {__version__}"
+    proc = run(command, "--help", cwd=tmp_path)
+    assert proc.returncode == 0 and "--verbose" in proc.stdout and "--quiet" in proc.stdout
+
+
+@pytest.mark.parametrize("command", sorted(COMMANDS))
+def test_every_option_has_help_text(command: str) -> None:
+    p = importlib.import_module(COMMANDS[command]).parser()
+    missing = [
+        f"{prog} {a.option_strings or a.dest}"
+        for prog, a in _actions(p)
+        if not a.help and not isinstance(a, argparse._SubParsersAction)
+    ]
+    assert missing == []
+
+
+@pytest.mark.parametrize(
+    ("command", "args", "expected"),
+    [
+        ("seo-demo", ["--speed-kmh", "-3"], "expected a number > 0"),
+        ("seo-demo", ["--road-m", "nan"], "expected a finite number"),
+        ("seo-plant", ["--duration-s", "-3"], "expected a number > 0"),
+        ("seo-plant", ["--tau-ms", "fast"], "expected a number"),
+        ("seo-lut", ["build", "--out", "t.npz", "--workers", "0"], "expected an integer > 0"),
+        ("seo-demo", ["--no-such-flag"], "unrecognized arguments"),
+        ("seo-demo", ["--verbose", "--quiet"], "not allowed with"),
+    ],
+)
+def test_a_bad_flag_value_is_one_line_and_exit_2(
+    command: str, args: list[str], expected: str, tmp_path: Path
+) -> None:
+    proc = run(command, *args, cwd=tmp_path)
+    assert proc.returncode == 2
+    assert expected in one_line_error(proc, command)
+
+
+@pytest.mark.parametrize(
+    ("command", "args"),
+    [
+        ("seo-demo", ["--config", "absent.yaml"]),
+        ("seo-plant", ["--config", "absent.yaml"]),
+        ("seo-lut", ["query", "absent.csv"]),
+        ("seo-lut", ["query", "--lut", "absent.npz"]),
+    ],
+)
+def test_a_missing_input_file_is_one_line_and_exit_2(command: str, args: list[str], tmp_path: Path) -> None:
+    proc = run(command, *args, cwd=tmp_path)
+    assert proc.returncode == 2
+    assert "absent." in one_line_error(proc, command)
+
+
+def test_an_invalid_config_is_one_line_naming_file_and_key(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("extends: default.yaml\nruntime: {tau_ms: -20}\n", encoding="utf-8")
+    proc = run("seo-demo", "--config", str(bad), cwd=tmp_path)
+    assert proc.returncode == 2
+    line = one_line_error(proc, "seo-demo")
+    assert "bad.yaml" in line and "runtime.tau_ms" in line
+
+
+def _job_raising(exc: BaseException) -> int:
+    raise exc
+
+
+@pytest.mark.parametrize(
+    ("exc", "code"),
+    [
+        (cli.UsageError("bad value"), cli.EXIT_USAGE),
+        (ConfigError(Path("c.yaml"), "k", "a number", "x"), cli.EXIT_USAGE),
+        (cli.JobFailed("the drive collided"), cli.EXIT_FAILED),
+        (cli.DamagedInput("can.log: damaged at byte 12"), cli.EXIT_DAMAGED),
+        (RuntimeError("surprise"), cli.EXIT_FAILED),
+    ],
+)
+def test_run_maps_exceptions_to_exit_codes_with_one_line(
+    exc: BaseException, code: int, capsys: pytest.CaptureFixture[str]
+) -> None:
+    p = cli.parser("seo-x", "test")
+    assert cli.run(p, lambda args: _job_raising(exc), []) == code
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("seo-x: error: ")
+
+
+def test_verbose_shows_the_traceback_of_an_unexpected_error(capsys: pytest.CaptureFixture[str]) -> None:
+    p = cli.parser("seo-x", "test")
+    assert cli.run(p, lambda args: _job_raising(RuntimeError("surprise")), ["-v"]) == cli.EXIT_FAILED
+    assert "Traceback" in capsys.readouterr().err
+
+
+def test_run_returns_the_jobs_code_and_0_for_none() -> None:
+    p = cli.parser("seo-x", "test")
+    assert cli.run(p, lambda args: None, []) == 0
+    assert cli.run(p, lambda args: 1, []) == 1
+    assert cli.run(p, lambda args: 0, ["--bogus"]) == cli.EXIT_USAGE

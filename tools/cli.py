@@ -1,0 +1,221 @@
+"""The one command-line convention of every seod command.
+
+- `--version`, `--help` (every option has a help text), `-v/--verbose` (DEBUG), `-q/--quiet` (only
+  warnings and errors; twice: only errors); one log format on stderr.
+- One name per concept: `--config`, `--duration-s`, `--tau-ms`, `--out`, `--seed`.
+- Exit codes, the same everywhere (README, "Exit codes"):
+  0 ok · 1 the job failed (a drive that collided, a replay that differs, a process that died) ·
+  2 usage or config error (a bad flag value, a missing or invalid input file) ·
+  3 damaged input (a truncated or corrupt recording; what could be read was processed).
+- A user's mistake is one line on stderr — `PROG: error: WHAT` — never a traceback; an unexpected
+  error is one line too, with the traceback only under `-v`.
+
+A command builds its parser with `parser()`, adds its options (the `add_*` helpers and the checked
+types below), and hands its job to `run()`, which sets up logging and maps exceptions to exit codes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import os
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import NoReturn
+
+from seod import __version__
+
+EXIT_OK = 0
+EXIT_FAILED = 1
+EXIT_USAGE = 2
+EXIT_DAMAGED = 3
+
+LOG_FORMAT = "%(asctime)s %(levelname)s %(name)s: %(message)s"
+
+log = logging.getLogger(__name__)
+
+
+class UsageError(Exception):
+    """A user's mistake in flags, values or input files: exit 2."""
+
+
+class JobFailed(Exception):
+    """The job ran and failed (a collision in a drive that must not collide, a replay difference): exit 1."""
+
+
+class DamagedInput(Exception):
+    """An input file is damaged; what could be read was processed: exit 3."""
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse, but a usage error is one line (`PROG: error: WHAT (see PROG --help)`), exit 2."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def parser(prog: str, description: str, *, epilog: str | None = None) -> Parser:
+    """A command's parser with --version, -v/--verbose and -q/--quiet."""
+    p = Parser(
+        prog=prog,
+        description=description,
+        epilog=epilog,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--version", action="version", version=f"{prog} (seod) {__version__}")
+    verbosity = p.add_mutually_exclusive_group()
+    verbosity.add_argument("-v", "--verbose", action="count", default=0, help="more log output (debug)")
+    verbosity.add_argument(
+        "-q", "--quiet", action="count", default=0, help="less log output: warnings and errors (-qq: errors)"
+    )
+    return p
+
+
+def subparsers(p: argparse.ArgumentParser) -> argparse._SubParsersAction[Parser]:
+    """Sub-commands whose parsers follow the convention too (one-line errors)."""
+    return p.add_subparsers(dest="command", required=True, parser_class=Parser)
+
+
+# --- checked value types (argparse turns their ValueError/ArgumentTypeError into one usage line) -------
+
+
+def _number(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return value
+
+
+def positive_float(text: str) -> float:
+    value = _number(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
+    return value
+
+
+def non_negative_float(text: str) -> float:
+    value = _number(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
+    return value
+
+
+def positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"expected an integer > 0, got {text!r}")
+    return value
+
+
+def existing_file(text: str) -> Path:
+    path = Path(text).expanduser()
+    if not path.is_file():
+        raise argparse.ArgumentTypeError(f"{text}: no such file")
+    return path
+
+
+def existing_dir(text: str) -> Path:
+    path = Path(text).expanduser()
+    if not path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text}: no such directory")
+    return path
+
+
+# --- the shared options ---------------------------------------------------------------------------------
+
+
+def add_config(p: argparse.ArgumentParser) -> None:
+    from seod.config import DEFAULT_CONFIG
+
+    p.add_argument(
+        "--config",
+        type=existing_file,
+        default=DEFAULT_CONFIG,
+        help="vehicle config (YAML; default: the shipped default.yaml)",
+    )
+
+
+def add_duration(p: argparse.ArgumentParser, what: str = "stop after this long (s)") -> None:
+    p.add_argument("--duration-s", type=positive_float, default=None, help=what)
+
+
+def add_tau(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--tau-ms", type=positive_float, default=None, help="tick period τ (default: the config's)"
+    )
+
+
+def add_zenoh(p: argparse.ArgumentParser, default: Path) -> None:
+    """--zenoh-config FILE and --zenoh-listen ENDPOINT (repeatable): the same names in every command."""
+    p.add_argument(
+        "--zenoh-config",
+        type=existing_file,
+        default=default,
+        help=f"Zenoh JSON5 config (default: {default.name})",
+    )
+    p.add_argument(
+        "--zenoh-listen",
+        action="append",
+        metavar="ENDPOINT",
+        help="listen here instead of the config's endpoints (repeatable), e.g. tcp/127.0.0.1:7450",
+    )
+
+
+def setup_logging(verbose: int = 0, quiet: int = 0) -> None:
+    level = logging.DEBUG if verbose else {0: logging.INFO, 1: logging.WARNING}.get(quiet, logging.ERROR)
+    logging.basicConfig(level=level, format=LOG_FORMAT, stream=sys.stderr, force=True)
+
+
+def fail(prog: str, message: str) -> None:
+    print(f"{prog}: error: {message}", file=sys.stderr)
+
+
+def run(
+    p: argparse.ArgumentParser,
+    job: Callable[[argparse.Namespace], int | None],
+    argv: Sequence[str] | None = None,
+) -> int:
+    """Parse, set up logging, run `job(args)`; map what it raises to the exit codes above."""
+    from seod.config import ConfigError
+    from seod.drivers import DriverError
+    from seod.safety.table import LutError
+
+    try:
+        args = p.parse_args(argv)
+    except SystemExit as exc:  # --help, --version, a usage error: already printed; return its code
+        return exc.code if isinstance(exc.code, int) else EXIT_USAGE
+    setup_logging(getattr(args, "verbose", 0), getattr(args, "quiet", 0))
+    try:
+        code = job(args)
+    except (UsageError, ConfigError, LutError) as exc:
+        fail(p.prog, str(exc))
+        return EXIT_USAGE
+    except DriverError as exc:  # a bus or session the config names that cannot be opened
+        fail(p.prog, str(exc))
+        return EXIT_USAGE
+    except DamagedInput as exc:
+        fail(p.prog, str(exc))
+        return EXIT_DAMAGED
+    except JobFailed as exc:
+        fail(p.prog, str(exc))
+        return EXIT_FAILED
+    except KeyboardInterrupt:
+        fail(p.prog, "interrupted")
+        return 130
+    except BrokenPipeError:  # the reader went away (`| head`): nothing more to say to it
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_FAILED
+    except Exception as exc:  # a bug or an environment problem: still one line unless asked for more
+        if getattr(args, "verbose", 0):
+            log.exception("unexpected error")
+        fail(p.prog, f"{type(exc).__name__}: {exc} (run with -v for the traceback)")
+        return EXIT_FAILED
+    return EXIT_OK if code is None else code
