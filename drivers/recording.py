@@ -227,7 +227,7 @@ class RecordingWriter:
 
     def close(self) -> None:
         self.can_logger.stop()
-        self.mcap.finish()
+        self.mcap.finish()  # type: ignore[no-untyped-call]
         self._mcap_file.close()
 
     def __enter__(self) -> RecordingWriter:

@@ -132,7 +132,7 @@ class ZenohFrameSource:
 
     def close(self) -> None:
         with contextlib.suppress(zenoh.ZError):
-            self._sub.undeclare()
+            self._sub.undeclare()  # type: ignore[no-untyped-call]
 
 
 class ZenohFramePublisher:
@@ -171,7 +171,7 @@ class _SharedSession:
     def release(self) -> None:
         self.users -= 1
         if self.users <= 0:
-            self.session.close()
+            self.session.close()  # type: ignore[no-untyped-call]
 
 
 class _OwnedSource(ZenohFrameSource):

@@ -150,10 +150,11 @@ class Seod:
             self.stats.collisions = int(truth.collided)
             self.stats.off_road = int(truth.off_road)
             self.stats.finished = truth.finished
-        image = None
-        camera = self._frames.get("camera")
-        if isinstance(camera, CameraFrame) and record.decisions.get("camera") in ("compute", "fallback"):
-            image = camera.image
+        image = None  # the frame of the first camera pipeline (config order) that was used this tick
+        for name, frame in self._frames.items():
+            if isinstance(frame, CameraFrame) and record.decisions.get(name) in ("compute", "fallback"):
+                image = frame.image
+                break
         self.telemetry.log_tick(record, scene, image)
         if record.stale and record.new_window and (record.tick == 0 or not self._was_stale):
             self.telemetry.event(record.tick, "critical state stale: δmax = 0")

@@ -70,9 +70,9 @@ def record_scenario(
             if step.radar is not None:
                 for frame in radar.encode(step.radar, timestamp=step.radar.timestamp):
                     writer.write_can(frame)
-            for frame in (step.camera, step.lidar, truth):
-                if frame is not None:
-                    writer.write_frame(frame)
+            for sensor_frame in (step.camera, step.lidar, truth):
+                if sensor_frame is not None:
+                    writer.write_frame(sensor_frame)
             ticks += 1
         counts = dict(writer.counts)
     meta: dict[str, Any] = {

@@ -131,3 +131,37 @@ def test_the_daemon_draws_the_scenario_road_not_a_default() -> None:
         assert drivers.road == RoadGeometry(100.0, 10.5, 3, 4.6, 1.8)
     finally:
         drivers.close()
+
+
+def test_pipeline_names_come_from_the_config(tmp_path: Path) -> None:
+    from seod.daemon import Seod
+    from seod.runtime import build_loop
+
+    models = resources.models_dir()
+    config_file = tmp_path / "renamed.yaml"
+    config_file.write_text(
+        f"""extends: inprocess.yaml
+pipelines:
+  - {{name: front_radar, subset: critical, period_ms: 20, sensor: navtech_cts350x, driver: sim_radar}}
+  - {{name: front_cam, subset: optimizable, period_ms: 20, sensor: zed, driver: sim_camera, power: camera,
+     model: {models / "camera_detector.onnx"}, optimization: gating}}
+  - {{name: roof_lidar, subset: optimizable, period_ms: 40, sensor: velodyne_hdl32e, driver: sim_lidar,
+     power: lidar, model: {models / "lidar_detector.onnx"}, optimization: gating}}
+""",
+        encoding="utf-8",
+    )
+    config = load_config(config_file)
+    clock = VirtualClock()
+    rrd = tmp_path / "run.rrd"
+    daemon = Seod.from_drivers(
+        build_loop(config, clock),
+        build_drivers(config, clock),
+        clock,
+        telemetry=RerunTelemetry(rrd, recording_id="t"),
+    )
+    daemon.run(duration_s=1.0)
+    summary = daemon.summary()
+    daemon.close()
+    assert set(summary["gain"]["per_model"]) == {"front_cam", "roof_lidar"}
+    paths = entity_paths(rrd)
+    assert {"/decision/front_cam", "/decision/roof_lidar", "/camera/image"} <= set(paths)

@@ -18,6 +18,7 @@ from tqdm import tqdm
 
 from seod import evaluation as ev
 from seod import strict_json
+from seod.closed_loop import OUTCOMES
 from seod.config import DEFAULT_CONFIG, Config, ConfigError, load_config
 from seod.safety.table import LutError
 
@@ -102,7 +103,7 @@ def run_protocol(args: argparse.Namespace) -> int:
     (args.out / "tables.md").write_text(tables)
     plots = ev.plot(cells, args.out)
     print(tables)
-    counts = {o: sum(c.outcomes[o] for c in cells) for o in ev.OUTCOMES}
+    counts = {o: sum(c.outcomes[o] for c in cells) for o in OUTCOMES}
     print(f"{len(results)} drives ({counts}), {wall:.1f} s wall")
     print(f"wrote {args.out / 'results.json'}, {args.out / 'tables.md'}, " + ", ".join(str(p) for p in plots))
     return 0

@@ -148,7 +148,7 @@ def plant(args: argparse.Namespace) -> int:
         if publisher is not None:
             publisher.close()
         if session is not None:
-            session.close()
+            session.close()  # type: ignore[no-untyped-call]
         bus.shutdown()
     return 0
 
