@@ -45,7 +45,6 @@ class DaemonStats:
     collisions: int = 0
     off_road: int = 0
     finished: bool = False
-    radar_errors: dict[str, int] = field(default_factory=dict)
     source_errors: dict[str, dict[str, int]] = field(default_factory=dict)
 
 

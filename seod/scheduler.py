@@ -130,10 +130,6 @@ class Scheduler:
         ]
         return cls(specs, config.runtime.tau_s, config.runtime.max_window)
 
-    def offloaded(self, name: str) -> bool:
-        """Whether `name` has an offload in flight (or accepted) in the current window."""
-        return self._offloaded.get(name, False)
-
     def _start_window(self, delta_max: int) -> None:
         self.window += 1
         self._window_start = self.tick

@@ -161,7 +161,7 @@ def test_the_emulated_transmission_delays_the_request(tmp_path: Path, camera: On
                 client.start("camera", 0, {"image": smooth_image(32)}, client.clock.now() + 2.0)
                 assert client.wait_ready("camera", 3.0)
                 elapsed = time.monotonic() - start
-                assert client.ready("camera") and client.ready_now() == {"camera"}
+                assert client.ready_now() == {"camera"}
                 client.accept("camera")
                 counters = client.counters()
             finally:

@@ -299,10 +299,6 @@ class OffloadClient:
             heapq.heappush(self._heap, (now, request.seq, request))
             self._wake.notify()
 
-    def ready(self, name: str) -> bool:
-        """Whether `name`'s reply for its current window has been accepted (see `ready_now`)."""
-        return name in self.ready_now()
-
     def accept(self, name: str) -> dict[str, np.ndarray]:
         """The edge's outputs for `name`'s current window (call at ACCEPT_OFFLOAD)."""
         with self._lock:
