@@ -30,10 +30,26 @@ class CanHub:
     def url(self) -> str:
         return f"ws://127.0.0.1:{self.port}/"
 
+    @staticmethod
+    def command(port: int, channel: str = "vbus") -> list[str]:
+        """The hub's command line: the one way every starter (tests, seo-run) runs it, on loopback."""
+        return [
+            sys.executable,
+            "-m",
+            "can_remote",
+            "-i",
+            "virtual",
+            "-c",
+            channel,
+            "-H",
+            "127.0.0.1",
+            "-p",
+            str(port),
+        ]
+
     def start(self) -> CanHub:
-        cmd = [sys.executable, "-m", "can_remote", "-i", "virtual", "-c", self.channel, "-H", "127.0.0.1"]
         self.process = subprocess.Popen(
-            [*cmd, "-p", str(self.port)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+            self.command(self.port, self.channel), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
         )
         deadline = time.monotonic() + self.startup_timeout_s
         while time.monotonic() < deadline:

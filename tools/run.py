@@ -22,6 +22,7 @@ import time
 from pathlib import Path
 from urllib.parse import urlparse
 
+from seod_drivers.can_hub import CanHub
 from seod_tools.supervise import Supervisor, bin_path, wait_for_port
 
 from seod.config import DEFAULT_CONFIG, Config, ConfigError, load_config
@@ -93,8 +94,7 @@ def main(argv: list[str] | None = None) -> int:
             if config.can.interface == "remote":
                 url = urlparse(config.can.channel)
                 port = url.port or 54701
-                hub = group.start("can-hub", [sys.executable, "-m", "can_remote", "-i", "virtual", "-c", "seo-run",
-                                              "-H", "127.0.0.1", "-p", str(port)])  # fmt: skip
+                hub = group.start("can-hub", CanHub.command(port, "seo-run"))
                 wait_for_port("127.0.0.1", port, proc=hub)
             if any(p.optimization == "offload" for p in config.optimizable):
                 listen = [a for e in edge_endpoints(config) for a in ("--listen", e)]
