@@ -46,7 +46,7 @@ models: $(STAMP)
 replay-ref: $(STAMP)
 	rm -rf tests/data/drive
 	$(BIN)/seo-record --scenario tests/data/short_drive.yaml --out tests/data/drive --seed 5
-	$(BIN)/seo-replay tests/data/drive --out tests/data/drive.decisions.jsonl
+	$(BIN)/seo-replay tests/data/drive --out tests/data/drive.decisions.jsonl --force
 
 # The README's picture of the Rerun viewer: an in-process drive (straight_2), rendered headless in
 # Debian's chromium (apt-get install chromium) — see tools/viewer_screenshot.py.

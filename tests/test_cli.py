@@ -14,8 +14,14 @@ from seod_tools import cli
 from seod import __version__
 from seod.config import ConfigError
 
-# Commands on the convention: console script → module with parser() and main().
-COMMANDS = {"seo-demo": "seod_tools.demo", "seo-lut": "seod_tools.lut", "seo-plant": "seod_tools.plant"}
+# Commands on the convention: console script → module and its parser functions.
+COMMANDS = {
+    "seo-demo": ("seod_tools.demo", ["parser"]),
+    "seo-lut": ("seod_tools.lut", ["parser"]),
+    "seo-plant": ("seod_tools.plant", ["parser"]),
+    "seo-replay": ("seod_tools.replay", ["parser"]),
+    "seo-eval": ("seod_tools.eval", ["_protocol_parser", "_sensor_parser"]),
+}
 BIN = Path(sys.executable).parent
 
 
@@ -53,10 +59,11 @@ def test_version_and_help_exit_0(command: str, tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("command", sorted(COMMANDS))
 def test_every_option_has_help_text(command: str) -> None:
-    p = importlib.import_module(COMMANDS[command]).parser()
+    module, builders = COMMANDS[command]
     missing = [
         f"{prog} {a.option_strings or a.dest}"
-        for prog, a in _actions(p)
+        for name in builders
+        for prog, a in _actions(getattr(importlib.import_module(module), name)())
         if not a.help and not isinstance(a, argparse._SubParsersAction)
     ]
     assert missing == []
@@ -71,6 +78,9 @@ def test_every_option_has_help_text(command: str) -> None:
         ("seo-plant", ["--tau-ms", "fast"], "expected a number"),
         ("seo-lut", ["build", "--out", "t.npz", "--workers", "0"], "expected an integer > 0"),
         ("seo-demo", ["--no-such-flag"], "unrecognized arguments"),
+        ("seo-eval", ["--out", "x", "--runs", "-1"], "expected an integer > 0"),
+        ("seo-eval", ["sensor-gating", "--tau-ms", "0"], "expected a number > 0"),
+        ("seo-eval", ["--runs", "2"], "the following arguments are required: --out"),
         ("seo-demo", ["--verbose", "--quiet"], "not allowed with"),
     ],
 )
@@ -89,6 +99,8 @@ def test_a_bad_flag_value_is_one_line_and_exit_2(
         ("seo-plant", ["--config", "absent.yaml"]),
         ("seo-lut", ["query", "absent.csv"]),
         ("seo-lut", ["query", "--lut", "absent.npz"]),
+        ("seo-replay", ["absent.dir"]),
+        ("seo-eval", ["sensor-gating", "--config", "absent.yaml"]),
     ],
 )
 def test_a_missing_input_file_is_one_line_and_exit_2(command: str, args: list[str], tmp_path: Path) -> None:

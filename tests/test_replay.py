@@ -45,9 +45,30 @@ def test_truncated_drive_replays_up_to_the_damage_and_says_where(
     cut = len(data) // 2 + 7  # mid-line
     log.write_bytes(data[:cut])
     out = tmp_path / "d.jsonl"
-    assert replay_cli.main([str(drive), "--out", str(out)]) == 0
+    assert replay_cli.main([str(drive), "--out", str(out)]) == 3  # damaged input
     err = capsys.readouterr().err
     assert "damaged recording, replayed up to it" in err and "can.log: damaged at byte" in err
     replayed = len(out.read_text().splitlines()) - 1
     full = len(REFERENCE.read_text().splitlines()) - 1
     assert 0 < replayed < full
+
+
+def test_the_log_goes_to_the_current_directory_and_never_over_a_file(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    before = sorted(p.name for p in DRIVE.iterdir())
+    assert replay_cli.main([str(DRIVE)]) == 0
+    assert (tmp_path / "decisions.jsonl").is_file()
+    assert sorted(p.name for p in DRIVE.iterdir()) == before  # nothing written into the recording
+    capsys.readouterr()
+    assert replay_cli.main([str(DRIVE)]) == 2
+    assert "decisions.jsonl exists; pass --force" in capsys.readouterr().err
+    assert replay_cli.main([str(DRIVE), "--force"]) == 0
+
+
+def test_not_a_recording_is_one_line_and_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert replay_cli.main([str(tmp_path / "absent")]) == 2
+    assert replay_cli.main([str(tmp_path), "--out", str(tmp_path / "d.jsonl")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and all(line.startswith("seo-replay: error: ") for line in err)

@@ -14,13 +14,13 @@ import sys
 import time
 from pathlib import Path
 
+from seod_tools import cli
 from tqdm import tqdm
 
 from seod import evaluation as ev
 from seod import strict_json
 from seod.closed_loop import OUTCOMES
-from seod.config import DEFAULT_CONFIG, Config, ConfigError, load_config
-from seod.safety.table import LutError
+from seod.config import DEFAULT_CONFIG, Config, load_config
 
 CELL_OVERRIDES = (
     "A protocol cell runs on --config F with these fields overridden: runtime.tau_ms (--tau-ms); the "
@@ -31,45 +31,73 @@ CELL_OVERRIDES = (
 )
 
 
+def _non_negative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
+    return value
+
+
 def _protocol_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="seo-eval", description="Reproduce the SEO experiment protocol (SEO.md §9).", epilog=CELL_OVERRIDES
+    p = cli.parser(
+        "seo-eval",
+        "Reproduce the SEO experiment protocol (SEO.md §9); `seo-eval sensor-gating --help` for §6.",
+        epilog=CELL_OVERRIDES,
     )
-    p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="base config of every cell")
+    p.add_argument(
+        "--config", type=cli.existing_file, default=DEFAULT_CONFIG, help="base config of every cell"
+    )
     p.add_argument("--out", type=Path, required=True, help="output directory")
-    p.add_argument("--runs", type=int, default=25, help="drives per cell, seeds S … S+N−1 (default 25)")
-    p.add_argument("--obstacles", type=int, nargs="+", default=list(ev.OBSTACLES))
-    p.add_argument("--methods", nargs="+", choices=ev.METHODS, default=list(ev.METHODS))
-    p.add_argument("--controls", nargs="+", choices=ev.CONTROLS, default=list(ev.CONTROLS))
+    p.add_argument(
+        "--runs", type=cli.positive_int, default=25, help="drives per cell, seeds S … S+N−1 (default 25)"
+    )
+    p.add_argument(
+        "--obstacles", type=_non_negative_int, nargs="+", default=list(ev.OBSTACLES), help="obstacle counts"
+    )
+    p.add_argument(
+        "--methods", nargs="+", choices=ev.METHODS, default=list(ev.METHODS), help="Λ' optimizations"
+    )
+    p.add_argument(
+        "--controls", nargs="+", choices=ev.CONTROLS, default=list(ev.CONTROLS), help="Ψ on (filtered) or off"
+    )
     p.add_argument(
         "--expiration", nargs="+", choices=ev.EXPIRATIONS, default=list(ev.EXPIRATIONS),
         help="Δmax methods compared side by side (default: all three)",
+    )  # fmt: skip
+    p.add_argument(
+        "--tau-ms", type=cli.positive_float, nargs="+", default=list(ev.TAUS_MS), help="tick periods τ (ms)"
     )
-    p.add_argument("--tau-ms", type=float, nargs="+", default=list(ev.TAUS_MS))
     p.add_argument("--seed", type=int, default=0, help="first seed; every cell runs the same seeds")
-    p.add_argument("--backend", choices=("process", "dask", "serial"), default="process")
-    p.add_argument("--workers", type=int, default=ev.default_workers())
+    p.add_argument(
+        "--backend", choices=("process", "dask", "serial"), default="process", help="where drives run"
+    )
+    p.add_argument("--workers", type=cli.positive_int, default=ev.default_workers(), help="worker processes")
     p.add_argument("--scheduler", default=None, help="Dask scheduler address (with --backend dask)")
     return p
 
 
 def _sensor_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="seo-eval sensor-gating", description="Sensor-gating energy gains (SEO.md §6)."
+    p = cli.parser("seo-eval sensor-gating", "Sensor-gating energy gains (SEO.md §6).")
+    cli.add_config(p)
+    p.add_argument(
+        "--window", type=cli.positive_int, default=4, help="fixed δmax window W (ticks; default 4)"
     )
-    p.add_argument("--config", type=Path, default=DEFAULT_CONFIG)
-    p.add_argument("--window", type=int, default=4, help="fixed δmax window W (ticks)")
-    p.add_argument("--tau-ms", type=float, default=20.0)
-    p.add_argument("--runs", type=int, default=None, help="also average over this many filtered gating runs")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--json", action="store_true", help="print JSON (default: a table)")
+    p.add_argument("--tau-ms", type=cli.positive_float, default=20.0, help="tick period τ (default 20)")
+    p.add_argument(
+        "--runs", type=cli.positive_int, default=None, help="also average over this many filtered gating runs"
+    )
+    p.add_argument("--seed", type=int, default=0, help="first seed of those runs")
+    p.add_argument("--json", action="store_true", help="print strict JSON (default: a table)")
     return p
 
 
 def _mapper(args: argparse.Namespace) -> ev.Mapper:
     if args.backend == "dask":
         if not args.scheduler:
-            raise SystemExit("seo-eval: --backend dask needs --scheduler ADDR")
+            raise cli.UsageError("--backend dask needs --scheduler ADDR")
         return ev.dask_map(args.scheduler)
     if args.backend == "process" and args.workers > 1:
         return ev.process_map(args.workers)
@@ -77,8 +105,6 @@ def _mapper(args: argparse.Namespace) -> ev.Mapper:
 
 
 def run_protocol(args: argparse.Namespace) -> int:
-    if args.runs < 1:
-        raise SystemExit("seo-eval: --runs must be at least 1")
     base = load_config(args.config)
     protocol = ev.Protocol(
         taus_ms=args.tau_ms,
@@ -147,13 +173,9 @@ def run_sensor_gating(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    try:
-        if argv and argv[0] == "sensor-gating":
-            return run_sensor_gating(_sensor_parser().parse_args(argv[1:]))
-        return run_protocol(_protocol_parser().parse_args(argv))
-    except (ConfigError, LutError) as exc:
-        print(f"seo-eval: {exc}", file=sys.stderr)
-        return 2
+    if argv and argv[0] == "sensor-gating":
+        return cli.run(_sensor_parser(), run_sensor_gating, argv[1:])
+    return cli.run(_protocol_parser(), run_protocol, argv)
 
 
 if __name__ == "__main__":

@@ -1,44 +1,57 @@
 """seo-replay: run a recorded drive through seod in lock-step on a virtual clock (open loop).
 
-    seo-replay DIR [--config F] [--out decisions.jsonl] [--ref reference.jsonl]
+    seo-replay DIR [--config F] [--out decisions.jsonl] [--force] [--ref reference.jsonl]
 
-The replay itself is `seod.replay`. With --ref the decision log is compared with a reference, ignoring
-timing fields (like openpilot's process replay); any difference is printed and the exit code is 1.
+The replay itself is `seod.replay`. The decision log goes to --out (default: decisions.jsonl in the
+current directory, never into the recording) and never over an existing file without --force. With
+--ref the log is compared with a reference, ignoring timing fields (like openpilot's process replay):
+any difference is printed and the exit code is 1. A damaged recording replays up to the damage, says
+where, and exits 3.
 """
 
 from __future__ import annotations
 
 import argparse
-import logging
 import sys
 from pathlib import Path
 
-from seod.config import DEFAULT_CONFIG, ConfigError
+from seod_tools import cli
+
 from seod.decisions import compare, read_decisions
 from seod.replay import replay
 
-log = logging.getLogger("seo-replay")
+
+def parser() -> argparse.ArgumentParser:
+    p = cli.parser("seo-replay", __doc__.split("\n\n")[0])
+    p.add_argument("recording", type=cli.existing_dir, help="a recording directory (seo-record --out)")
+    cli.add_config(p)
+    p.add_argument(
+        "--out", type=Path, default=Path("decisions.jsonl"), help="decision log (default: ./decisions.jsonl)"
+    )
+    p.add_argument("--force", action="store_true", help="replace --out if it exists")
+    p.add_argument(
+        "--ref", type=cli.existing_file, default=None, help="reference decision log to compare with"
+    )
+    return p
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="seo-replay", description=__doc__.splitlines()[0])
-    parser.add_argument("recording", type=Path, help="a recording directory (seo-record --out)")
-    parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG)
-    parser.add_argument("--out", type=Path, default=None, help="decision log (default: DIR/decisions.jsonl)")
-    parser.add_argument("--ref", type=Path, default=None, help="reference decision log to compare with")
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.WARNING, format="%(name)s %(levelname)s %(message)s")
-    out = args.out or args.recording / "decisions.jsonl"
+def run_replay(args: argparse.Namespace) -> int:
+    out: Path = args.out
+    if out.exists() and not args.force:
+        raise cli.UsageError(f"{out} exists; pass --force to replace it")
     try:
         summary = replay(args.recording, out, args.config)
-    except (ConfigError, FileNotFoundError, ValueError) as exc:
-        print(f"seo-replay: {exc}", file=sys.stderr)
-        return 2
-    for problem in summary.get("damage", []):
+    except (FileNotFoundError, ValueError) as exc:  # not a recording (no meta.yaml, an unknown format)
+        raise cli.UsageError(str(exc)) from None
+    damage = list(summary.get("damage", []))
+    for problem in damage:
         print(f"seo-replay: damaged recording, replayed up to it: {problem}", file=sys.stderr)
-    print(f"replayed {summary['ticks']} ticks, combined gain {summary['gain']['combined']:.1%}; decisions: {out}")
+    print(
+        f"replayed {summary['ticks']} ticks, combined gain {summary['gain']['combined']:.1%}; decisions: {out}"
+    )
+    code = cli.EXIT_DAMAGED if damage else cli.EXIT_OK
     if args.ref is None:
-        return 0
+        return code
     _, got = read_decisions(out)
     _, expected = read_decisions(args.ref)
     differences = list(compare(got, expected))
@@ -46,9 +59,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"DIFF {d}")
     if differences:
         print(f"seo-replay: {len(differences)} differences from {args.ref}", file=sys.stderr)
-        return 1
+        return code or cli.EXIT_FAILED
     print(f"identical to {args.ref} (timing fields ignored)")
-    return 0
+    return code
+
+
+def main(argv: list[str] | None = None) -> int:
+    return cli.run(parser(), run_replay, argv)
 
 
 if __name__ == "__main__":
