@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from seod.clock import Clock
-from seod.config import Config, SafetyConfig
+from seod.config import Config, ConfigError, SafetyConfig
 from seod.controller import make_controller
 from seod.detectors import OnnxDetector
 from seod.drivers import (
@@ -191,5 +191,9 @@ def road_geometry(config: Config, truth: SensorSource | None) -> RoadGeometry | 
         return None
     from seod_sim.scenario import load_scenario  # the simulated world: only where there is one
 
-    geometry: RoadGeometry = load_scenario(config.scenario).road_geometry()
+    try:
+        geometry: RoadGeometry = load_scenario(config.scenario).road_geometry()
+    except (ConfigError, OSError) as exc:  # only the drawing needs it: the plant reports its own error
+        log.warning("no road in the telemetry scene: %s", exc)
+        return None
     return geometry

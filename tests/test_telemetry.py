@@ -165,3 +165,12 @@ pipelines:
     assert set(summary["gain"]["per_model"]) == {"front_cam", "roof_lidar"}
     paths = entity_paths(rrd)
     assert {"/decision/front_cam", "/decision/roof_lidar", "/camera/image"} <= set(paths)
+
+
+def test_an_unreadable_scenario_only_costs_the_road_drawing(tmp_path: Path) -> None:
+    from seod.runtime import road_geometry
+
+    config = load_config(resources.default_config())
+    config = config.replace(scenario=tmp_path / "absent.yaml")
+    truth = object()  # a ground-truth driver without a road of its own (a separate plant)
+    assert road_geometry(config, truth) is None  # type: ignore[arg-type]
