@@ -14,13 +14,17 @@ from seod_tools import cli
 from seod import __version__
 from seod.config import ConfigError
 
-# Commands on the convention: console script → module and its parser functions.
+# Commands on the convention: console script → its parser functions ("module:function").
 COMMANDS = {
-    "seo-demo": ("seod_tools.demo", ["parser"]),
-    "seo-lut": ("seod_tools.lut", ["parser"]),
-    "seo-plant": ("seod_tools.plant", ["parser"]),
-    "seo-replay": ("seod_tools.replay", ["parser"]),
-    "seo-eval": ("seod_tools.eval", ["_protocol_parser", "_sensor_parser"]),
+    "seo-demo": ["seod_tools.demo:parser"],
+    "seo-lut": ["seod_tools.lut:parser"],
+    "seo-plant": ["seod_tools.plant:parser"],
+    "seo-replay": ["seod_tools.replay:parser"],
+    "seo-eval": [
+        "seod_tools.eval:_protocol_parser",
+        "seod_tools.eval:_sensor_parser",
+        "seod_tools.eval_fleet:parser",
+    ],
 }
 BIN = Path(sys.executable).parent
 
@@ -59,11 +63,12 @@ def test_version_and_help_exit_0(command: str, tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("command", sorted(COMMANDS))
 def test_every_option_has_help_text(command: str) -> None:
-    module, builders = COMMANDS[command]
     missing = [
         f"{prog} {a.option_strings or a.dest}"
-        for name in builders
-        for prog, a in _actions(getattr(importlib.import_module(module), name)())
+        for builder in COMMANDS[command]
+        for prog, a in _actions(
+            getattr(importlib.import_module(builder.split(":")[0]), builder.split(":")[1])()
+        )
         if not a.help and not isinstance(a, argparse._SubParsersAction)
     ]
     assert missing == []
@@ -81,6 +86,7 @@ def test_every_option_has_help_text(command: str) -> None:
         ("seo-eval", ["--out", "x", "--runs", "-1"], "expected an integer > 0"),
         ("seo-eval", ["sensor-gating", "--tau-ms", "0"], "expected a number > 0"),
         ("seo-eval", ["--runs", "2"], "the following arguments are required: --out"),
+        ("seo-eval", ["fleet", "--vehicles", "0"], "expected an integer > 0"),
         ("seo-demo", ["--verbose", "--quiet"], "not allowed with"),
     ],
 )
