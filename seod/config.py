@@ -19,6 +19,7 @@ from typing import Any, Literal, TypeVar, get_args, get_origin
 import yaml
 
 from seod import resources
+from seod.names import name_problem
 
 T = TypeVar("T")
 
@@ -303,6 +304,21 @@ class LutGridConfig:
 
 
 @dataclass(frozen=True)
+class FallbackConfig:
+    """The braking fallback of the filtered control (seod.safety.road): a steering is applied only if
+    the car can still straighten up on the road after it; otherwise it brakes. Road and body: the vehicle's."""
+
+    enabled: bool = field(default=True, metadata=meta(doc="false: Ψ alone, the road is not checked"))
+    road_half_width_m: float = field(default=5.25, metadata=meta(check=positive, doc="centre line to edge"))
+    body_length_m: float = field(default=4.6, metadata=meta(check=positive))
+    body_width_m: float = field(default=1.8, metadata=meta(check=positive))
+    edge_margin_m: float = field(default=0.4, metadata=meta(check=non_negative, doc="kept to the road edge"))
+    heading_margin_rad: float = field(
+        default=0.1, metadata=meta(check=non_negative, doc="uncertainty of the heading relative to the road")
+    )
+
+
+@dataclass(frozen=True)
 class SafetyConfig:
     """Safety filter Ψ and expiration table T (SEO.md §3–§4). Owned by seod.safety."""
 
@@ -324,6 +340,13 @@ class SafetyConfig:
     )
     margin_m: float = field(default=0.05, metadata=meta(check=non_negative, doc="ε subtracted per cell"))
     grid: LutGridConfig = field(default_factory=LutGridConfig)
+    range_margin_m: float = field(
+        default=0.3, metadata=meta(check=non_negative, doc="radar range uncertainty: Ψ and T see obstacles this much closer")
+    )
+    memory_s: float = field(
+        default=2.0, metadata=meta(check=non_negative, doc="keep radar objects this long after their last detection")
+    )
+    fallback: FallbackConfig = field(default_factory=FallbackConfig)
 
     @property
     def lut_path(self) -> Path:
@@ -364,7 +387,10 @@ class OffloadConfig:
     """Offloading to seo-edge over Zenoh (SEO.md §7). Owned by seod.offload."""
 
     zenoh: Path | None = field(default=None, metadata=meta(doc="Zenoh JSON5 config of the vehicle session"))
-    key_prefix: str = "seo"
+    edge_zenoh: Path = field(
+        default=resources.zenoh_dir() / "edge.json5", metadata=meta(doc="seo-edge's Zenoh config")
+    )
+    key_prefix: str = field(default="seo", metadata=meta(check=name_problem, doc="first key chunk"))
     encoding: Literal["raw", "zlib"] = "zlib"
     channel: Literal["emulated", "measured"] = "emulated"
     rayleigh_scale_mbps: float = field(default=20.0, metadata=meta(check=positive))
@@ -378,7 +404,9 @@ class OffloadConfig:
     late_grace_ms: float = field(
         default=20.0, metadata=meta(check=non_negative, doc="query open past the deadline: late replies counted")
     )
-    edge_id: str = field(default="edge0", metadata=meta(doc="seo-edge instance whose health key is queried"))
+    edge_id: str = field(
+        default="edge0", metadata=meta(check=name_problem, doc="seo-edge instance whose health key is queried")
+    )
     discovery: Literal["static", "liveliness"] = field(
         default="static",
         metadata=meta(
@@ -388,6 +416,19 @@ class OffloadConfig:
     )
     health_period_ms: float = field(
         default=250.0, metadata=meta(check=positive, doc="liveliness discovery: how often edges' load is polled")
+    )
+
+
+@dataclass(frozen=True)
+class SecurityConfig:
+    """Mutual TLS and access control of every Zenoh link (seod.pki, seod.roster, seod.offload.session)."""
+
+    pki: Path = field(
+        default=Path("out") / "pki",
+        metadata=meta(doc="CA + NAME.pem/NAME.key (default: out/pki in the current directory); $SEOD_PKI overrides"),
+    )
+    roster: Path = field(
+        default=resources.config_dir() / "fleet.yaml", metadata=meta(doc="fleet roster; $SEOD_ROSTER overrides")
     )
 
 
@@ -419,7 +460,7 @@ class ControllerConfig:
 class Config:
     """The whole configuration of one vehicle; `source` is the file it was read from."""
 
-    vehicle: str
+    vehicle: str = field(metadata=meta(check=name_problem, doc="vehicle id: key chunk and certificate CN"))
     pipelines: list[PipelineConfig] = field(metadata=meta(check=non_empty))
     platform: Path
     sensors: Path
@@ -435,6 +476,7 @@ class Config:
         default=None, metadata=meta(doc="plant status (collisions, end of road); none on a real vehicle")
     )
     telemetry: TelemetryConfig = field(default_factory=TelemetryConfig)
+    security: SecurityConfig = field(default_factory=SecurityConfig)
     source: Path = field(default=Path("<memory>"), init=False, compare=False)
     platform_profile: PlatformProfile = field(init=False, compare=False, repr=False)
     sensor_sheets: SensorSheets = field(init=False, compare=False, repr=False)
@@ -488,7 +530,24 @@ def load_config(path: Path | str = DEFAULT_CONFIG) -> Config:
     _set(config, "platform_profile", platform)
     _set(config, "sensor_sheets", sheets)
     _check_references(config, path)
+    check_window(config)
+    _check_network(config, path)
     return config
+
+
+def check_window(config: Config) -> None:
+    """Refuse a cap on δmax longer than the table certifies: max_window·τ ≤ horizon_m / v_max (the
+    least Δmax T gives a state it certified safe over its whole horizon, `certified_window_s`)."""
+    rt, safety = config.runtime, config.safety
+    certified = safety.horizon_m / safety.v_max_mps
+    if rt.max_window * rt.tau_s > certified * (1.0 + 1e-12):
+        raise ConfigError(
+            config.source,
+            "runtime.max_window",
+            f"at most {math.floor(certified / rt.tau_s + 1e-9)} ticks of τ = {rt.tau_ms:g} ms: the table "
+            f"certifies Δmax up to safety.horizon_m / safety.v_max_mps = {certified:g} s",
+            rt.max_window,
+        )
 
 
 def _load_with_base(path: Path, depth: int = 0) -> Any:
@@ -568,4 +627,27 @@ def _check_references(config: Config, path: Path) -> None:
             raise ConfigError(path, f"{key}.optimization", "'none' for a critical pipeline", p.optimization)
         if p.optimization != "none" and p.model is None:
             raise ConfigError(path, f"{key}.model", f"a model file for optimization {p.optimization!r}")
+
+
+def _check_network(config: Config, path: Path) -> None:
+    """Endpoints parsed at load (seod.endpoints): loopback IP literals only, nothing string-matched."""
+    from seod.endpoints import EndpointError, parse_hub_url, require_loopback
+
+    if config.can.interface == "remote":
+        try:
+            parse_hub_url(config.can.channel)
+        except EndpointError as exc:
+            raise ConfigError(path, "can.channel", "ws://127.0.0.1:PORT/ (a loopback IP literal)", str(exc)) from None
+    refs = [(f"pipelines[{i}]", p.driver_options) for i, p in enumerate(config.pipelines)]
+    if config.ground_truth is not None:
+        refs.append(("ground_truth", config.ground_truth.driver_options))
+    for key, options in refs:
+        connect = options.get("connect")
+        for endpoint in [connect] if isinstance(connect, str) else (connect or []):
+            try:
+                require_loopback(endpoint)
+            except EndpointError as exc:
+                raise ConfigError(
+                    path, f"{key}.driver_options.connect", "a loopback endpoint such as tls/127.0.0.1:7450", str(exc)
+                ) from None
 

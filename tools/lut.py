@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
-import json
 import math
 import os
 import sys
@@ -25,6 +24,7 @@ from typing import TextIO
 from seod_tools import cli
 from tqdm import tqdm
 
+from seod import strict_json
 from seod.config import SafetyConfig, load_config
 from seod.safety.expiration import Method
 from seod.safety.table import ExpirationTable, build_table, build_work, load_table
@@ -129,7 +129,7 @@ def query(args: argparse.Namespace) -> int:
                 "v": v,
                 "delta_max_s": table.delta_max([(r, xi)], beta, v),
             }
-            print(json.dumps(result), flush=False)
+            print(strict_json.dumps(result), flush=False)  # ∞ is written "inf"
     finally:
         if args.csv:
             stream.close()

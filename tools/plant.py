@@ -3,7 +3,10 @@ LiDAR and ground truth out over Zenoh, in real time. Stops on SIGTERM/SIGINT or 
 
     python -m can_remote -i virtual -c vbus -H 127.0.0.1 -p 54701 &     # or seod_drivers.can_hub.CanHub
     seo-plant --scenario straight_2 --can-interface remote --can-channel ws://127.0.0.1:54701/ \
-              --zenoh-listen tcp/127.0.0.1:7450 --duration-s 10
+              --zenoh-listen tls/127.0.0.1:7450 --duration-s 10
+
+Its Zenoh session is mutual TLS with the plant's certificate (`--id`, default: the roster's first
+plant; PKI and roster from the config's `security` section or $SEOD_PKI / $SEOD_ROSTER).
 
 Prints one JSON summary line (ticks, commands, frames, errors, final ground truth) when it stops.
 """
@@ -11,13 +14,13 @@ Prints one JSON summary line (ticks, commands, frames, errors, final ground trut
 from __future__ import annotations
 
 import argparse
-import json
 import signal
 import sys
 from types import FrameType
 
 from seod_tools import cli
 
+from seod import strict_json
 from seod.clock import MonotonicClock
 from seod.config import CanConfig, load_config
 
@@ -45,6 +48,9 @@ def parser() -> argparse.ArgumentParser:
         help="vcan0, a virtual channel or ws://127.0.0.1:PORT/ (default: the config's)",
     )
     cli.add_zenoh(p, PLANT_CONFIG)
+    p.add_argument(
+        "--id", default=None, help="plant id: certificate name (default: the roster's first plant)"
+    )
     p.add_argument("--no-zenoh", action="store_true", help="CAN only: no camera, LiDAR or ground truth out")
     cli.add_duration(
         p, "stop after this long (s; default: until SIGTERM or the episode's end with --exit-at-end)"
@@ -70,15 +76,21 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def plant(args: argparse.Namespace) -> int:
-    import zenoh
     from seod_drivers.can_bus import open_bus
-    from seod_drivers.zenoh_frames import ZenohFramePublisher, zenoh_config
+    from seod_drivers.zenoh_frames import ZenohFramePublisher
     from seod_sim.plant import Plant
     from seod_sim.scenario import load_scenario
     from seod_sim.world import Simulator
 
+    from seod.offload.session import ZenohConfigError, node_security, open_session, roster_of
+
     config = load_config(args.config)
     scenario = load_scenario(args.scenario or config.scenario or "straight_0")
+    security = None
+    if not args.no_zenoh:
+        roster = roster_of(config)
+        plant_id = args.id or (roster.plants[0] if roster.plants else "")
+        security = node_security(config, "plant", plant_id, roster)
     can_cfg = CanConfig(
         interface=args.can_interface or config.can.interface,
         channel=args.can_channel or config.can.channel,
@@ -94,11 +106,9 @@ def plant(args: argparse.Namespace) -> int:
     try:
         if not args.no_zenoh:
             try:
-                session = zenoh.open(zenoh_config(args.zenoh_config, listen=args.zenoh_listen))
-            except (zenoh.ZError, ValueError) as exc:  # ValueError: an endpoint off loopback
-                raise cli.UsageError(
-                    f"cannot open the Zenoh session ({args.zenoh_config.name}): {exc}"
-                ) from None
+                session = open_session(args.zenoh_config, listen=args.zenoh_listen, security=security)
+            except ZenohConfigError as exc:
+                raise cli.UsageError(str(exc)) from None
             publisher = ZenohFramePublisher(
                 session, args.vehicle or config.vehicle, config.offload.key_prefix
             )
@@ -120,7 +130,10 @@ def plant(args: argparse.Namespace) -> int:
 
         signal.signal(signal.SIGTERM, stop)
         signal.signal(signal.SIGINT, stop)
-        print(json.dumps({"event": "ready", "scenario": scenario.name, "seed": plant.sim.seed}), flush=True)
+        print(
+            strict_json.dumps({"event": "ready", "scenario": scenario.name, "seed": plant.sim.seed}),
+            flush=True,
+        )
         stats = plant.run(args.duration_s, args.exit_at_end)
         t = plant.truth
         summary = {
@@ -143,12 +156,12 @@ def plant(args: argparse.Namespace) -> int:
                 "finished": t.finished,
             },
         }
-        print(json.dumps(summary), flush=True)
+        print(strict_json.dumps(summary), flush=True)
     finally:
         if publisher is not None:
             publisher.close()
         if session is not None:
-            session.close()  # type: ignore[no-untyped-call]
+            session.close()
         bus.shutdown()
     return 0
 

@@ -15,6 +15,9 @@ scenario_parameters:
   - 0.6666666666666666
   - 0.95
   obstacle_min_gap_m: 9.0
+  way_through: true
+  pass_clearance_m: 5.0
+  way_edge_m: 0.7
   speed_min_kmh: 35.0
   speed_max_kmh: 45.0
   physics_dt_ms: 10.0
@@ -57,23 +60,23 @@ target_speed_mps: 10.495365817665645
 obstacles:
 - id: 0
   x_m: 28.545006822072555
-  y_m: 0.1425277176919204
+  y_m: 2.2931445542908677
   radius_m: 0.6
 - id: 1
   x_m: 37.55186184271848
-  y_m: -1.9920471651802831
+  y_m: 1.5279713178594667
   radius_m: 0.6
 files:
   can: can.log
   sensors: sensors.mcap
 counts:
-  can_frames: 892
-  camera: 195
-  lidar: 97
-  truth: 196
+  can_frames: 878
+  camera: 191
+  lidar: 95
+  truth: 192
 result:
-  ticks: 195
-  t_s: 3.9
+  ticks: 191
+  t_s: 3.82
   finished: true
   collided: false
   off_road: false
