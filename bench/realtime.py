@@ -95,7 +95,7 @@ def main() -> dict[str, object]:
         sampler = threading.Thread(target=sample_cpu, args=(stop, cpu, started), daemon=True)
         sampler.start()
         wall_start = time.monotonic()
-        code = run_cli.main(["--config", str(config), "--out", str(out), "--max-duration-s", str(DURATION_S)])
+        code = run_cli.main(["--config", str(config), "--out", str(out), "--duration-s", str(DURATION_S)])
         wall = time.monotonic() - wall_start
         stop.set()
         sampler.join()

@@ -20,6 +20,9 @@ COMMANDS = {
     "seo-lut": ["seod_tools.lut:parser"],
     "seo-plant": ["seod_tools.plant:parser"],
     "seo-replay": ["seod_tools.replay:parser"],
+    "seo-edge": ["seod_tools.edge:parser"],
+    "seo-run": ["seod_tools.run:parser"],
+    "seo-pki": ["seod_tools.pki:parser"],
     "seo-eval": [
         "seod_tools.eval:_protocol_parser",
         "seod_tools.eval:_sensor_parser",
@@ -87,6 +90,10 @@ def test_every_option_has_help_text(command: str) -> None:
         ("seo-eval", ["sensor-gating", "--tau-ms", "0"], "expected a number > 0"),
         ("seo-eval", ["--runs", "2"], "the following arguments are required: --out"),
         ("seo-eval", ["fleet", "--vehicles", "0"], "expected an integer > 0"),
+        ("seo-edge", ["--workers", "0"], "expected an integer > 0"),
+        ("seo-edge", ["--model", "camera"], "expected NAME=PATH"),
+        ("seo-run", ["--duration-s", "-3"], "expected a number > 0"),
+        ("seo-pki", ["init", "x", "--days", "0"], "expected an integer > 0"),
         ("seo-demo", ["--verbose", "--quiet"], "not allowed with"),
     ],
 )
@@ -107,6 +114,10 @@ def test_a_bad_flag_value_is_one_line_and_exit_2(
         ("seo-lut", ["query", "--lut", "absent.npz"]),
         ("seo-replay", ["absent.dir"]),
         ("seo-eval", ["sensor-gating", "--config", "absent.yaml"]),
+        ("seo-edge", ["--config", "absent.yaml"]),
+        ("seo-edge", ["--model", "camera=absent.onnx"]),
+        ("seo-run", ["--config", "absent.yaml"]),
+        ("seo-pki", ["show", "absent.pem"]),
     ],
 )
 def test_a_missing_input_file_is_one_line_and_exit_2(command: str, args: list[str], tmp_path: Path) -> None:

@@ -293,11 +293,15 @@ def test_cli_errors_are_clear(tmp_path: Path, model_files: dict[str, Path]) -> N
             [sys.executable, "-m", "seod_tools.edge", *args], capture_output=True, text=True, timeout=30
         )
 
-    missing = run("--model", f"camera={tmp_path / 'absent.onnx'}", "--listen", f"tls/127.0.0.1:{free_port()}")
+    missing = run(
+        "--model", f"camera={tmp_path / 'absent.onnx'}", "--zenoh-listen", f"tls/127.0.0.1:{free_port()}"
+    )
     assert missing.returncode == 2 and "absent.onnx: no such model file" in missing.stderr
-    wildcard = run("--model", f"camera={model_files['camera']}", "--listen", "tls/0.0.0.0:7447")
+    wildcard = run("--model", f"camera={model_files['camera']}", "--zenoh-listen", "tls/0.0.0.0:7447")
     assert wildcard.returncode == 2 and "wildcard address" in wildcard.stderr
-    plain = run("--model", f"camera={model_files['camera']}", "--listen", f"tcp/127.0.0.1:{free_port()}")
+    plain = run(
+        "--model", f"camera={model_files['camera']}", "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}"
+    )
     assert plain.returncode == 2 and "not authenticated" in plain.stderr
     malformed = run("--model", "camera")
     assert malformed.returncode == 2 and "NAME=PATH" in malformed.stderr

@@ -48,7 +48,7 @@ def check_summary(summary: dict[str, object], rrd: Path, min_ticks: int, strict_
 def test_main_job_across_processes(tmp_path: Path) -> None:
     config, ports = config_tree(tmp_path)
     out = tmp_path / "out"
-    assert run_cli.main(["--config", str(config), "--out", str(out), "--max-duration-s", "4"]) == 0
+    assert run_cli.main(["--config", str(config), "--out", str(out), "--duration-s", "4"]) == 0
     summary = json.loads((out / "summary.json").read_text())
     check_summary(summary, out / "run.rrd", min_ticks=150)
     assert summary["collisions"] == 0
@@ -105,7 +105,7 @@ def test_seod_notifies_systemd_and_stops_cleanly_on_sigterm(tmp_path: Path) -> N
 def test_a_failed_plant_stops_the_main_job(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     config, ports = config_tree(tmp_path, scenario=str(tmp_path / "no_such_scenario.yaml"))
     start = time.monotonic()
-    code = run_cli.main(["--config", str(config), "--out", str(tmp_path / "out"), "--max-duration-s", "30"])
+    code = run_cli.main(["--config", str(config), "--out", str(tmp_path / "out"), "--duration-s", "30"])
     assert code == 1
     assert "seo-plant exited with code" in capsys.readouterr().err
     assert time.monotonic() - start < 25, "seod was stopped, not left to drive on stale radar"

@@ -16,12 +16,13 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import logging
-import sys
 import time
 from pathlib import Path
 from typing import Any
 
-from seod.config import DEFAULT_CONFIG, Config, ConfigError, load_config
+from seod_tools import cli
+
+from seod.config import DEFAULT_CONFIG, Config, load_config
 from seod.inference import InferenceError, OnnxRunner
 from seod.names import check_name
 from seod.offload.server import EdgeServer, FaultInjection, ServerLimits, health_key
@@ -36,47 +37,91 @@ def _model_arg(text: str) -> tuple[str, Path]:
     return name, Path(path)
 
 
-def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(prog="seo-edge", description=__doc__.splitlines()[0])
-    parser.add_argument("--config", type=Path, help="vehicle config whose offload pipelines to serve")
-    parser.add_argument("--model", type=_model_arg, action="append", default=[], metavar="NAME=PATH")
-    parser.add_argument("--zenoh", type=Path, default=None, help="Zenoh JSON5 config (default: the config's)")
-    parser.add_argument(
-        "--listen", action="append", metavar="ENDPOINT", help="override listen, e.g. tls/127.0.0.1:7447"
+def parser() -> argparse.ArgumentParser:
+    p = cli.parser("seo-edge", __doc__.split("\n\n")[0])
+    p.add_argument(
+        "--config",
+        type=cli.existing_file,
+        default=None,
+        help="vehicle config whose offload pipelines to serve",
     )
-    parser.add_argument("--id", default=None, help="edge id: health key and certificate (default: the config's)")
-    parser.add_argument("--key-prefix", default=None, help="default: the config's offload.key_prefix")
-    parser.add_argument(
-        "--workers", type=int, default=1, help="requests served at once, across models (the edge's servers)"
+    p.add_argument(
+        "--model",
+        type=_model_arg,
+        action="append",
+        default=[],
+        metavar="NAME=PATH",
+        help="also serve this model",
     )
-    parser.add_argument("--threads", type=int, default=1, help="onnxruntime intra-op threads per model")
-    parser.add_argument(
-        "--max-bytes", type=int, default=ServerLimits.max_bytes, help="largest request payload"
+    p.add_argument(
+        "--zenoh-config",
+        type=cli.existing_file,
+        default=None,
+        help="Zenoh JSON5 config (default: the config's)",
     )
-    parser.add_argument(
-        "--queue", type=int, default=ServerLimits.queue_size, help="queued requests, all vehicles and models"
+    p.add_argument(
+        "--zenoh-listen",
+        action="append",
+        metavar="ENDPOINT",
+        help="listen here (repeatable), e.g. tls/127.0.0.1:7447",
     )
-    parser.add_argument(
-        "--vehicle-quota", type=int, default=ServerLimits.vehicle_quota, help="queued requests per vehicle"
+    p.add_argument("--id", default=None, help="edge id: health key and certificate (default: the config's)")
+    p.add_argument(
+        "--key-prefix", default=None, help="first key chunk (default: the config's offload.key_prefix)"
     )
-    parser.add_argument(
+    p.add_argument(
+        "--workers",
+        type=cli.positive_int,
+        default=1,
+        help="requests served at once, across models (the edge's servers; default 1)",
+    )
+    p.add_argument(
+        "--threads",
+        type=cli.positive_int,
+        default=1,
+        help="onnxruntime intra-op threads per model (default 1)",
+    )
+    p.add_argument(
+        "--max-bytes",
+        type=cli.positive_int,
+        default=ServerLimits.max_bytes,
+        help="largest request payload (bytes)",
+    )
+    p.add_argument(
+        "--queue",
+        type=cli.positive_int,
+        default=ServerLimits.queue_size,
+        help="queued requests, all vehicles and models",
+    )
+    p.add_argument(
+        "--vehicle-quota",
+        type=cli.positive_int,
+        default=ServerLimits.vehicle_quota,
+        help="queued requests per vehicle",
+    )
+    p.add_argument(
         "--service-ms",
-        type=float,
+        type=cli.non_negative_float,
         default=0.0,
         help="each service lasts at least this long: emulates the edge's accelerator (e.g. the platform's T_N)",
     )
-    parser.add_argument("--log-level", default="INFO")
-    parser.add_argument(
+    p.add_argument(
         "--allow-plaintext",
         action="store_true",
         help="benchmarks only: accept a tcp/ listen endpoint, no TLS, no access control, no identity check",
     )
-    faults = parser.add_argument_group("fault injection (tests only; off by default)")
-    faults.add_argument("--fault-delay-ms", type=float, default=0.0, help="hold every reply back this long")
+    faults = p.add_argument_group("fault injection (tests only; off by default)")
+    faults.add_argument(
+        "--fault-delay-ms", type=cli.non_negative_float, default=0.0, help="hold every reply back this long"
+    )
     faults.add_argument(
         "--fault", choices=["none", "garbage", "error", "wrong-window"], default="none", help="reply wrongly"
     )
-    return parser.parse_args(argv)
+    return p
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    return parser().parse_args(argv)
 
 
 def served_models(args: argparse.Namespace, config: Config) -> dict[str, Path]:
@@ -91,8 +136,10 @@ def served_models(args: argparse.Namespace, config: Config) -> dict[str, Path]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = parse_args(argv)
-    logging.basicConfig(level=args.log_level.upper(), format="seo-edge %(levelname)s %(name)s: %(message)s")
+    return cli.run(parser(), serve, argv)
+
+
+def serve(args: argparse.Namespace) -> int:
     try:
         config = load_config(args.config or DEFAULT_CONFIG)
         edge_id = check_name(args.id or config.offload.edge_id, "--id")
@@ -101,19 +148,17 @@ def main(argv: list[str] | None = None) -> int:
             config = config.replace(offload=dataclasses.replace(config.offload, key_prefix=prefix))
         paths = served_models(args, config)
         if not paths:
-            print("seo-edge: no models to serve (no offload pipelines, no --model)", file=sys.stderr)
-            return 2
+            raise cli.UsageError("no models to serve (no offload pipelines, no --model)")
         runners = {name: OnnxRunner(path, threads=args.threads, name=name) for name, path in paths.items()}
         security = None if args.allow_plaintext else node_security(config, "edge", edge_id)
         session: Any = open_session(
-            args.zenoh or config.offload.edge_zenoh,
-            listen=args.listen,
+            args.zenoh_config or config.offload.edge_zenoh,
+            listen=args.zenoh_listen,
             security=security,
             allow_plaintext=args.allow_plaintext,
         )
-    except (ConfigError, InferenceError, ZenohConfigError, ValueError) as exc:
-        print(f"seo-edge: {exc}", file=sys.stderr)
-        return 2
+    except (InferenceError, ZenohConfigError, ValueError) as exc:  # a model file, a Zenoh file, a name
+        raise cli.UsageError(str(exc)) from None
 
     flags = SignalFlags().install()
     server = EdgeServer(
@@ -122,7 +167,9 @@ def main(argv: list[str] | None = None) -> int:
         edge_id=edge_id,
         key_prefix=prefix,
         workers=args.workers,
-        limits=ServerLimits(max_bytes=args.max_bytes, queue_size=args.queue, vehicle_quota=args.vehicle_quota),
+        limits=ServerLimits(
+            max_bytes=args.max_bytes, queue_size=args.queue, vehicle_quota=args.vehicle_quota
+        ),
         faults=FaultInjection(delay_ms=args.fault_delay_ms, mode=args.fault),
         service_ms=args.service_ms,
         check_identity=not args.allow_plaintext,

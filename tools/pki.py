@@ -13,32 +13,35 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
-from seod.config import ConfigError
+from seod_tools import cli
+
 from seod.pki import ROLES, PkiError, ensure, init_ca, inspect, issue
 from seod.roster import DEFAULT_ROSTER, load_roster
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="seo-pki", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True)
+def parser() -> argparse.ArgumentParser:
+    p = cli.parser("seo-pki", __doc__.split("\n\n")[0])
+    sub = cli.subparsers(p)
     p_init = sub.add_parser("init", help="create the CA in DIR")
-    p_init.add_argument("dir", type=Path)
-    p_init.add_argument("--days", type=int, default=3650)
+    p_init.add_argument("dir", type=Path, help="the PKI directory")
+    p_init.add_argument("--days", type=cli.positive_int, default=3650, help="validity (default 3650)")
     p_issue = sub.add_parser("issue", help="issue DIR/NAME.pem and DIR/NAME.key")
-    p_issue.add_argument("dir", type=Path)
-    p_issue.add_argument("name")
-    p_issue.add_argument("--role", choices=ROLES, required=True)
-    p_issue.add_argument("--days", type=int, default=365)
+    p_issue.add_argument("dir", type=Path, help="the PKI directory (with the CA)")
+    p_issue.add_argument("name", help="the node's name: certificate CN and file name")
+    p_issue.add_argument("--role", choices=ROLES, required=True, help="what the node is")
+    p_issue.add_argument("--days", type=cli.positive_int, default=365, help="validity (default 365)")
     p_issue.add_argument("--san", action="append", default=[], help="extra DNS name or IP (repeatable)")
     p_dev = sub.add_parser("dev", help="a development PKI for every node of the roster (idempotent)")
-    p_dev.add_argument("dir", type=Path)
-    p_dev.add_argument("--roster", type=Path, default=DEFAULT_ROSTER)
+    p_dev.add_argument("dir", type=Path, help="the PKI directory")
+    p_dev.add_argument("--roster", type=cli.existing_file, default=DEFAULT_ROSTER, help="fleet roster (YAML)")
     p_show = sub.add_parser("show", help="print a certificate's name, role and validity as JSON")
-    p_show.add_argument("certificate", type=Path)
-    args = parser.parse_args(argv)
+    p_show.add_argument("certificate", type=cli.existing_file, help="a NAME.pem file")
+    return p
+
+
+def run_pki(args: argparse.Namespace) -> int:
     try:
         if args.command == "init":
             cert, key = init_ca(args.dir, days=args.days)
@@ -56,13 +59,13 @@ def main(argv: list[str] | None = None) -> int:
                 "not_before": info.not_before.isoformat(), "not_after": info.not_after.isoformat(),
                 "expired": info.expired,
             }))  # fmt: skip
-    except (PkiError, ConfigError) as exc:
-        print(f"seo-pki: {exc}", file=sys.stderr)
-        return 2
-    except (OSError, ValueError) as exc:
-        print(f"seo-pki: {exc}", file=sys.stderr)
-        return 2
+    except (PkiError, OSError, ValueError) as exc:
+        raise cli.UsageError(str(exc)) from None
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    return cli.run(parser(), run_pki, argv)
 
 
 if __name__ == "__main__":

@@ -25,10 +25,11 @@ from pathlib import Path
 from urllib.parse import urlparse
 
 from seod_drivers.can_hub import CanHub
+from seod_tools import cli
 from seod_tools.supervise import Supervisor, bin_path, wait_for_port
 
 from seod import pki
-from seod.config import DEFAULT_CONFIG, Config, ConfigError, load_config
+from seod.config import Config, load_config
 from seod.daemon import format_summary
 from seod.offload.session import ZenohConfigError, load_zenoh_config, node_security, pki_dir, roster_of
 
@@ -74,20 +75,29 @@ def wait_ready(sock: socket.socket, proc_alive: object, timeout_s: float) -> Non
     raise TimeoutError(f"seod did not report READY within {timeout_s:g} s")
 
 
+def parser() -> argparse.ArgumentParser:
+    p = cli.parser("seo-run", __doc__.split("\n\n")[0])
+    cli.add_config(p)
+    p.add_argument(
+        "--out", type=Path, default=Path("out"), help="run.rrd, summary.json and logs/ (default: out)"
+    )
+    cli.add_duration(p, "safety net for the whole drive (s; default 40)")
+    p.set_defaults(duration_s=40.0)
+    p.add_argument("--seed", type=int, default=None, help="scenario seed for the plant")
+    return p
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="seo-run", description=__doc__.splitlines()[0])
-    parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG)
-    parser.add_argument("--out", type=Path, default=Path("out"))
-    parser.add_argument("--max-duration-s", type=float, default=40.0, help="safety net for the whole drive")
-    parser.add_argument("--seed", type=int, default=None, help="scenario seed for the plant")
-    args = parser.parse_args(argv)
+    return cli.run(parser(), run_main_job, argv)
+
+
+def run_main_job(args: argparse.Namespace) -> int:
     try:
         config = load_config(args.config)
         ensure_dev_pki(config)
         edge_listen = edge_endpoints(config)
-    except (ConfigError, ZenohConfigError, pki.PkiError) as exc:
-        print(f"seo-run: {exc}", file=sys.stderr)
-        return 2
+    except (ZenohConfigError, pki.PkiError) as exc:
+        raise cli.UsageError(str(exc)) from None
     args.out.mkdir(parents=True, exist_ok=True)
     rrd, summary = args.out / "run.rrd", args.out / "summary.json"
     for stale in (rrd, summary):
@@ -109,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
                 hub = group.start("can-hub", CanHub.command(port, "seo-run"))
                 wait_for_port("127.0.0.1", port, proc=hub)
             if any(p.optimization == "offload" for p in config.optimizable):
-                listen = [a for e in edge_listen for a in ("--listen", e)]
+                listen = [a for e in edge_listen for a in ("--zenoh-listen", e)]
                 group.start("seo-edge", [bin_path("seo-edge"), *config_arg, *listen])
             notify_path = os.path.join(tmp, "notify.sock")
             notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
@@ -117,17 +127,20 @@ def main(argv: list[str] | None = None) -> int:
             seod = group.start(
                 "seod",
                 [bin_path("seod"), *config_arg, "--rrd", str(rrd), "--summary-json", str(summary),
-                 "--duration-s", str(args.max_duration_s)],
+                 "--duration-s", str(args.duration_s)],
                 env={"NOTIFY_SOCKET": notify_path, "WATCHDOG_USEC": "2000000"},
             )  # fmt: skip
-            wait_ready(notify, lambda: seod.poll() is None, timeout_s=60.0)
+            try:
+                wait_ready(notify, lambda: seod.poll() is None, timeout_s=60.0)
+            except (RuntimeError, TimeoutError) as exc:  # seod died or hung at start-up: its log says why
+                raise cli.JobFailed(f"{exc}; see {args.out / 'logs' / 'seod.log'}") from None
             notify.close()  # nothing reads it from now on; seod drops further messages
             plant_args = [
                 bin_path("seo-plant"),
                 *config_arg,
                 "--exit-at-end",
                 "--duration-s",
-                str(args.max_duration_s),
+                str(args.duration_s),
             ]
             if args.seed is not None:
                 plant_args += ["--seed", str(args.seed)]
@@ -152,11 +165,7 @@ def main(argv: list[str] | None = None) -> int:
         finally:
             signal.signal(signal.SIGINT, previous)
     if not summary.exists():
-        print(
-            f"seo-run: seod wrote no summary (exit code {seod.returncode}); see {args.out / 'logs'}",
-            file=sys.stderr,
-        )
-        return 1
+        raise cli.JobFailed(f"seod wrote no summary (exit code {seod.returncode}); see {args.out / 'logs'}")
     print(format_summary(json.loads(summary.read_text())))
     print(f"summary: {summary}\nRerun recording: {rrd}  (view: rerun {rrd})")
     return 0 if seod.returncode == 0 and not plant_failed else 1

@@ -58,7 +58,7 @@ class EdgeProcess:
         return self._proc.pid if self._proc else None
 
     def command(self) -> list[str]:
-        cmd = [sys.executable, "-m", "seod_tools.edge", "--listen", self.endpoint, "--id", self.edge_id]
+        cmd = [sys.executable, "-m", "seod_tools.edge", "--zenoh-listen", self.endpoint, "--id", self.edge_id]
         for name, path in self.models.items():
             cmd += ["--model", f"{name}={path}"]
         return cmd + self.extra_args
