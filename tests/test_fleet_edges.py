@@ -19,7 +19,7 @@ from seod.inference import OnnxRunner
 from seod.offload import codec
 from seod.offload.process import EdgeProcess
 from seod.offload.server import offload_key
-from seod.offload.session import VEHICLE_ZENOH, open_session
+from seod.offload.session import VEHICLE_ZENOH, Sender, open_session
 
 pytestmark = pytest.mark.integration
 
@@ -62,13 +62,13 @@ def wait_alive(client: Any, expected: list[str], timeout_s: float = 10.0) -> Non
 
 
 def test_an_edge_killed_mid_run_is_dropped_at_once_and_the_other_takes_over(
-    edges: Any, runners: dict[str, OnnxRunner]
+    edges: Any, runners: dict[str, OnnxRunner], test_pki: Any
 ) -> None:
     # Both edges hold each reply 120 ms (δmax·τ = 200 ms): a request is in flight most of the time, so
     # the kill catches some. Equal estimates: the tie goes to e1, the one killed.
     e1 = edges("e1", "--fault-delay-ms", "120")
     e2 = edges("e2", "--fault-delay-ms", "120")
-    session = open_session(VEHICLE_ZENOH, connect=[e1.endpoint, e2.endpoint])
+    session = open_session(VEHICLE_ZENOH, connect=[e1.endpoint, e2.endpoint], security=test_pki.vehicle("ego1"))
     seen: dict[str, Any] = {}
     try:
         with make_client(session, runners, discovery="liveliness", retry_after_ms=2000.0) as client:
@@ -106,11 +106,13 @@ def test_an_edge_killed_mid_run_is_dropped_at_once_and_the_other_takes_over(
     assert used["per_edge"]["e2"]["accepted"] == counters["accepted"] - used["per_edge"]["e1"]["accepted"]
 
 
-def test_every_edge_full_means_gating_not_radio_energy(edges: Any, runners: dict[str, OnnxRunner]) -> None:
+def test_every_edge_full_means_gating_not_radio_energy(
+    edges: Any, runners: dict[str, OnnxRunner], test_pki: Any
+) -> None:
     # One edge whose service takes 250 ms, longer than any window's budget (≤ 180 ms). It advertises
     # that on its health key and in each refusal (would_miss, at once): the vehicle gates.
     e1 = edges("e1", "--service-ms", "250")
-    session = open_session(VEHICLE_ZENOH, connect=[e1.endpoint])
+    session = open_session(VEHICLE_ZENOH, connect=[e1.endpoint], security=test_pki.vehicle("ego1"))
     try:
         with make_client(session, runners, discovery="liveliness") as client:
             wait_alive(client, ["e1"])
@@ -129,8 +131,22 @@ def test_every_edge_full_means_gating_not_radio_energy(edges: Any, runners: dict
     assert set(counters["fallbacks"]) <= {"edge_full"} and run.decisions["gate"] > 0
 
 
-def _ask(session: Any, vehicle: str, budget_ms: float, results: list[tuple[str, float, str]]) -> None:
+class _Vehicle:
+    """A vehicle's own authenticated session (its certificate) and its id for requests' source info."""
+
+    def __init__(self, name: str, endpoint: str, test_pki: Any) -> None:
+        self.name = name
+        self.session = open_session(VEHICLE_ZENOH, connect=[endpoint], security=test_pki.vehicle(name))
+        self.sender = Sender(self.session)
+
+    def close(self) -> None:
+        self.sender.close()
+        self.session.close()
+
+
+def _ask(vehicle_: _Vehicle, budget_ms: float, results: list[tuple[str, float, str]]) -> None:
     """An asynchronous camera request; its outcome (vehicle, budget, "ok" or the error code) is appended."""
+    session, vehicle = vehicle_.session, vehicle_.name
     image = smooth_image(SIDES["camera"], seed=1)
     m = codec.encode(
         "request", {"image": image}, vehicle=vehicle, model="camera", window=0, seq=0, budget_ms=budget_ms
@@ -142,38 +158,42 @@ def _ask(session: Any, vehicle: str, budget_ms: float, results: list[tuple[str, 
 
     key = offload_key("seo", vehicle, "camera")
     session.get(
-        key, zenoh.handlers.Callback(on_reply), payload=m.payload, attachment=m.attachment, timeout=5.0
-    )
+        key, zenoh.handlers.Callback(on_reply), payload=m.payload, attachment=m.attachment, timeout=5.0,
+        source_info=vehicle_.sender.info(),
+    )  # fmt: skip
 
 
-def test_the_edge_serves_earliest_deadline_first_across_vehicles(edges: Any) -> None:
+def test_the_edge_serves_earliest_deadline_first_across_vehicles(edges: Any, test_pki: Any) -> None:
     e1 = edges("e1", "--service-ms", "100")
-    session = open_session(VEHICLE_ZENOH, connect=[e1.endpoint])
+    vehicles = {name: _Vehicle(name, e1.endpoint, test_pki) for name in ("v0", "v1", "v2", "v3", "v4", "v5")}
+    session = vehicles["v0"].session
     try:
-        e1.wait_reachable(session)
+        for v in vehicles.values():
+            e1.wait_reachable(v.session)
         results: list[tuple[str, float, str]] = []
-        _ask(session, "v0", 5000.0, results)  # occupies the server for 100 ms
+        _ask(vehicles["v0"], 5000.0, results)  # occupies the server for 100 ms
         deadline = time.monotonic() + 5
         while (e1.health(session) or {}).get("load", {}).get("busy") != 1:
             assert time.monotonic() < deadline, "the first request never reached the server"
         # these queue behind it and must come out by deadline, not by arrival
         for vehicle, budget in [("v1", 2000.0), ("v2", 900.0), ("v3", 1500.0), ("v4", 700.0)]:
-            _ask(session, vehicle, budget, results)
-        _ask(session, "v5", 40.0, results)  # 100 ms in service ahead of it: cannot make 40 ms
+            _ask(vehicles[vehicle], budget, results)
+        _ask(vehicles["v5"], 40.0, results)  # 100 ms in service ahead of it: cannot make 40 ms
         while len(results) < 6 and time.monotonic() < deadline:
             time.sleep(0.01)
     finally:
-        session.close()
+        for v in vehicles.values():
+            v.close()
     assert len(results) == 6, results
     assert results[0] == ("v5", 40.0, "would_miss")  # refused at once, while v0 was still served
     order = [v for v, _, c in results if c == "ok"]
     assert order == ["v0", "v4", "v2", "v3", "v1"], results
 
 
-def test_a_flooding_vehicle_does_not_starve_another(edges: Any) -> None:
+def test_a_flooding_vehicle_does_not_starve_another(edges: Any, test_pki: Any) -> None:
     e1 = edges("e1", "--service-ms", "5")
-    flood_session = open_session(VEHICLE_ZENOH, connect=[e1.endpoint])
-    session = open_session(VEHICLE_ZENOH, connect=[e1.endpoint])
+    flooding, victim = _Vehicle("flood", e1.endpoint, test_pki), _Vehicle("ego2", e1.endpoint, test_pki)
+    session = victim.session
     stop = threading.Event()
     flood_results: list[tuple[str, float, str]] = []
     try:
@@ -181,7 +201,7 @@ def test_a_flooding_vehicle_does_not_starve_another(edges: Any) -> None:
 
         def flood() -> None:
             while not stop.is_set():
-                _ask(flood_session, "flood", 60.0, flood_results)
+                _ask(flooding, 60.0, flood_results)
                 time.sleep(0.0005)
 
         flooder = threading.Thread(target=flood, daemon=True)
@@ -189,15 +209,15 @@ def test_a_flooding_vehicle_does_not_starve_another(edges: Any) -> None:
         time.sleep(0.2)
         mine: list[tuple[str, float, str]] = []
         for _ in range(30):  # a vehicle's pace: one request per 40 ms with a 60 ms budget
-            _ask(session, "ego2", 60.0, mine)
+            _ask(victim, 60.0, mine)
             time.sleep(0.04)
         stop.set()
         flooder.join(2)
         time.sleep(0.2)
         health = e1.health(session)
     finally:
-        session.close()
-        flood_session.close()
+        victim.close()
+        flooding.close()
     ok = sum(1 for _, _, c in mine if c == "ok")
     assert len(mine) == 30 and ok >= 0.95 * 30, mine
     assert health is not None and health["overloaded"] > 0  # the flood hit its quota

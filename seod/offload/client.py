@@ -68,7 +68,7 @@ log = logging.getLogger("seod.offload.client")
 FALLBACK_REASONS = (
     "timeout",  # no reply by the deadline (the server is slow, or the reply was lost)
     "no_server",  # the query ended without any reply: nobody serves the key (server down)
-    "denied",  # the query ended without any reply while the edge is connected: access control refused it
+    "denied",  # no reply although a queryable matched the key when it was sent: access control refused it
     "error_reply",  # the server answered with an error
     "malformed",  # the reply did not decode or did not match the model's outputs
     "wrong_window",  # the reply carried another request's tag
@@ -112,6 +112,7 @@ class _Request:
     server_ms: float | None = None
     round_trip_s: float | None = None
     edge: str | None = None  # the edge it is addressed to (None: the static edge, plain key)
+    matched: bool = False  # a queryable matched its key when it was sent (an empty answer is then a denial)
 
     @property
     def tag(self) -> tuple[int, int]:
@@ -233,6 +234,14 @@ class OffloadClient:
         self._warned: Counter[str] = Counter()
         self._message_for: dict[int, Message] = {}  # seq → encoded request, between encoding and sending
         self._closed = False
+        # One querier per model, never used to query: its id goes into each request's source info (the
+        # edge matches it to our certificate) and its matching status tells a denial from no server.
+        # (A querier matches the queryables that cover its exact key: one per request key, made on first use.)
+        self._matchers: dict[str, Any] = {}
+        self._matcher_lock = threading.Lock()
+        for name in models:
+            self._matcher(offload_key(config.key_prefix, vehicle, name))
+        self._source_id = next((q.id for q in self._matchers.values() if q is not None), None)
         self._next_poll = -math.inf
         self._liveliness: Any = None
         if self.fleet:
@@ -240,7 +249,6 @@ class OffloadClient:
             self._liveliness = session.liveliness().declare_subscriber(
                 alive_key(config.key_prefix, "*"), direct_callback(self._on_liveliness), history=True
             )
-        self._source_id, self._querier = _source_id(session, offload_key(config.key_prefix, vehicle, "*"))
         self._sender = threading.Thread(target=self._send_loop, name="offload-sender", daemon=True)
         self._sender.start()
 
@@ -330,6 +338,8 @@ class OffloadClient:
             if request.state == "accepted":
                 reason = "late"  # arrived after the scheduler looked: too late for this tick
                 self.stats.late_replies += 1
+            elif request.problem == _EMPTY:
+                reason = request.problem = self._empty_reason(request)
             elif request.problem is not None:
                 reason = request.problem
             else:
@@ -423,10 +433,11 @@ class OffloadClient:
                     self._fail(m.current, "closed")
             self._wake.notify()
         self._sender.join(timeout=2.0)
-        if self._querier is not None:
-            with contextlib.suppress(Exception):
-                self._querier.undeclare()
-            self._querier = None
+        for querier in self._matchers.values():
+            if querier is not None:
+                with contextlib.suppress(Exception):
+                    querier.undeclare()
+        self._matchers.clear()
 
     def __enter__(self) -> OffloadClient:
         return self
@@ -586,6 +597,7 @@ class OffloadClient:
             self.book.observe_sent(request.edge)
             self._charge(request.name, message.wire_bits, request.rate_bps, 0.0, request.rate_bps)
         key = offload_key(self.config.key_prefix, self.vehicle, request.name, request.edge)
+        request.matched = self._matching(key)
         try:
             self.session.get(
                 key,
@@ -773,14 +785,37 @@ class OffloadClient:
                     self.book.observe_service(edge, model, seconds)
 
     def _on_done(self, request: _Request) -> None:
-        empty = request.replies == 0 and request.problem is None
-        denied = empty and self._edge_connected()  # outside the lock: it asks the session
         with self._lock:
             if request.state == "sent":
                 request.state = "failed"
                 if request.problem is None:
-                    request.problem = ("denied" if denied else "no_server") if request.replies == 0 else "timeout"
+                    # No reply at all: "denied" or "no_server", decided at fallback() (see _empty_reason)
+                    request.problem = _EMPTY if request.replies == 0 else "timeout"
                 self._settled.notify_all()
+
+    def _empty_reason(self, request: _Request) -> str:
+        """A query that ended without any reply: if a queryable covered its key when it was sent and
+        still does (now, at the fallback tick, when a vanished edge has left the routing tables), the
+        server is there and access control dropped the request or its answer: "denied". Else "no_server"."""
+        key = offload_key(self.config.key_prefix, self.vehicle, request.name, request.edge)
+        return "denied" if request.matched and self._matching(key) else "no_server"
+
+    def _matcher(self, key: str) -> Any:
+        with self._matcher_lock:
+            if key not in self._matchers and not self._closed:
+                self._matchers[key] = _querier(self.session, key)
+            return self._matchers.get(key)
+
+    def _matching(self, key: str) -> bool:
+        """Whether a queryable covers `key` now (False when Zenoh cannot tell)."""
+        querier = self._matcher(key)
+        try:
+            if querier is None:
+                return False
+            status = querier.matching_status  # a MatchingStatus (older versions: a bool)
+            return bool(getattr(status, "matching", status))
+        except Exception:  # a closing session
+            return False
 
     def _source_info(self, seq: int) -> dict[str, Any]:
         """Who sends (this session's querier id): the edge matches it to our certificate."""
@@ -788,12 +823,6 @@ class OffloadClient:
             return {}
         return {"source_info": zenoh.SourceInfo(self._source_id, seq)}
 
-    def _edge_connected(self) -> bool:
-        """Whether a link to the edge, authenticated as `edge_id`, is up (then an empty reply set is a denial)."""
-        try:
-            return any(link.auth_identifier == self.config.edge_id for link in self.session.info.links())
-        except Exception:  # no such API (an older Zenoh, a test double): cannot tell
-            return False
 
 
 def fallback_deadline(tick_start_s: float, window_tick: int, last_tick: int | None, tau_s: float) -> float:
@@ -803,18 +832,22 @@ def fallback_deadline(tick_start_s: float, window_tick: int, last_tick: int | No
     return tick_start_s + (last_tick - window_tick) * tau_s
 
 
+_EMPTY = "<no reply>"  # internal: resolved to "denied" or "no_server" by OffloadClient._empty_reason
+
+
+def _querier(session: Any, key: str) -> Any:
+    """A querier on `key` (None where the session has none: an older Zenoh, a test double)."""
+    try:
+        return session.declare_querier(key)
+    except Exception:
+        return None
+
+
 def _seconds(ms: Any) -> float | None:
     """A non-negative finite number of milliseconds from a peer's JSON, in seconds; None otherwise."""
     if isinstance(ms, bool) or not isinstance(ms, (int, float)) or not math.isfinite(ms) or ms < 0:
         return None
     return float(ms) / 1000.0
-def _source_id(session: Any, key: str) -> tuple[Any, Any]:
-    """An entity id of this session for the requests' source info (None where Zenoh has none)."""
-    try:
-        querier = session.declare_querier(key)
-        return querier.id, querier
-    except Exception:
-        return None, None
 
 
 def _mean_rate(channel: Channel) -> float:

@@ -168,6 +168,7 @@ class EdgeServer:
         self.workers = workers
         self.limits = limits
         self.faults = faults
+        self.check_identity = check_identity
         self.service_s = service_ms / 1000.0
         self._clock = clock
         self._queue: EdfQueue[_Work] = EdfQueue(
@@ -179,7 +180,6 @@ class EdgeServer:
             ),
         )
         self._service_estimate = {m: MovingAverage(16, max(self.service_s, 0.002)) for m in self.models}
-        self.check_identity = check_identity
         self._threads: list[threading.Thread] = []
         self._declared: list[Any] = []
         self._token: Any = None
