@@ -112,7 +112,7 @@ def drive(seconds: float, realtime: str) -> tuple[dict[str, object], dict[str, f
         sampler = threading.Thread(target=sample_cpu, args=(stop, cpu, started), daemon=True)
         sampler.start()
         wall_start = time.monotonic()
-        code = run_cli.main(["--config", str(config), "--out", str(out), "--max-duration-s", str(seconds)])
+        code = run_cli.main(["--config", str(config), "--out", str(out), "--duration-s", str(seconds)])
         wall = time.monotonic() - wall_start
         stop.set()
         sampler.join()

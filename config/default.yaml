@@ -88,5 +88,6 @@ controller:             # main controller π (seod.controller); gains: see Contr
   target_speed_mps: 11.1
 
 security:               # every Zenoh link is mutual TLS with access control (seod.pki, seod.roster)
-  pki: ../out/pki       # ca.pem + <id>.pem/.key; `make run` creates a development PKI here ($SEOD_PKI overrides)
+  # pki: DIR            # ca.pem + <id>.pem/.key; default out/pki in the current directory, where `make run`
+  #                     # creates a development PKI (never inside the installed package); $SEOD_PKI overrides
   roster: fleet.yaml    # who may join and what each may do ($SEOD_ROSTER overrides)

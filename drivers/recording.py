@@ -50,6 +50,7 @@ from seod_drivers.can_codec import ActuatorCodec, CanCodec, ErrorCounts, RadarSc
 from seod_drivers.frame_codec import truth_from_meta, truth_meta
 
 from seod.drivers import ActuatorCommand, CameraFrame, Frame, GroundTruth, LidarFrame
+from seod.resources import portable_name
 
 CAN_LOG, SENSORS_MCAP, META = "can.log", "sensors.mcap", "meta.yaml"
 MAX_LINE_BYTES = 512  # a candump line of a CAN FD frame is ~170 bytes
@@ -235,7 +236,7 @@ class RecordingWriter:
 
     def close(self) -> None:
         self.can_logger.stop()
-        self.mcap.finish()
+        self.mcap.finish()  # type: ignore[no-untyped-call]
         self._mcap_file.close()
 
     def __enter__(self) -> RecordingWriter:
@@ -403,7 +404,7 @@ class RecordingReader:
         out: list[can.Message] = []
         damage: Damage | None = None
         with open(path, "rb") as stream:
-            lines = _Lines(stream)  # type: ignore[arg-type]
+            lines = _Lines(stream)
             try:
                 for msg in can.io.CanutilsLogReader(lines):  # type: ignore[arg-type]
                     if not math.isfinite(msg.timestamp):
@@ -459,11 +460,11 @@ class RecordingReader:
         footer = False
         with open(path, "rb") as raw:
             f = _ClampedReads(raw, size)
-            reader = StreamReader(f, emit_chunks=True, validate_crcs=True, record_size_limit=size)
+            reader = StreamReader(f, emit_chunks=True, validate_crcs=True, record_size_limit=size)  # type: ignore[arg-type]  # a file-like clamp
             try:
                 for record in reader.records:
                     kind = type(record).__name__
-                    records = _chunk_records(record) if kind == "Chunk" else [record]
+                    records: list[Any] = _chunk_records(record) if kind == "Chunk" else [record]
                     frames = []
                     for r in records:
                         name = type(r).__name__
@@ -500,6 +501,6 @@ def finite_or_none(x: float) -> float | None:
 
 def asdict_scenario(scenario: Any) -> dict[str, Any]:
     d = dataclasses.asdict(scenario)
-    d["source"] = str(d["source"]) if d.get("source") is not None else None
+    d["source"] = portable_name(d["source"]) if d.get("source") is not None else None  # no machine paths
     d["obstacle_zone"] = list(d["obstacle_zone"])
     return d

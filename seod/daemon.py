@@ -34,7 +34,7 @@ from seod.loop import SeoLoop
 from seod.realtime import Realtime
 from seod.runtime import Drivers
 from seod.service import ServiceNotifier, SignalFlags
-from seod.telemetry import NullTelemetry, Scene, Telemetry, TickRecord
+from seod.telemetry import NullTelemetry, RoadGeometry, Scene, Telemetry, TickRecord
 
 log = logging.getLogger(__name__)
 
@@ -46,7 +46,6 @@ class DaemonStats:
     collisions: int = 0
     off_road: int = 0
     finished: bool = False
-    radar_errors: dict[str, int] = field(default_factory=dict)
     source_errors: dict[str, dict[str, int]] = field(default_factory=dict)
     source_stale_ticks: dict[str, int] = field(default_factory=dict)  # ticks each Λ' sensor was stale
 
@@ -65,7 +64,7 @@ class Seod:
         telemetry: Telemetry | None = None,
         notifier: ServiceNotifier | None = None,
         ground_truth: SensorSource | None = None,
-        road: tuple[float, float] = (100.0, 3.5),
+        road: RoadGeometry | None = None,
     ) -> None:
         self.loop = loop
         self.radar = radar
@@ -75,7 +74,7 @@ class Seod:
         self.telemetry: Telemetry = telemetry if telemetry is not None else NullTelemetry()
         self.notifier = notifier
         self.ground_truth = ground_truth
-        self.road = road
+        self.road = road  # for the scene in telemetry; None: not drawn
         self.keeper = Ratekeeper(loop.config.runtime.tau_s, clock)
         self.stats = DaemonStats()
         self._frames: dict[str, Frame] = {}
@@ -106,6 +105,7 @@ class Seod:
             telemetry=telemetry,
             notifier=notifier,
             ground_truth=drivers.ground_truth,
+            road=drivers.road,
         )
 
     @property
@@ -151,16 +151,16 @@ class Seod:
                 (truth.x_m, truth.y_m),
                 truth.yaw_rad,
                 [(o.x_m, o.y_m, o.radius_m) for o in truth.obstacles],
-                self.road[0],
-                self.road[1],
+                self.road,
             )
             self.stats.collisions = int(truth.collided)
             self.stats.off_road = int(truth.off_road)
             self.stats.finished = truth.finished
-        image = None
-        camera = self._frames.get("camera")
-        if isinstance(camera, CameraFrame) and record.decisions.get("camera") in ("compute", "fallback"):
-            image = camera.image
+        image = None  # the frame of the first camera pipeline (config order) that was used this tick
+        for name, frame in self._frames.items():
+            if isinstance(frame, CameraFrame) and record.decisions.get(name) in ("compute", "fallback"):
+                image = frame.image
+                break
         self.telemetry.log_tick(record, scene, image)
         if record.stale and record.new_window and (record.tick == 0 or not self._was_stale):
             self.telemetry.event(record.tick, "critical state stale: δmax = 0")

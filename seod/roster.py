@@ -28,11 +28,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from seod.config import PROJECT_ROOT, ConfigError, load_yaml
+from seod import resources
+from seod.config import ConfigError, load_yaml
 from seod.names import NAME_RULE, name_problem
 from seod.pki import Role
 
-DEFAULT_ROSTER = PROJECT_ROOT / "config" / "fleet.yaml"
+DEFAULT_ROSTER = resources.config_dir() / "fleet.yaml"
 
 
 @dataclass(frozen=True)

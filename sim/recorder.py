@@ -29,6 +29,8 @@ from seod_sim.autopilot import GroundTruthPolicy
 from seod_sim.scenario import Scenario
 from seod_sim.world import Simulator
 
+from seod.resources import portable_name
+
 
 @dataclass
 class RecordSummary:
@@ -93,14 +95,14 @@ def record_scenario(
             if step.radar is not None:
                 for frame in radar.encode(step.radar, timestamp=step.radar.timestamp):
                     writer.write_can(frame)
-            for frame in (step.camera, step.lidar, truth):
-                if frame is not None:
-                    writer.write_frame(frame)
+            for sensor_frame in (step.camera, step.lidar, truth):
+                if sensor_frame is not None:
+                    writer.write_frame(sensor_frame)
             ticks += 1
         counts = dict(writer.counts)
     meta: dict[str, Any] = {
         "format": "seod-recording/1",
-        "scenario": {"name": scenario.name, "file": str(scenario.source) if scenario.source else None},
+        "scenario": {"name": scenario.name, "file": portable_name(scenario.source) if scenario.source else None},
         "scenario_parameters": asdict_scenario(scenario),
         "seed": sim.seed,
         "dt_s": dt,
@@ -127,7 +129,7 @@ def record_scenario(
             "cantools": _version("cantools"),
             "mcap": _version("mcap"),
         },
-        "dbc": str(codec.path),
+        "dbc": portable_name(codec.path),
     }
     tmp = out / (META + ".tmp")
     tmp.write_text(yaml.safe_dump(meta, sort_keys=False), encoding="utf-8")

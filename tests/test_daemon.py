@@ -9,14 +9,15 @@ import can
 import pytest
 from seod_drivers.can_codec import CanCodec, RadarScanEncoder
 
+from seod import resources
 from seod.clock import VirtualClock
-from seod.config import PROJECT_ROOT, CanConfig, DriverRef, load_config
+from seod.config import CanConfig, DriverRef, load_config
 from seod.daemon import Seod
 from seod.drivers import RadarObject, RadarScan
 from seod.runtime import build_drivers, build_loop
 from seod.telemetry import RerunTelemetry, entity_paths, read_scalars
 
-INPROCESS = PROJECT_ROOT / "config" / "inprocess.yaml"
+INPROCESS = resources.shipped_config("inprocess.yaml")
 
 
 def test_inprocess_drive_summary_is_consistent_and_the_rrd_holds_the_series(tmp_path: Path) -> None:
@@ -46,7 +47,7 @@ def test_inprocess_drive_summary_is_consistent_and_the_rrd_holds_the_series(tmp_
     assert sorted(delta_max) == list(range(ticks))
     cumulative = read_scalars(rrd, "energy/total/seo")
     assert cumulative[ticks - 1] == pytest.approx(energy["seo"])
-    assert "/scene/ego" in entity_paths(rrd) and "/camera/image" in entity_paths(rrd)
+    assert "/scene/world/ego" in entity_paths(rrd) and "/camera/image" in entity_paths(rrd)
 
 
 def test_radar_silence_on_a_real_bus_trips_the_fail_safe(tmp_path: Path) -> None:

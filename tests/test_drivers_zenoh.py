@@ -16,7 +16,7 @@ import pytest
 import zenoh
 from seod_drivers.can_bus import open_bus
 from seod_drivers.can_codec import ActuatorCodec, CanCodec
-from seod_drivers.can_hub import CanHub, free_port
+from seod_drivers.can_hub import CanHub
 from seod_drivers.can_radar import CanRadarSource
 from seod_drivers.zenoh_frames import (
     PEER_CONFIG,
@@ -32,6 +32,7 @@ from seod.clock import MonotonicClock, VirtualClock
 from seod.config import CanConfig, load_config
 from seod.drivers import ActuatorCommand, CameraFrame, DriverContext, GroundTruth, LidarFrame, create_driver
 from seod.offload.session import ZenohConfigError, load_zenoh_config, open_session
+from seod.ports import free_port
 
 
 @pytest.fixture

@@ -21,7 +21,7 @@ from seod.energy import EnergyLedger, ModelEnergy, WifiRadio
 from seod.inference import OnnxRunner
 from seod.offload.channel import EmulatedChannel, MovingAverage, ResponseEstimator
 from seod.offload.client import OffloadClient
-from seod.offload.process import EdgeProcess, free_port
+from seod.offload.process import EdgeProcess
 from seod.offload.session import (
     EDGE_ZENOH,
     VEHICLE_ZENOH,
@@ -30,6 +30,7 @@ from seod.offload.session import (
     load_zenoh_config,
     open_session,
 )
+from seod.ports import free_port
 
 
 def test_rayleigh_rates_are_seeded_and_have_the_rayleigh_mean() -> None:
@@ -163,7 +164,7 @@ def test_the_emulated_transmission_delays_the_request(tmp_path: Path, camera: On
                 client.start("camera", 0, {"image": smooth_image(32)}, client.clock.now() + 2.0)
                 assert client.wait_ready("camera", 3.0)
                 elapsed = time.monotonic() - start
-                assert client.ready("camera") and client.ready_now() == {"camera"}
+                assert client.ready_now() == {"camera"}
                 client.accept("camera")
                 counters = client.counters()
             finally:

@@ -15,32 +15,56 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
-import sys
 import time
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
-from seod.config import DEFAULT_CONFIG, load_config
+from seod_tools import cli
+
+from seod.config import load_config
 from seod.offload import fleet_sim
+from seod.resources import portable_name
 
 Mapper = Callable[[Callable[[Any], Any], list[Any]], Iterable[Any]]
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="seo-eval fleet", description="Capacity of a fleet of edges in virtual time (SEO.md §7)."
+    p = cli.parser("seo-eval fleet", "Capacity of a fleet of edges in virtual time (SEO.md §7).")
+    cli.add_config(p)
+    p.add_argument(
+        "--vehicles",
+        type=cli.positive_int,
+        nargs="+",
+        default=[1, 8, 64, 256],
+        help="fleet sizes (default 1 8 64 256)",
     )
-    p.add_argument("--config", type=Path, default=DEFAULT_CONFIG)
-    p.add_argument("--vehicles", type=int, nargs="+", default=[1, 8, 64, 256])
-    p.add_argument("--edges", type=int, nargs="+", default=[1, 4])
-    p.add_argument("--duration-s", type=float, default=10.0, help="virtual time per cell")
-    p.add_argument("--drives", type=int, default=8, help="closed-loop drives the vehicles replay")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--backend", choices=("serial", "process", "dask"), default="serial")
-    p.add_argument("--workers", type=int, default=max(1, min(len(os.sched_getaffinity(0)), 8)))
+    p.add_argument(
+        "--edges", type=cli.positive_int, nargs="+", default=[1, 4], help="edge counts (default 1 4)"
+    )
+    p.add_argument(
+        "--duration-s", type=cli.positive_float, default=10.0, help="virtual time per cell (default 10)"
+    )
+    p.add_argument(
+        "--drives",
+        type=cli.positive_int,
+        default=8,
+        help="closed-loop drives the vehicles replay (default 8)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="first seed")
+    p.add_argument(
+        "--backend",
+        choices=("serial", "process", "dask"),
+        default="serial",
+        help="where cells run (default serial)",
+    )
+    p.add_argument(
+        "--workers",
+        type=cli.positive_int,
+        default=max(1, min(len(os.sched_getaffinity(0)), 8)),
+        help="worker processes",
+    )
     p.add_argument("--scheduler", default=None, help="Dask scheduler address (with --backend dask)")
     p.add_argument("--out", type=Path, default=None, help="also write fleet_sweep.json and a plot here")
     p.add_argument("--json", action="store_true", help="print the rows as JSON (default: a table)")
@@ -62,22 +86,22 @@ def _dask_map(workers: int, scheduler: str | None) -> Mapper:
         from distributed import Client, LocalCluster
 
         if scheduler is not None:
-            client = Client(scheduler)
+            client = Client(scheduler)  # type: ignore[no-untyped-call]
             cluster = None
         else:  # loopback only, no dashboard listener
-            cluster = LocalCluster(
+            cluster = LocalCluster(  # type: ignore[no-untyped-call]
                 n_workers=workers,
                 threads_per_worker=1,
                 host="127.0.0.1",
                 dashboard_address=None,
                 processes=True,
             )
-            client = Client(cluster)
+            client = Client(cluster)  # type: ignore[no-untyped-call]
         try:
             futures = client.map(fn, items, pure=False)
-            yield from client.gather(futures)
+            yield from client.gather(futures)  # type: ignore[no-untyped-call]
         finally:
-            client.close()
+            client.close()  # type: ignore[no-untyped-call]
             if cluster is not None:
                 cluster.close()
 
@@ -137,17 +161,12 @@ def plot(rows: Sequence[dict[str, Any]], path: Path) -> Path:
 
 
 def main(argv: list[str]) -> int:
-    args = parser().parse_args(argv)
-    bad = [n for n in [*args.vehicles, *args.edges, args.drives, args.workers] if n < 1]
-    if bad or not (args.duration_s > 0 and math.isfinite(args.duration_s)):
-        print(
-            "seo-eval fleet: --vehicles, --edges, --drives, --workers must be >= 1, --duration-s > 0",
-            file=sys.stderr,
-        )
-        return 2
+    return cli.run(parser(), run_fleet, argv)
+
+
+def run_fleet(args: argparse.Namespace) -> int:
     if args.backend != "dask" and args.scheduler:
-        print("seo-eval fleet: --scheduler needs --backend dask", file=sys.stderr)
-        return 2
+        raise cli.UsageError("--scheduler needs --backend dask")
     load_config(args.config)  # fail early, with the config's own error
     start = time.perf_counter()
     results = fleet_sim.sweep(
@@ -165,7 +184,7 @@ def main(argv: list[str]) -> int:
         args.out.mkdir(parents=True, exist_ok=True)
         document = {
             "settings": {
-                "config": str(args.config),
+                "config": portable_name(args.config),
                 "duration_s": args.duration_s,
                 "drives": args.drives,
                 "seed": args.seed,

@@ -39,12 +39,6 @@ class Supervisor:
         self.children.append((name, proc))
         return proc
 
-    def check_alive(self) -> None:
-        for name, proc in self.children:
-            if proc.poll() is not None:
-                hint = f" (see {self.log_dir / (name + '.log')})" if self.log_dir else ""
-                raise RuntimeError(f"{name} exited early with code {proc.returncode}{hint}")
-
     def stop_all(self) -> None:
         for _, proc in reversed(self.children):
             if proc.poll() is None:
@@ -80,13 +74,6 @@ def wait_for_port(
                 return
         time.sleep(0.05)
     raise TimeoutError(f"nothing listens on {host}:{port} after {timeout_s:g} s")
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
 
 
 def bin_path(name: str) -> str:

@@ -93,6 +93,8 @@ def record_drive(config: Config, seed: int, max_s: float = 30.0) -> DriveTrace:
     names = [p.name for p in gating.optimizable]
     sim = Simulator(scenario, seed=seed)
     radar = sim.observe().radar
+    assert radar is not None, "the simulator scans at t = 0"
+    last_scan = radar  # the Δmax trace is taken on the latest scan
     trace: list[float] = []
     frames: dict[str, Any] = {}
     bits: dict[str, int] = {}
@@ -101,7 +103,8 @@ def record_drive(config: Config, seed: int, max_s: float = 30.0) -> DriveTrace:
         frames = {n: sim.render(n) for n in names}
         loop.state_update(radar, frames)
         command = loop.controls_update()
-        trace.append(loop.safety.expiration_s(radar.state, command.steering_rad, radar.ego_speed_mps))
+        last_scan = radar if radar is not None else last_scan
+        trace.append(loop.safety.expiration_s(last_scan.state, command.steering_rad, last_scan.ego_speed_mps))
         loop.optimize_update()
         if not bits and len(trace) * tau >= 1.0:  # one exchange per model, from a frame 1 s into the drive
             for name in names:

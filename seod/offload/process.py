@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import json
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -23,12 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from seod.offload.server import health_key
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+from seod.ports import free_port
 
 
 class EdgeProcess:
@@ -66,7 +60,7 @@ class EdgeProcess:
         return self._proc.pid if self._proc else None
 
     def command(self) -> list[str]:
-        cmd = [sys.executable, "-m", "seod_tools.edge", "--listen", self.endpoint, "--id", self.edge_id]
+        cmd = [sys.executable, "-m", "seod_tools.edge", "--zenoh-listen", self.endpoint, "--id", self.edge_id]
         if self.plaintext:
             cmd.append("--allow-plaintext")
         for name, path in self.models.items():

@@ -26,12 +26,13 @@ from typing import Any
 
 import zenoh
 
-from seod.config import PROJECT_ROOT, Config, ConfigError
+from seod import resources
+from seod.config import Config, ConfigError
 from seod.endpoints import EndpointError, require_loopback
 from seod.pki import Identity
 from seod.roster import Roster, edge_acl, load_roster, plant_acl, router_acl, vehicle_acl
 
-ZENOH_CONFIG_DIR = PROJECT_ROOT / "config" / "zenoh"
+ZENOH_CONFIG_DIR = resources.zenoh_dir()
 EDGE_ZENOH = ZENOH_CONFIG_DIR / "edge.json5"
 VEHICLE_ZENOH = ZENOH_CONFIG_DIR / "vehicle.json5"
 PLANT_ZENOH = ZENOH_CONFIG_DIR / "plant.json5"
