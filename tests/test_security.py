@@ -558,8 +558,9 @@ def test_frame_queues_are_bounded_by_bytes_not_only_by_count(test_pki: Any) -> N
     publisher = ZenohFramePublisher(plant, "ego1")
     try:
         time.sleep(0.8)
-        for seq in range(10):
+        for seq in range(10):  # at the camera's pace: a burst can be dropped by Zenoh's congestion control
             publisher.publish("camera", CameraFrame(timestamp=0.0, seq=seq, image=np.zeros((64, 128, 3), np.uint8)))
+            time.sleep(0.02)
         time.sleep(0.5)
         got = source.read()
         assert [f.seq for f in got] == [7, 8, 9]  # 64 by count would have kept all ten
