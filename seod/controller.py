@@ -121,11 +121,11 @@ def occupancy_profile(
     if points_lane.shape[0] == 0:
         return profile
     ahead = points_lane[(points_lane[:, 0] >= -BEHIND_M) & (points_lane[:, 0] <= config.lookahead_m)]
-    for x, y in ahead:
-        nearness = 1.0 - max(0.0, x) / config.lookahead_m
-        overlap = np.clip(1.0 - np.abs(positions - y) / config.clearance_m, 0.0, 1.0)
-        profile = np.minimum(profile, 1.0 - nearness * overlap)
-    return profile
+    if ahead.shape[0] == 0:
+        return profile
+    nearness = 1.0 - np.maximum(0.0, ahead[:, 0]) / config.lookahead_m
+    overlap = np.clip(1.0 - np.abs(positions[None, :] - ahead[:, 1:2]) / config.clearance_m, 0.0, 1.0)
+    return np.minimum(profile, np.min(1.0 - nearness[:, None] * overlap, axis=0))
 
 
 def features(theta: Theta, config: ControllerConfig) -> npt.NDArray[np.float32]:
