@@ -125,7 +125,8 @@ def occupancy_profile(
         return profile
     nearness = 1.0 - np.maximum(0.0, ahead[:, 0]) / config.lookahead_m
     overlap = np.clip(1.0 - np.abs(positions[None, :] - ahead[:, 1:2]) / config.clearance_m, 0.0, 1.0)
-    return np.minimum(profile, np.min(1.0 - nearness[:, None] * overlap, axis=0))
+    out: npt.NDArray[np.float64] = np.minimum(profile, np.min(1.0 - nearness[:, None] * overlap, axis=0))
+    return out
 
 
 def features(theta: Theta, config: ControllerConfig) -> npt.NDArray[np.float32]:
