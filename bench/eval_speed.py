@@ -5,17 +5,23 @@ The whole protocol as `seo-eval` runs it by default: {τ = 20, 25 ms} × {filter
 counted), fanned out over processes. Baseline, measured in the same run: one process (serial) on a
 sample of 24 drives spread over the cells, so the ratio says what the fan-out buys. Also reports the
 CPU seconds (this process and its workers), which do not depend on other load on the machine.
-Last line: one JSON object.
+With `--out DIR` it also writes what `seo-eval --out DIR` writes for the same protocol (results.json,
+tables.md, plots). Last line: one JSON object.
+
+    .venv/bin/python bench/eval_speed.py [--out DIR]
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import resource
 import time
+from pathlib import Path
 
 from seod import evaluation as ev
+from seod import strict_json
 from seod.config import load_config
 
 RUNS = int(os.environ.get("SEO_BENCH_RUNS", "25"))
@@ -28,6 +34,9 @@ def cpu_s() -> float:
 
 
 def main() -> dict[str, object]:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--out", type=Path, default=None, help="also write the protocol's results here")
+    args = parser.parse_args()
     workers = ev.default_workers()
     base = load_config()
     protocol = ev.Protocol(runs=RUNS)
@@ -73,6 +82,13 @@ def main() -> dict[str, object]:
         f"{result['serial_runs_per_s']} runs/s → {result['ratio_to_serial']}× with the fan-out "
         f"(load average {result['load_avg_1min']} on {os.cpu_count()} CPUs: other work inflates the wall time)"
     )
+    if args.out is not None:
+        args.out.mkdir(parents=True, exist_ok=True)
+        document = ev.results_document(protocol, base, cells, results)
+        (args.out / "results.json").write_text(strict_json.dumps(document, indent=1, sort_keys=True) + "\n")
+        (args.out / "tables.md").write_text(ev.markdown_tables(cells, [p.name for p in base.optimizable]))
+        ev.plot(cells, args.out)
+        print(f"wrote {args.out}/results.json, tables.md and plots")
     print(json.dumps(result))
     return result
 

@@ -1,16 +1,21 @@
 """Benchmark of the safety part: table probe and Ψ per tick, and the table's conservativeness.
 
 Prints the median time of one `ExpirationTable.delta_max` probe (baseline in the same run: φ computed
-directly, `true_delta_max`), of Ψ for 4 obstacles, and a sweep over ≥ 10⁶ random states comparing the
-shipped table with φ computed directly (certified walk, no table): the count of optimistic states
-(T > φ; must be 0) and the median T/φ (how much the table gives away). Last line: one JSON object.
+directly, `true_delta_max`), of Ψ for 4 obstacles, and two sweeps comparing the shipped tables with the
+exact expiration computed directly (certified walk, no table, over three times the table's horizon,
+∞ only where the held path provably never comes near — `never_unsafe`): ≥ 10⁶ random states, and
+every state (each obstacle, each tick, ground truth) of protocol drives (`--drives` seeds of every
+τ × control × obstacle cell, gating, path expiration). Counted: optimistic states (T > φ, must be 0),
+and among them those where T is ∞ but φ finite (must be 0); the median T/φ (what the table gives
+away). Last line: one JSON object.
 
-    .venv/bin/python bench/lut_probe.py [--states N] [--config F]
+    .venv/bin/python bench/lut_probe.py [--states N] [--drives N] [--config F]
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import statistics
@@ -20,17 +25,21 @@ from pathlib import Path
 
 import numpy as np
 
+from seod import evaluation as ev
+from seod.closed_loop import simulate
 from seod.config import DEFAULT_CONFIG, SafetyConfig, load_config
+from seod.drivers import GroundTruth
 from seod.safety.expiration import (
     certified_arclength,
     lipschitz_time,
+    never_unsafe_np,
     sampled_arclength,
     time_from_arclength,
     time_from_arclength_np,
     true_delta_max,
 )
 from seod.safety.filter import SafetyFilter
-from seod.safety.model import beta_max, r_min_np
+from seod.safety.model import beta_from_steering, beta_max, r_min_np
 from seod.safety.table import ExpirationTable, load_table
 
 
@@ -57,7 +66,36 @@ def random_states(n: int, cfg: SafetyConfig, seed: int) -> tuple[np.ndarray, ...
 
 def _direct_chunk(args: tuple[np.ndarray, np.ndarray, np.ndarray, SafetyConfig]) -> np.ndarray:
     r, xi, beta, cfg = args
-    return certified_arclength(r, xi, beta, cfg, min_step=0.001)
+    far = dataclasses.replace(cfg, horizon_m=3.0 * cfg.horizon_m)  # beyond what T itself certifies
+    s = certified_arclength(r, xi, beta, far, min_step=0.001)
+    # A walk that reached the long horizon: ∞ only if the path provably never comes near.
+    return np.where(np.isinf(s) & ~never_unsafe_np(r, xi, beta, cfg), far.horizon_m, s)
+
+
+def _drive_states(spec: ev.RunSpec) -> np.ndarray:
+    """(r, ξ, β, v) of every obstacle at every tick of one protocol drive, from the ground truth."""
+    base = load_config(_CONFIG[0])
+    config = ev.variant(base, spec)
+    rows: list[tuple[float, float, float, float]] = []
+
+    def observe(_loop: object, _plan: object, _record: object, truth: GroundTruth) -> None:
+        beta = beta_from_steering(truth.steering_rad)
+        rows.extend((o.r, o.xi, beta, truth.speed_mps) for o in truth.obstacles)
+
+    simulate(config, f"straight_{spec.obstacles}", spec.seed, observers=[observe], max_time_s=ev.MAX_SIM_S)
+    return np.array(rows, dtype=np.float64).reshape(-1, 4)
+
+
+_CONFIG: list[Path] = [DEFAULT_CONFIG]
+
+
+def protocol_states(drives: int, config: Path) -> tuple[np.ndarray, ...]:
+    _CONFIG[0] = config
+    protocol = ev.Protocol(methods=["gating"], expirations=["path"], runs=drives)
+    with ProcessPoolExecutor(max_workers=2) as pool:
+        parts = list(pool.map(_drive_states, protocol.specs()))
+    rows = np.concatenate(parts) if parts else np.zeros((0, 4))
+    return rows[:, 0], rows[:, 1], rows[:, 2], rows[:, 3]
 
 
 def direct_arclength(r: np.ndarray, xi: np.ndarray, beta: np.ndarray, cfg: SafetyConfig) -> np.ndarray:
@@ -83,7 +121,9 @@ def sweep(
     )
     both = np.isfinite(phi) & (phi > 0.0) & np.isfinite(t)
     return {
+        "states": int(t.size),
         "optimistic": int(optimistic.size),
+        "optimistic_inf": int(np.sum(np.isinf(t) & np.isfinite(phi))),
         "optimistic_confirmed": int(confirmed),
         "median_ratio": float(np.median(t[both] / phi[both])),
         "p10_ratio": float(np.percentile(t[both] / phi[both], 10)),
@@ -92,9 +132,20 @@ def sweep(
     }
 
 
+def report(results: dict[str, dict[str, float]]) -> None:
+    for m, res in results.items():
+        print(
+            f"  {m:9s}: optimistic {res['optimistic']} (∞ where φ finite: {res['optimistic_inf']}; confirmed by "
+            f"fine sampling: {res['optimistic_confirmed']}), median T/φ {res['median_ratio']:.3f}, 10th pct "
+            f"{res['p10_ratio']:.3f}, T finite where φ = ∞: {res['table_finite_phi_inf']}, T = 0 where φ > 0: "
+            f"{res['table_zero_phi_positive']}"
+        )
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--states", type=int, default=1_000_000)
+    parser.add_argument("--drives", type=int, default=5, help="seeds per protocol cell for the drive sweep")
     parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG)
     args = parser.parse_args()
     cfg = load_config(args.config).safety
@@ -134,12 +185,26 @@ def main() -> int:
         "lipschitz": sweep(tables["lipschitz"], phi_lip, states, cfg),
     }
     print(f"sweep over {args.states:,} random states ({time.monotonic() - start:.1f} s; φ computed directly)")
-    for m, res in results.items():
-        print(
-            f"  {m:9s}: optimistic {res['optimistic']} (confirmed by fine sampling: {res['optimistic_confirmed']}), "
-            f"median T/φ {res['median_ratio']:.3f}, 10th pct {res['p10_ratio']:.3f}, "
-            f"T finite where φ = inf: {res['table_finite_phi_inf']}, T = 0 where φ > 0: {res['table_zero_phi_positive']}"
-        )
+    report(results)
+
+    start = time.monotonic()
+    driven = protocol_states(args.drives, args.config)
+    dr, dxi, dbeta, dv = driven
+    ok = (dr > 0) & (np.abs(dbeta) <= beta_max(cfg))
+    driven = tuple(a[ok] for a in driven)
+    dr, dxi, dbeta, dv = driven
+    d_path = time_from_arclength_np(direct_arclength(dr, dxi, dbeta, cfg), dv, cfg)
+    d_lip = np.where(dr - r_min_np(dxi, cfg) < min(cfg.bands_m), 0.0, lipschitz_time(dr, dxi, dbeta, cfg))
+    d_lip = np.where(dv > cfg.v_max_mps, d_lip * cfg.v_max_mps / np.maximum(dv, 1e-300), d_lip)
+    drives = {
+        "path": sweep(tables["path"], d_path, driven, cfg),
+        "lipschitz": sweep(tables["lipschitz"], d_lip, driven, cfg),
+    }
+    print(
+        f"sweep over every state of {len(ev.Protocol(methods=['gating'], expirations=['path'], runs=args.drives).specs())} "
+        f"protocol drives: {dr.size:,} states ({time.monotonic() - start:.1f} s)"
+    )
+    report(drives)
     lip_vs_path = float(
         np.median(
             phi_lip[(phi_path > 0) & np.isfinite(phi_path)] / phi_path[(phi_path > 0) & np.isfinite(phi_path)]
@@ -152,9 +217,16 @@ def main() -> int:
             {
                 "probe_median_us": round(probe, 3),
                 "filter_us_4_obstacles": round(filter4, 2),
+                "direct_over_probe": round(direct / probe, 1),
                 "states": args.states,
                 "optimistic": head["optimistic"],
+                "optimistic_inf": head["optimistic_inf"],
+                "optimistic_lipschitz": results["lipschitz"]["optimistic"],
                 "median_ratio": round(head["median_ratio"], 4),
+                "drive_states": drives["path"]["states"],
+                "drive_optimistic": drives["path"]["optimistic"],
+                "drive_optimistic_inf": drives["path"]["optimistic_inf"],
+                "drive_optimistic_lipschitz": drives["lipschitz"]["optimistic"],
             }
         )
     )

@@ -191,12 +191,6 @@ class SeoLoop:
             except AggregateError as exc:
                 log.warning("radar scan %d rejected: %s", radar.seq, exc)
                 critical_fault = True
-        # Odometry for the motion compensation of aged outputs: the ego speed and the yaw rate of the
-        # command last sent (kinematic bicycle, l_f = l_r; a vehicle with a gyro would feed that).
-        if self._radar is not None:
-            l_r = self.config.safety.l_r_m
-            yaw_rate = kinematic_yaw_rate(self._radar.ego_speed_mps, self._command.steering_rad, l_r, l_r)
-            self.aggregate.update_odometry(self._radar.ego_speed_mps, yaw_rate, now)
         # x: the scan's objects and those it no longer sees (left the field of view), dead-reckoned.
         self._x = self._memory.state(self.aggregate, now)
         self._frames = frames
@@ -239,7 +233,18 @@ class SeoLoop:
         self._shielded = shielded
         throttle, brake = (0.0, 1.0) if shielded.brake else (desired.throttle, desired.brake)
         self._command = ActuatorCommand(shielded.steering_rad, throttle, brake)
+        self._update_odometry(self.clock.now())
         return self._command
+
+    def _update_odometry(self, now: float) -> None:
+        """Odometry for the motion compensation of aged outputs and of x: the ego speed and the yaw rate
+        of the command being sent now (kinematic bicycle, l_f = l_r; a vehicle with a gyro would feed that).
+        The aggregate holds each sample until the next one (zero-order hold), so the sample taken as a
+        command leaves describes the tick it is applied in."""
+        if self._radar is not None:
+            l_r = self.config.safety.l_r_m
+            yaw_rate = kinematic_yaw_rate(self._radar.ego_speed_mps, self._command.steering_rad, l_r, l_r)
+            self.aggregate.update_odometry(self._radar.ego_speed_mps, yaw_rate, now)
 
     def _road_view(self, theta: Theta) -> RoadView:
         """Where the car is on the road, for the braking fallback (seod.safety.road).

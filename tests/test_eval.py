@@ -142,3 +142,20 @@ def test_sensor_gating_cli_json(capsys: pytest.CaptureFixture[str]) -> None:
         (s, p) for s in ("camera", "radar", "lidar") for p in (1, 2)
     }
     assert all(set(r) == {"sensor", "period_ticks", "window", "gain_at_window", "gain_avg"} for r in rows)
+
+
+def test_seo_demo_takes_its_safety_parameters_from_the_config(
+    config_tree: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from seod_tools import demo
+
+    wider = config_tree / "wider.yaml"
+    wider.write_text("extends: default.yaml\nsafety: {r_bar_m: 6.0}\n")
+
+    def mean_delta_max(config: Path) -> float:
+        assert demo.main(["--config", str(config)]) == 0
+        line = capsys.readouterr().out.splitlines()[0]
+        return float(line.split("mean δmax ")[1].split(" ")[0])
+
+    # A larger safety radius r̄ moves r_min(π) = r̄/(1 − σ) out: shorter expirations, smaller windows.
+    assert mean_delta_max(wider) < mean_delta_max(config_tree / "default.yaml")

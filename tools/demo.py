@@ -1,8 +1,9 @@
 """seo-demo: Algorithm 1 and the energy ledger over a generated Δmax profile, in virtual time.
 
 The simplest real job of the core: a vehicle approaches a static obstacle head-on at constant speed
-and passes it; Δmax is the exact head-on expiration (r − r_min(π))/v while it approaches and infinite
-once the obstacle is behind. Prints per-model energy and gains against the baseline.
+and passes it; Δmax is the exact head-on expiration (r − r_min(π))/v while it approaches — r_min(π) =
+r̄/(1 − σ) from the config's safety parameters — and infinite once the obstacle is behind. Prints
+per-model energy and gains against the baseline (τ, periods, max_window, platform from the config).
 """
 
 from __future__ import annotations
@@ -14,13 +15,13 @@ import sys
 from pathlib import Path
 
 from seod.clock import Ratekeeper, VirtualClock
-from seod.config import DEFAULT_CONFIG, ConfigError, load_config
+from seod.config import DEFAULT_CONFIG, ConfigError, SafetyConfig, load_config
 from seod.energy import EnergyLedger
 from seod.scheduler import Scheduler
 
 
-def head_on_delta_max(distance_m: float, speed_mps: float, r_bar: float = 4.0, sigma: float = 0.48) -> float:
-    r_min = r_bar / (1.0 - sigma)  # r_min(π) of SEO.md §3
+def head_on_delta_max(distance_m: float, speed_mps: float, safety: SafetyConfig) -> float:
+    r_min = safety.r_bar_m / (1.0 - safety.sigma)  # r_min(π) of SEO.md §3
     if distance_m < 0:
         return math.inf  # obstacle behind
     return max(0.0, (distance_m - r_min) / speed_mps)
@@ -48,7 +49,7 @@ def main(argv: list[str] | None = None) -> int:
     position = 0.0
     while position < args.road_m:
         distance = args.obstacle_m - position
-        plan = scheduler.step(functools.partial(head_on_delta_max, distance, speed))
+        plan = scheduler.step(functools.partial(head_on_delta_max, distance, speed, config.safety))
         if plan.new_window:
             windows.append(plan.delta_max)
         for name, decision in plan.decisions.items():
