@@ -145,7 +145,7 @@ def report(results: dict[str, dict[str, float]]) -> None:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--states", type=int, default=1_000_000)
-    parser.add_argument("--drives", type=int, default=5, help="seeds per protocol cell for the drive sweep")
+    parser.add_argument("--drives", type=int, default=25, help="seeds per protocol cell for the drive sweep")
     parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG)
     args = parser.parse_args()
     cfg = load_config(args.config).safety
