@@ -215,18 +215,6 @@ class SeoLoop:
             if problem is not None:
                 self._fault(*problem)
                 critical_fault = True
-        # Odometry for the motion compensation of aged outputs: the ego speed and the yaw rate of the
-        # command last sent (kinematic bicycle, l_f = l_r; a vehicle with a gyro would feed that).
-        if self._radar is not None:
-            l_r = self.config.safety.l_r_m
-            try:
-                steering = self._command.steering_rad
-                steering = steering if math.isfinite(steering) else 0.0  # sent as straight + full brake
-                yaw_rate = kinematic_yaw_rate(self._radar.ego_speed_mps, steering, l_r, l_r)
-                self.aggregate.update_odometry(self._radar.ego_speed_mps, yaw_rate, now)
-            except (AggregateError, ValueError, OverflowError) as exc:
-                self._fault("bad_odometry", str(exc))
-                critical_fault = True
         # x: the scan's objects and those it no longer sees (left the field of view), dead-reckoned.
         self._x = self._memory.state(self.aggregate, now)
         self._frames = frames
@@ -302,7 +290,25 @@ class SeoLoop:
         self._shielded = shielded
         throttle, brake = (0.0, 1.0) if shielded.brake else (desired.throttle, desired.brake)
         self._command = ActuatorCommand(shielded.steering_rad, throttle, brake)
+        self._update_odometry(self.clock.now())
         return self._command
+
+    def _update_odometry(self, now: float) -> None:
+        """Odometry for the motion compensation of aged outputs and of x: the ego speed and the yaw rate
+        of the command being sent now (kinematic bicycle, l_f = l_r; a vehicle with a gyro would feed that).
+        The aggregate holds each sample until the next one (zero-order hold), so the sample taken as a
+        command leaves describes the tick it is applied in."""
+        if self._radar is not None:
+            l_r = self.config.safety.l_r_m
+            try:
+                steering = self._command.steering_rad
+                steering = steering if math.isfinite(steering) else 0.0  # sent as straight + full brake
+                yaw_rate = kinematic_yaw_rate(self._radar.ego_speed_mps, steering, l_r, l_r)
+                self.aggregate.update_odometry(self._radar.ego_speed_mps, yaw_rate, now)
+            except (AggregateError, ValueError, OverflowError) as exc:
+                # a critical fault: this tick's window logic runs on δmax = 0 (optimize_update follows)
+                self._fault("bad_odometry", str(exc))
+                self._critical_fault = self._stale = True
 
     def _road_view(self, theta: Theta) -> RoadView:
         """Where the car is on the road, for the braking fallback (seod.safety.road).
