@@ -115,6 +115,17 @@ class LoopCounters:
     accepted_offloads: int = 0
     fallbacks: int = 0
     fallback_reasons: Counter[str] = field(default_factory=Counter)
+    offload_opportunities: int = 0  # (window, offload model) pairs not done at once: could offload
+    late_outputs: int = 0  # a window's due output delivered after its deadline, or not at all
+
+
+@dataclass
+class _Window:
+    """What the current window owes (SEO.md §5): each model's output by its deadline, tick δmax."""
+
+    deadline_s: float = math.inf
+    due: dict[str, int] = field(default_factory=dict)  # model → its fallback tick last_i
+    delivered: set[str] = field(default_factory=set)
 
 
 class SeoLoop:
@@ -158,6 +169,8 @@ class SeoLoop:
         self._t0 = clock.now()
         self._was_stale = False
         self._offloaded: dict[str, tuple[float, float]] = {}  # name → (frame stamp, send time)
+        self._window = _Window()
+        self._offload_models = {m.name for m in self.scheduler.models if m.optimization == "offload"}
 
     # -- phase 1 ------------------------------------------------------------------------------------
 
@@ -250,6 +263,8 @@ class SeoLoop:
             offload_ready=offload.ready_now() if offload is not None else (),
             critical_stale=self._stale,
         )
+        if plan.new_window:
+            self._open_window(plan, now, sampled[0] if sampled else 0.0)
         inference_ms: dict[str, float] = {}
         offload_ms: dict[str, float] = {}
         done: dict[str, Decision] = {}  # what actually happened (a bad edge reply becomes a fallback)
@@ -299,6 +314,7 @@ class SeoLoop:
             if self._accept(name, self.offload.accept(name), stamp):
                 offload_ms[name] = (now - sent) * 1000.0  # send → accepted, on tick resolution
                 self.counters.accepted_offloads += 1
+                self._delivered(name, plan)
                 return decision
             decision = Decision.FALLBACK  # the reply did not fit Θ: run locally after all
         elif decision is Decision.FALLBACK:
@@ -324,8 +340,28 @@ class SeoLoop:
             self.counters.fallbacks += 1
         outputs = detector.infer(feeds)
         inference_ms[name] = detector.last_latency_ms
-        self._accept(name, outputs, frame.timestamp)
+        if self._accept(name, outputs, frame.timestamp):
+            self._delivered(name, plan)
         return decision
+
+    def _open_window(self, plan: TickPlan, now: float, promise_s: float) -> None:
+        """A window starts: settle the last one's debts, note this one's (late_outputs, opportunities).
+
+        The deadline is the promise in seconds, Δmax after it was sampled (SEO.md §5, wall-clock rule);
+        with no finite Δmax (nothing in range), the window's own end, tick δmax."""
+        if not plan.stale:  # the fail-safe supersedes a window: every model then runs at full rate
+            self.counters.late_outputs += len(set(self._window.due) - self._window.delivered)
+        due = {n: last for n, last in plan.last_ticks.items() if last is not None}
+        span = promise_s if math.isfinite(promise_s) else plan.delta_max * self.scheduler.tau_s
+        self._window = _Window(now + max(span, plan.delta_max * self.scheduler.tau_s), due)
+        self.counters.offload_opportunities += len(self._offload_models & set(due))
+
+    def _delivered(self, name: str, plan: TickPlan) -> None:
+        """`name`'s output entered Θ; at its due tick, it must be in by the window's deadline."""
+        if self._window.due.get(name) == plan.window_tick:
+            self._window.delivered.add(name)
+            if self.clock.now() > self._window.deadline_s:
+                self.counters.late_outputs += 1
 
     def _accept(self, name: str, outputs: Tensors, stamp_s: float) -> bool:
         try:
@@ -350,6 +386,8 @@ class SeoLoop:
             "accepted_offloads": self.counters.accepted_offloads,
             "fallbacks": self.counters.fallbacks,
             "fallback_reasons": dict(self.counters.fallback_reasons),
+            "offload_opportunities": self.counters.offload_opportunities,
+            "late_outputs": self.counters.late_outputs,
             "filter_interventions": self.counters.filter_interventions,
             "stale_critical_ticks": self.counters.stale_critical_ticks,
             "missing_frames": dict(self.counters.missing_frames),

@@ -17,7 +17,7 @@ from test_offload_client import SIDES, check_invariant, drive, make_client
 
 from seod.inference import OnnxRunner
 from seod.offload import codec
-from seod.offload.process import EdgeProcess
+from seod.offload.process import EdgeProcess, free_port
 from seod.offload.server import offload_key
 from seod.offload.session import VEHICLE_ZENOH, open_session
 
@@ -142,24 +142,24 @@ def _ask(session: Any, vehicle: str, budget_ms: float, results: list[tuple[str, 
 
     key = offload_key("seo", vehicle, "camera")
     session.get(
-        key, zenoh.handlers.Callback(on_reply), payload=m.payload, attachment=m.attachment, timeout=5.0
+        key, zenoh.handlers.Callback(on_reply), payload=m.payload, attachment=m.attachment, timeout=8.0
     )
 
 
 def test_the_edge_serves_earliest_deadline_first_across_vehicles(edges: Any) -> None:
-    e1 = edges("e1", "--service-ms", "100")
+    e1 = edges("e1", "--service-ms", "300")  # long services: the queue forms even on a loaded machine
     session = open_session(VEHICLE_ZENOH, connect=[e1.endpoint])
     try:
         e1.wait_reachable(session)
         results: list[tuple[str, float, str]] = []
-        _ask(session, "v0", 5000.0, results)  # occupies the server for 100 ms
-        deadline = time.monotonic() + 5
+        _ask(session, "v0", 5000.0, results)  # occupies the server for 300 ms
+        deadline = time.monotonic() + 8
         while (e1.health(session) or {}).get("load", {}).get("busy") != 1:
             assert time.monotonic() < deadline, "the first request never reached the server"
         # these queue behind it and must come out by deadline, not by arrival
-        for vehicle, budget in [("v1", 2000.0), ("v2", 900.0), ("v3", 1500.0), ("v4", 700.0)]:
+        for vehicle, budget in [("v1", 4000.0), ("v2", 2500.0), ("v3", 3000.0), ("v4", 2000.0)]:
             _ask(session, vehicle, budget, results)
-        _ask(session, "v5", 40.0, results)  # 100 ms in service ahead of it: cannot make 40 ms
+        _ask(session, "v5", 40.0, results)  # 300 ms in service ahead of it: cannot make 40 ms
         while len(results) < 6 and time.monotonic() < deadline:
             time.sleep(0.01)
     finally:
@@ -202,3 +202,29 @@ def test_a_flooding_vehicle_does_not_starve_another(edges: Any) -> None:
     assert len(mine) == 30 and ok >= 0.95 * 30, mine
     assert health is not None and health["overloaded"] > 0  # the flood hit its quota
     assert health["served_by_vehicle"]["flood"] > health["served_by_vehicle"]["ego2"]  # it was served too
+
+
+def test_with_no_edge_yet_the_vehicle_gates_then_offloads_once_one_appears(
+    model_files: dict[str, Path], runners: dict[str, OnnxRunner]
+) -> None:
+    port = free_port()
+    session = open_session(VEHICLE_ZENOH, connect=[f"tcp/127.0.0.1:{port}"])  # nobody there yet
+    edge = EdgeProcess(model_files, port=port, edge_id="late1")
+    try:
+        with make_client(session, runners, discovery="liveliness") as client:
+            seen: dict[str, Any] = {}
+
+            def between(k: int) -> None:
+                if k == 20:
+                    seen["before"] = client.counters()
+                    edge.start()  # the session reconnects; the token arrives by liveliness
+
+            run = drive(client, runners, 220, between=between)
+            counters = client.counters()
+    finally:
+        edge.stop()
+        session.close()
+    check_invariant(run)
+    before = seen["before"]
+    assert before["sent"] == 0 and before["skipped_no_edge"] > 0  # gated: nothing to send to
+    assert counters["accepted"] > 0 and counters["edges_used"] == ["late1"]

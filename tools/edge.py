@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from seod.config import DEFAULT_CONFIG, ConfigError, load_config
+from seod.daemon import write_summary
 from seod.inference import InferenceError, OnnxRunner
 from seod.offload.server import EdgeServer, FaultInjection, ServerLimits, health_key
 from seod.offload.session import EDGE_ZENOH, ZenohConfigError, open_session
@@ -61,6 +62,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         type=float,
         default=0.0,
         help="each service lasts at least this long: emulates the edge's accelerator (e.g. the platform's T_N)",
+    )
+    parser.add_argument(
+        "--summary-json", type=Path, default=None, help="keep the counters here (rewritten every second, and at exit)"
     )
     parser.add_argument("--log-level", default="INFO")
     faults = parser.add_argument_group("fault injection (tests only; off by default)")
@@ -116,7 +120,11 @@ def main(argv: list[str] | None = None) -> int:
         notifier.ready(ready)
         print(f"seo-edge: ready, {ready}; health on {health_key(server.prefix, args.id)}", flush=True)
         wait_s = min(0.5, notifier.watchdog_interval_s or 0.5)
+        last_summary = 0.0
         while not flags.stop.wait(wait_s):
+            if args.summary_json is not None and time.monotonic() - last_summary >= 1.0:
+                last_summary = time.monotonic()
+                write_summary(args.summary_json, server.counters())
             if flags.reload.is_set():
                 flags.reload.clear()
                 logging.getLogger("seod.offload.server").info(
@@ -132,6 +140,8 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         server.stop()
         session.close()
+        if args.summary_json is not None:
+            write_summary(args.summary_json, server.counters())
     print(f"seo-edge: stopped; {server.counters()['received']} requests received", flush=True)
     return 0
 

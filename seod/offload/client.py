@@ -369,7 +369,10 @@ class OffloadClient:
     def counters(self) -> dict[str, Any]:
         with self._lock:
             self._flush_charges()
-            return self.stats.as_dict()
+            return self.stats.as_dict() | {
+                "edges_used": sorted(self.book.used),
+                "per_edge": self.book.counters(),
+            }
 
     def estimate(self, name: str, edge: str | None = None) -> dict[str, float]:
         """The current δ̂ terms of `name` in seconds on `edge` (default: the static edge, else the
@@ -487,7 +490,7 @@ class OffloadClient:
 
     def _send_loop(self) -> None:
         while True:
-            poll: list[str] = []
+            poll: list[str] | None = None  # a health poll is due (of these edges)
             with self._wake:
                 while not self._closed:
                     now = self.clock.now()
@@ -503,13 +506,13 @@ class OffloadClient:
                     self._wake.wait(timeout=min(waits) if waits else None)
                 if self._closed:
                     return
-                if not poll:
+                if poll is None:
                     _, _, request = heapq.heappop(self._heap)
                     if request.concluded or request.state not in ("queued", "holding"):
                         self._message_for.pop(request.seq, None)
                         continue
                     feeds, request.feeds = request.feeds, None
-            if poll:
+            if poll is not None:
                 self._poll_health(poll)
                 continue
             if request.state == "queued" and feeds is not None:
