@@ -20,6 +20,9 @@ node's session gets an `access_control` block with `default_permission: deny`, n
   in only from plants. Nothing else reaches the daemon.
 - plant P: vehicle V may subscribe to V's frames only; P publishes V's frames to V only.
 - router R: vehicles, edges and plants with the same per-identity key spaces (see `router_acl`).
+- fleet (several edges, seo-fleet): a request may name its edge, `<p>/V/offload/<model>/E`; only edge E
+  serves and answers that key. Edge E's liveliness token `<p>/edge/E/alive` goes out from E only;
+  vehicles may watch (subscribe to, query) the edges' tokens, and nothing else of liveliness.
 """
 
 from __future__ import annotations
@@ -128,11 +131,16 @@ class _Acl:
 def edge_acl(roster: Roster, edge_id: str) -> dict[str, Any]:
     p = roster.key_prefix
     health = f"{p}/edge/{edge_id}/health"
+    offload = [f"{p}/*/offload/*", f"{p}/*/offload/*/{edge_id}"]  # any edge's, and addressed to this one
     acl = _Acl()
-    acl.allow("vehicle-queries", ["query"], ["ingress"], [f"{p}/*/offload/*", health], "vehicles", roster.vehicles)
-    acl.allow("serve", ["declare_queryable"], ["egress"], [f"{p}/*/offload/*", health], "vehicles", roster.vehicles)
+    acl.allow("vehicle-queries", ["query"], ["ingress"], [*offload, health], "vehicles", roster.vehicles)
+    acl.allow("serve", ["declare_queryable"], ["egress"], [*offload, health], "vehicles", roster.vehicles)
     for v in roster.vehicles:
-        acl.allow(f"reply-{v}", ["reply"], ["egress"], [f"{p}/{v}/offload/*", health], f"vehicle-{v}", [v])
+        own = [f"{p}/{v}/offload/*", f"{p}/{v}/offload/*/{edge_id}", health]
+        acl.allow(f"reply-{v}", ["reply"], ["egress"], own, f"vehicle-{v}", [v])
+    acl.allow("alive", ["liveliness_token"], ["egress"], [f"{p}/edge/{edge_id}/alive"], "vehicles", roster.vehicles)
+    acl.allow("alive-watch", ["declare_liveliness_subscriber", "liveliness_query"], ["ingress"],
+              [f"{p}/edge/*/alive"], "vehicles", roster.vehicles)  # fmt: skip
     _router_hop(acl, roster)
     return acl.build()
 
@@ -143,12 +151,18 @@ def vehicle_acl(roster: Roster, vehicle: str) -> dict[str, Any]:
     frames = [f"{p}/{vehicle}/sensor/*", f"{p}/{vehicle}/truth"]
     servers = (*roster.edges, *roster.routers)
     publishers = (*roster.plants, *roster.routers)
+    addressed = f"{p}/{vehicle}/offload/*/*"  # to one edge of a fleet
+    alive = f"{p}/edge/*/alive"
     acl = _Acl()
-    acl.allow("queries", ["query"], ["egress"], [offload, health], "servers", servers)
+    acl.allow("queries", ["query"], ["egress"], [offload, addressed, health], "servers", servers)
     # An edge declares one queryable for every vehicle (`<p>/*/offload/<model>`): let the declaration
     # in (it only tells where to route), but replies only on this vehicle's own keys.
-    acl.allow("edge-declares", ["declare_queryable"], ["ingress"], [f"{p}/*/offload/*", health], "servers", servers)
-    acl.allow("edge-replies", ["reply"], ["ingress"], [offload, health], "servers", servers)
+    acl.allow("edge-declares", ["declare_queryable"], ["ingress"], [f"{p}/*/offload/*", f"{p}/*/offload/*/*", health],
+              "servers", servers)  # fmt: skip
+    acl.allow("edge-replies", ["reply"], ["ingress"], [offload, addressed, health, alive], "servers", servers)
+    acl.allow("edges-watch", ["declare_liveliness_subscriber", "liveliness_query"], ["egress"], [alive],
+              "servers", servers)  # fmt: skip
+    acl.allow("edges-alive", ["liveliness_token"], ["ingress"], [alive], "servers", servers)
     acl.allow("subscribe", ["declare_subscriber"], ["egress"], frames, "publishers", publishers)
     acl.allow("frames", ["put"], ["ingress"], frames, "publishers", publishers)
     return acl.build()
@@ -169,7 +183,8 @@ def _router_hop(acl: _Acl, roster: Roster) -> None:
     """Behind a router every peer is the router: it enforces the per-identity rules (router_acl)."""
     p = roster.key_prefix
     if roster.routers:
-        acl.allow("router", ["query", "reply", "declare_queryable", "declare_subscriber", "put"],
+        acl.allow("router", ["query", "reply", "declare_queryable", "declare_subscriber", "put", "liveliness_token",
+                            "declare_liveliness_subscriber", "liveliness_query"],
                   ["ingress", "egress"], [f"{p}/**"], "routers", roster.routers)  # fmt: skip
 
 
@@ -179,13 +194,23 @@ def router_acl(roster: Roster) -> dict[str, Any]:
     acl = _Acl()
     edge_keys = [f"{p}/*/offload/*", f"{p}/edge/*/health"]
     acl.allow("edges-serve", ["declare_queryable", "reply"], ["ingress"], edge_keys, "edges", roster.edges)
-    acl.allow("to-edges", ["query", "declare_queryable"], ["egress"], edge_keys, "edges", roster.edges)
+    acl.allow("to-edges", ["query", "declare_queryable"], ["egress"], [*edge_keys, f"{p}/*/offload/*/*"], "edges",
+              roster.edges)  # fmt: skip
+    for e in roster.edges:  # a fleet: what is addressed to edge E, only E serves; only E is E's token
+        acl.allow(f"{e}-serve", ["declare_queryable", "reply"], ["ingress"], [f"{p}/*/offload/*/{e}"], f"edge-{e}", [e])
+        acl.allow(f"{e}-alive", ["liveliness_token"], ["ingress"], [f"{p}/edge/{e}/alive"], f"edge-{e}", [e])
+    acl.allow("edges-watched", ["declare_liveliness_subscriber", "liveliness_query"], ["egress"],
+              [f"{p}/edge/*/alive"], "edges", roster.edges)  # fmt: skip
     acl.allow("plants-publish", ["put"], ["ingress"], [f"{p}/*/sensor/*", f"{p}/*/truth"], "plants", roster.plants)
     for v in roster.vehicles:
-        own = [f"{p}/{v}/offload/*", f"{p}/edge/*/health"]
+        own = [f"{p}/{v}/offload/*", f"{p}/{v}/offload/*/*", f"{p}/edge/*/health"]
         frames = [f"{p}/{v}/sensor/*", f"{p}/{v}/truth"]
+        alive = [f"{p}/edge/*/alive"]
         acl.allow(f"{v}-queries", ["query"], ["ingress"], own, f"vehicle-{v}", [v])
         acl.allow(f"{v}-replies", ["reply", "declare_queryable"], ["egress"], own, f"vehicle-{v}", [v])
+        acl.allow(f"{v}-watch", ["declare_liveliness_subscriber", "liveliness_query"], ["ingress"], alive,
+                  f"vehicle-{v}", [v])  # fmt: skip
+        acl.allow(f"{v}-alive", ["liveliness_token", "reply"], ["egress"], alive, f"vehicle-{v}", [v])
         acl.allow(f"{v}-subscribe", ["declare_subscriber"], ["ingress"], frames, f"vehicle-{v}", [v])
         acl.allow(f"{v}-frames", ["put"], ["egress"], frames, f"vehicle-{v}", [v])
     acl.allow("subs-to-plants", ["declare_subscriber"], ["egress"], [f"{p}/*/sensor/*", f"{p}/*/truth"],

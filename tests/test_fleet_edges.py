@@ -62,24 +62,24 @@ def wait_alive(client: Any, expected: list[str], timeout_s: float = 10.0) -> Non
 
 
 def test_an_edge_killed_mid_run_is_dropped_at_once_and_the_other_takes_over(
-    edges: Any, runners: dict[str, OnnxRunner]
+    edges: Any, runners: dict[str, OnnxRunner], test_pki: Any
 ) -> None:
     # Both edges hold each reply 120 ms (δmax·τ = 200 ms): a request is in flight most of the time, so
-    # the kill catches some. Equal estimates: the tie goes to e1, the one killed.
-    e1 = edges("e1", "--fault-delay-ms", "120")
-    e2 = edges("e2", "--fault-delay-ms", "120")
-    session = open_session(VEHICLE_ZENOH, connect=[e1.endpoint, e2.endpoint])
+    # the kill catches some. Equal estimates: the tie goes to edge1, the one killed.
+    edge1 = edges("edge1", "--fault-delay-ms", "120")
+    edge2 = edges("edge2", "--fault-delay-ms", "120")
+    session = open_session(VEHICLE_ZENOH, connect=[edge1.endpoint, edge2.endpoint], security=test_pki.vehicle("ego1"))
     seen: dict[str, Any] = {}
     try:
         with make_client(session, runners, discovery="liveliness", retry_after_ms=2000.0) as client:
-            wait_alive(client, ["e1", "e2"])
+            wait_alive(client, ["edge1", "edge2"])
 
             def between(k: int) -> None:
                 if k == 45:
                     seen["before"] = client.counters()
                     seen["in_flight_before"] = client.in_flight()
                     seen["killed_at"] = time.monotonic()
-                    e1.kill()  # SIGKILL: no goodbye; the router/peer sees the link close
+                    edge1.kill()  # SIGKILL: no goodbye; the router/peer sees the link close
                 elif k == 50:  # 100 ms later: far less than any timeout, less than one held reply
                     seen["in_flight_after"] = client.in_flight()
                     seen["alive_after"] = client.edges()["alive"]
@@ -92,31 +92,33 @@ def test_an_edge_killed_mid_run_is_dropped_at_once_and_the_other_takes_over(
         session.close()
     check_invariant(run)  # every window delivered by its deadline, before and after the kill
     before, after = seen["before"], seen["after"]
-    assert before["accepted"] > 0 and "e1" in used["used"]
-    assert seen["alive_after"] == ["e2"] and after["edges_lost"] == 1
-    # nothing still waits on e1 100 ms after the kill
-    assert "e1" not in seen["in_flight_after"].values()
-    lost_now = sum(1 for e in seen["in_flight_before"].values() if e == "e1")
+    assert before["accepted"] > 0 and "edge1" in used["used"]
+    assert seen["alive_after"] == ["edge2"] and after["edges_lost"] == 1
+    # nothing still waits on edge1 100 ms after the kill
+    assert "edge1" not in seen["in_flight_after"].values()
+    lost_now = sum(1 for e in seen["in_flight_before"].values() if e == "edge1")
     reasons = after["fallbacks"]
-    if lost_now:  # what was in flight on e1 fell back without a timeout
+    if lost_now:  # what was in flight on edge1 fell back without a timeout
         assert reasons.get("edge_lost", 0) + reasons.get("no_server", 0) >= lost_now
         assert reasons.get("timeout", 0) == before["fallbacks"].get("timeout", 0)
-    # after the kill every offload goes to e2 and is accepted there
-    assert counters["accepted"] > after["accepted"] and "e2" in used["used"]
-    assert used["per_edge"]["e2"]["accepted"] == counters["accepted"] - used["per_edge"]["e1"]["accepted"]
+    # after the kill every offload goes to edge2 and is accepted there
+    assert counters["accepted"] > after["accepted"] and "edge2" in used["used"]
+    assert used["per_edge"]["edge2"]["accepted"] == counters["accepted"] - used["per_edge"]["edge1"]["accepted"]
 
 
-def test_every_edge_full_means_gating_not_radio_energy(edges: Any, runners: dict[str, OnnxRunner]) -> None:
+def test_every_edge_full_means_gating_not_radio_energy(
+    edges: Any, runners: dict[str, OnnxRunner], test_pki: Any
+) -> None:
     # One edge whose service takes 250 ms, longer than any window's budget (≤ 180 ms). It advertises
     # that on its health key and in each refusal (would_miss, at once): the vehicle gates.
-    e1 = edges("e1", "--service-ms", "250")
-    session = open_session(VEHICLE_ZENOH, connect=[e1.endpoint])
+    edge1 = edges("edge1", "--service-ms", "250")
+    session = open_session(VEHICLE_ZENOH, connect=[edge1.endpoint], security=test_pki.vehicle("ego1"))
     try:
         with make_client(session, runners, discovery="liveliness") as client:
-            wait_alive(client, ["e1"])
+            wait_alive(client, ["edge1"])
             run = drive(client, runners, 100)
             counters = client.counters()
-            health = e1.health(session)
+            health = edge1.health(session)
     finally:
         session.close()
     check_invariant(run)
@@ -129,59 +131,80 @@ def test_every_edge_full_means_gating_not_radio_energy(edges: Any, runners: dict
     assert set(counters["fallbacks"]) <= {"edge_full"} and run.decisions["gate"] > 0
 
 
-def _ask(session: Any, vehicle: str, budget_ms: float, results: list[tuple[str, float, str]]) -> None:
-    """An asynchronous camera request; its outcome (vehicle, budget, "ok" or the error code) is appended."""
-    image = smooth_image(SIDES["camera"], seed=1)
-    m = codec.encode(
-        "request", {"image": image}, vehicle=vehicle, model="camera", window=0, seq=0, budget_ms=budget_ms
-    )
+class Vehicles:
+    """One authenticated session per vehicle id (the edge matches each request to its sender's
+    certificate), and asynchronous camera requests from any of them."""
 
-    def on_reply(reply: Any) -> None:
-        code = "ok" if reply.ok is not None else json.loads(reply.err.payload.to_bytes())["error"]
-        results.append((vehicle, budget_ms, code))
+    def __init__(self, test_pki: Any, endpoint: str, names: list[str]) -> None:
+        self.sessions = {
+            v: open_session(VEHICLE_ZENOH, connect=[endpoint], security=test_pki.vehicle(v)) for v in names
+        }
+        self.queriers: list[Any] = []
+        self.image = smooth_image(SIDES["camera"], seed=1)
 
-    key = offload_key("seo", vehicle, "camera")
-    session.get(
-        key, zenoh.handlers.Callback(on_reply), payload=m.payload, attachment=m.attachment, timeout=8.0
-    )
+    def ask(self, vehicle: str, budget_ms: float, results: list[tuple[str, float, str]]) -> None:
+        """The outcome (vehicle, budget, "ok" or the error code) is appended to `results`."""
+        m = codec.encode(
+            "request", {"image": self.image}, vehicle=vehicle, model="camera", window=0, seq=0, budget_ms=budget_ms
+        )
+
+        def on_reply(reply: Any) -> None:
+            code = "ok" if reply.ok is not None else json.loads(reply.err.payload.to_bytes())["error"]
+            results.append((vehicle, budget_ms, code))
+
+        querier = self.sessions[vehicle].declare_querier(offload_key("seo", vehicle, "camera"), timeout=8.0)
+        self.queriers.append(querier)
+        querier.get(
+            zenoh.handlers.Callback(on_reply),
+            payload=m.payload,
+            attachment=m.attachment,
+            source_info=zenoh.SourceInfo(querier.id, 0),
+        )
+
+    def close(self) -> None:
+        for q in self.queriers:
+            q.undeclare()
+        for s in self.sessions.values():
+            s.close()
 
 
-def test_the_edge_serves_earliest_deadline_first_across_vehicles(edges: Any) -> None:
-    e1 = edges("e1", "--service-ms", "300")  # long services: the queue forms even on a loaded machine
-    session = open_session(VEHICLE_ZENOH, connect=[e1.endpoint])
+def test_the_edge_serves_earliest_deadline_first_across_vehicles(edges: Any, test_pki: Any) -> None:
+    edge1 = edges("edge1", "--service-ms", "300")  # long services: the queue forms even on a loaded machine
+    names = ["ego1", "ego2", "ego3", "fz", "bench", "truck-7"]
+    fleet = Vehicles(test_pki, edge1.endpoint, names)
     try:
-        e1.wait_reachable(session)
+        probe = fleet.sessions["ego1"]
+        edge1.wait_reachable(probe)
         results: list[tuple[str, float, str]] = []
-        _ask(session, "v0", 5000.0, results)  # occupies the server for 300 ms
+        fleet.ask("ego1", 5000.0, results)  # occupies the server for 300 ms
         deadline = time.monotonic() + 8
-        while (e1.health(session) or {}).get("load", {}).get("busy") != 1:
+        while (edge1.health(probe) or {}).get("load", {}).get("busy") != 1:
             assert time.monotonic() < deadline, "the first request never reached the server"
         # these queue behind it and must come out by deadline, not by arrival
-        for vehicle, budget in [("v1", 4000.0), ("v2", 2500.0), ("v3", 3000.0), ("v4", 2000.0)]:
-            _ask(session, vehicle, budget, results)
-        _ask(session, "v5", 40.0, results)  # 300 ms in service ahead of it: cannot make 40 ms
+        for vehicle, budget in [("ego2", 4000.0), ("ego3", 2500.0), ("fz", 3000.0), ("bench", 2000.0)]:
+            fleet.ask(vehicle, budget, results)
+        fleet.ask("truck-7", 40.0, results)  # 300 ms in service ahead of it: cannot make 40 ms
         while len(results) < 6 and time.monotonic() < deadline:
             time.sleep(0.01)
     finally:
-        session.close()
+        fleet.close()
     assert len(results) == 6, results
-    assert results[0] == ("v5", 40.0, "would_miss")  # refused at once, while v0 was still served
+    assert results[0] == ("truck-7", 40.0, "would_miss")  # refused at once, while ego1 was still served
     order = [v for v, _, c in results if c == "ok"]
-    assert order == ["v0", "v4", "v2", "v3", "v1"], results
+    assert order == ["ego1", "bench", "ego3", "fz", "ego2"], results
 
 
-def test_a_flooding_vehicle_does_not_starve_another(edges: Any) -> None:
-    e1 = edges("e1", "--service-ms", "5")
-    flood_session = open_session(VEHICLE_ZENOH, connect=[e1.endpoint])
-    session = open_session(VEHICLE_ZENOH, connect=[e1.endpoint])
+def test_a_flooding_vehicle_does_not_starve_another(edges: Any, test_pki: Any) -> None:
+    edge1 = edges("edge1", "--service-ms", "5")
+    fleet = Vehicles(test_pki, edge1.endpoint, ["fz", "ego2"])
     stop = threading.Event()
     flood_results: list[tuple[str, float, str]] = []
     try:
-        e1.wait_reachable(session)
+        edge1.wait_reachable(fleet.sessions["ego2"])
 
         def flood() -> None:
             while not stop.is_set():
-                _ask(flood_session, "flood", 60.0, flood_results)
+                fleet.ask("fz", 60.0, flood_results)
                 time.sleep(0.0005)
 
         flooder = threading.Thread(target=flood, daemon=True)
@@ -189,27 +212,26 @@ def test_a_flooding_vehicle_does_not_starve_another(edges: Any) -> None:
         time.sleep(0.2)
         mine: list[tuple[str, float, str]] = []
         for _ in range(30):  # a vehicle's pace: one request per 40 ms with a 60 ms budget
-            _ask(session, "ego2", 60.0, mine)
+            fleet.ask("ego2", 60.0, mine)
             time.sleep(0.04)
         stop.set()
         flooder.join(2)
-        time.sleep(0.2)
-        health = e1.health(session)
+        time.sleep(0.3)
+        health = edge1.health(fleet.sessions["ego2"])
     finally:
-        session.close()
-        flood_session.close()
+        fleet.close()
     ok = sum(1 for _, _, c in mine if c == "ok")
     assert len(mine) == 30 and ok >= 0.95 * 30, mine
     assert health is not None and health["overloaded"] > 0  # the flood hit its quota
-    assert health["served_by_vehicle"]["flood"] > health["served_by_vehicle"]["ego2"]  # it was served too
+    assert health["served_by_vehicle"]["fz"] > health["served_by_vehicle"]["ego2"]  # it was served too
 
 
 def test_with_no_edge_yet_the_vehicle_gates_then_offloads_once_one_appears(
-    model_files: dict[str, Path], runners: dict[str, OnnxRunner]
+    model_files: dict[str, Path], runners: dict[str, OnnxRunner], test_pki: Any
 ) -> None:
     port = free_port()
-    session = open_session(VEHICLE_ZENOH, connect=[f"tcp/127.0.0.1:{port}"])  # nobody there yet
-    edge = EdgeProcess(model_files, port=port, edge_id="late1")
+    session = open_session(VEHICLE_ZENOH, connect=[f"tls/127.0.0.1:{port}"], security=test_pki.vehicle("ego1"))
+    edge = EdgeProcess(model_files, port=port, edge_id="edge0")
     try:
         with make_client(session, runners, discovery="liveliness") as client:
             seen: dict[str, Any] = {}
@@ -227,4 +249,4 @@ def test_with_no_edge_yet_the_vehicle_gates_then_offloads_once_one_appears(
     check_invariant(run)
     before = seen["before"]
     assert before["sent"] == 0 and before["skipped_no_edge"] > 0  # gated: nothing to send to
-    assert counters["accepted"] > 0 and counters["edges_used"] == ["late1"]
+    assert counters["accepted"] > 0 and counters["edges_used"] == ["edge0"]

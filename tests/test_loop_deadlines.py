@@ -42,18 +42,36 @@ class SlowDetector:
         return self.seconds * 1000.0
 
 
-def _drive(config: Any, clock: VirtualClock, detectors: Any, ticks: int, drop: str | None = None) -> Any:
+class FixedExpiration:
+    """The real Ψ, but Δmax fixed at `seconds` (windows of a known length)."""
+
+    def __init__(self, inner: Any, seconds: float) -> None:
+        self.inner, self.seconds = inner, seconds
+
+    def shield(self, *args: Any, **kwargs: Any) -> Any:
+        return self.inner.shield(*args, **kwargs)
+
+    def expiration_s(self, obstacles: Any, steering_rad: float, speed_mps: float) -> float:
+        return self.seconds
+
+
+def _drive(
+    config: Any, clock: VirtualClock, detectors: Any, ticks: int, drop: str | None = None, delta_max_s: float = 0.25
+) -> Any:
     loop = build_loop(config, clock, detectors=detectors)
+    loop.safety = FixedExpiration(loop.safety, delta_max_s)  # δmax = 12: the camera is due at n = 11
     sim = Simulator(load_scenario("straight_2"), seed=0, sensors=("radar",))
     names = [p.name for p in config.optimizable]
     frames = LazyFrames(sim, names)
     radar = sim.observe().radar
-    for _ in range(ticks):
+    start = clock.now()
+    for k in range(ticks):
         loop.state_update(radar, {n: frames[n] for n in names if n != drop})
         command = loop.controls_update()
         loop.optimize_update()
         out = sim.step(command, config.runtime.tau_s)
-        clock.advance(config.runtime.tau_s)
+        # the next tick starts on time again, or late if this one overran (as a Ratekeeper would)
+        clock.advance(max(0.0, start + (k + 1) * config.runtime.tau_s - clock.now()))
         radar = out.radar
     return loop
 
@@ -62,9 +80,21 @@ def test_an_output_computed_after_the_deadline_is_late() -> None:
     config = load_config()
     clock = VirtualClock()
     detectors: dict[str, Any] = dict(build_detectors(config))
-    detectors["camera"] = SlowDetector(detectors["camera"], clock, 0.3)  # far past δ_i·τ of slack
+    # 60 ms per local run: at n = 11 (220 ms) it ends at 280 ms, past Δmax = 250 ms; short of the
+    # fail-safe's 100 ms, so the radar stays fresh
+    detectors["camera"] = SlowDetector(detectors["camera"], clock, 0.06)
     loop = _drive(config, clock, detectors, 150)
+    assert loop.counters.stale_critical_ticks == 0
     assert loop.counters.late_outputs > 0
+
+
+def test_the_same_drive_on_time_has_no_late_output() -> None:
+    config = load_config()
+    clock = VirtualClock()
+    detectors: dict[str, Any] = dict(build_detectors(config))
+    detectors["camera"] = SlowDetector(detectors["camera"], clock, 0.015)  # inside the 30 ms of slack
+    loop = _drive(config, clock, detectors, 150)
+    assert loop.counters.late_outputs == 0 and loop.counters.offload_opportunities > 0
 
 
 def test_an_output_never_delivered_is_late() -> None:

@@ -2,6 +2,9 @@
 
 seo-fleet --vehicles N --edges M --duration-s S --out D [--kill-edge ID@SECONDS ...] [--config F]
 
+Security as everywhere: a fleet PKI in D/pki (a CA and one certificate per node, CN = its id; kept
+between runs in the same D) and a roster D/fleet.yaml (veh1…vehN, edge1…edgeM, router) from which
+every session's access control is generated; every link is mutual TLS on 127.0.0.1.
 Starts seo-router, M seo-edge processes (ids edge1 … edgeM, one server each whose service lasts the
 platform's T_N unless --service-ms says otherwise) and N seod daemons (ids veh1 … vehN), each with its
 own in-process simulated drive (seed --seed + i) and offloading to whichever edge answers soonest
@@ -30,6 +33,7 @@ from typing import Any
 import yaml
 from seod_tools.supervise import Supervisor, bin_path, free_port, wait_for_port
 
+from seod import pki
 from seod.config import PROJECT_ROOT, ConfigError, load_config
 from seod.fleet import (
     FleetError,
@@ -40,6 +44,8 @@ from seod.fleet import (
     vehicle_config,
     vehicle_entry,
 )
+from seod.offload.session import PKI_ENV, ROSTER_ENV
+from seod.roster import load_roster
 
 DEFAULT_FLEET_CONFIG = PROJECT_ROOT / "config" / "inprocess.yaml"
 
@@ -122,15 +128,34 @@ def main(argv: list[str] | None = None) -> int:
     for stale in [out / "fleet.json", *(out / "vehicles").glob("*.json"), *(out / "edges").glob("*.json")]:
         stale.unlink(missing_ok=True)
 
+    roster_file = out / "fleet.yaml"
+    roster = {"key_prefix": base.offload.key_prefix, "vehicles": vehicles, "edges": edges, "plants": [],
+              "routers": ["router"]}  # fmt: skip
+    roster_file.write_text(
+        "# written by seo-fleet: the fleet's roster (certificate CNs, access control)\n"
+        + yaml.safe_dump(roster, sort_keys=False)
+    )
+    try:
+        issued = pki.ensure(out / "pki", load_roster(roster_file).nodes())  # type: ignore[arg-type]
+    except (pki.PkiError, ConfigError) as exc:
+        print(f"seo-fleet: {exc}", file=sys.stderr)
+        return 2
+    if issued:
+        print(f"seo-fleet: issued certificates in {out / 'pki'} for {', '.join(issued)}", flush=True)
+    secure = {PKI_ENV: str(out / "pki"), ROSTER_ENV: str(roster_file)}  # every child finds them here
     router_port = free_port()
-    router = f"tcp/127.0.0.1:{router_port}"
+    router = f"tls/127.0.0.1:{router_port}"
     client = out / "zenoh" / "client.json5"
     client.write_text(client_zenoh(router))
     killed: dict[str, float] = {}
     failed: list[str] = []
     with Supervisor(log_dir=out / "logs") as group, tempfile.TemporaryDirectory() as tmp:
         try:
-            proc = group.start("seo-router", [bin_path("seo-router"), "--listen", router])
+            proc = group.start(
+                "seo-router",
+                [bin_path("seo-router"), "--config", str(args.config), "--listen", router, "--id", "router"],
+                env=secure,
+            )
             wait_for_port("127.0.0.1", router_port, timeout_s=args.startup_timeout_s, proc=proc)  # type: ignore[arg-type]
             edge_procs = {}
             for e in edges:
@@ -138,6 +163,7 @@ def main(argv: list[str] | None = None) -> int:
                     e,
                     [bin_path("seo-edge"), "--config", str(args.config), "--zenoh", str(client), "--id", e,
                      "--service-ms", f"{service_ms:g}", "--summary-json", str(out / "edges" / f"{e}.json")],
+                    env=secure,
                 )  # fmt: skip
             for e in edges:
                 _wait_line(
@@ -159,7 +185,7 @@ def main(argv: list[str] | None = None) -> int:
                     v,
                     [bin_path("seod"), "--config", str(config_file), "--duration-s", f"{args.duration_s:g}",
                      "--summary-json", str(out / "vehicles" / f"{v}.json")],
-                    env={"NOTIFY_SOCKET": notify},
+                    env={"NOTIFY_SOCKET": notify, **secure},
                 )  # fmt: skip
             ready: set[str] = set()
             deadline = time.monotonic() + args.startup_timeout_s
