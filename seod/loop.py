@@ -122,7 +122,7 @@ class LoopCounters:
     accepted_offloads: int = 0
     fallbacks: int = 0
     fallback_reasons: Counter[str] = field(default_factory=Counter)
-    offload_opportunities: int = 0  # (window, offload model) pairs not done at once: could offload
+    offload_opportunities: int = 0  # (window, offload model) pairs not done at once, counted at the due tick
     late_outputs: int = 0  # a window's due output delivered after its deadline, or not at all
 
 
@@ -312,6 +312,8 @@ class SeoLoop:
         done: dict[str, Decision] = {}  # what actually happened (a bad edge reply becomes a fallback)
         for name, decision in plan.decisions.items():
             if decision is not Decision.IDLE:
+                if name in self._offload_models and self._window.due.get(name) == plan.window_tick:
+                    self.counters.offload_opportunities += 1  # (a window cut short by the end is not one)
                 decision = self._execute(name, decision, plan, now, inference_ms, offload_ms)
             self.ledger.record(name, decision)
             done[name] = decision
@@ -387,7 +389,7 @@ class SeoLoop:
         return decision
 
     def _open_window(self, plan: TickPlan, now: float, promise_s: float) -> None:
-        """A window starts: settle the last one's debts, note this one's (late_outputs, opportunities).
+        """A window starts: settle the last one's debts (late_outputs), note this one's.
 
         The deadline is the promise in seconds, Δmax after it was sampled (SEO.md §5, wall-clock rule);
         with no finite Δmax (nothing in range), the window's own end, tick δmax."""
@@ -396,7 +398,6 @@ class SeoLoop:
         due = {n: last for n, last in plan.last_ticks.items() if last is not None}
         span = promise_s if math.isfinite(promise_s) else plan.delta_max * self.scheduler.tau_s
         self._window = _Window(now + max(span, plan.delta_max * self.scheduler.tau_s), due)
-        self.counters.offload_opportunities += len(self._offload_models & set(due))
 
     def _delivered(self, name: str, plan: TickPlan) -> None:
         """`name`'s output entered Θ; at its due tick, it must be in by the window's deadline."""

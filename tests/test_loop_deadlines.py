@@ -19,7 +19,9 @@ def test_a_drive_with_offloading_delivers_every_output_in_time() -> None:
     _, loop = simulate(config, "straight_2", seed=0, offload=True)
     c = loop.counters
     assert c.late_outputs == 0
-    assert 0 < c.accepted_offloads <= c.offloads <= c.offload_opportunities
+    assert 0 < c.accepted_offloads <= c.offload_opportunities
+    # opportunities are counted at the due tick: the last window, cut by the end, adds offloads only
+    assert c.offloads <= c.offload_opportunities + len(config.optimizable)
     summary = loop.summary()
     assert summary["late_outputs"] == 0 and summary["offload_opportunities"] == c.offload_opportunities
 

@@ -141,6 +141,7 @@ class FleetSpec:
     network_rtt_s: float = 0.002
     kill_edges: tuple[tuple[int, float], ...] = ()  # (edge index, time s): the edge dies then
     liveliness_delay_s: float = 0.005  # the router's notice of a dead edge reaching the vehicles
+    aligned: bool = False  # vehicle i drives trace i from its start (as seo-fleet's vehicles do)
 
 
 @dataclass
@@ -264,7 +265,7 @@ class VirtualFleet:
                 _Vehicle(
                     index=v,
                     trace=trace,
-                    offset=int(rng.integers(len(trace.delta_max_s))),
+                    offset=0 if spec.aligned else int(rng.integers(len(trace.delta_max_s))),
                     scheduler=Scheduler.from_config(config),
                     ledger=EnergyLedger.from_config(config),
                     gating_scheduler=Scheduler.from_config(gating),
@@ -460,10 +461,11 @@ class VirtualFleet:
             vehicle.delta_max = plan.delta_max
             vehicle.window_due = {n: last for n, last in plan.last_ticks.items() if last is not None}
             vehicle.window_delivered = set()
-            vehicle.opportunities += len(vehicle.window_due)
         for name, decision in plan.decisions.items():
             vehicle.ledger.record(name, decision)
             n = plan.window_tick
+            if decision is not Decision.IDLE and vehicle.window_due.get(name) == n:
+                vehicle.opportunities += 1  # counted at the due tick, as the loop does
             if decision is Decision.OFFLOAD_START:
                 last = plan.last_ticks[name]
                 assert last is not None
