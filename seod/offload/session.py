@@ -192,12 +192,28 @@ def node_security(config: Config, role: str, name: str, roster: Roster | None = 
     return Security(Identity.of(pki_dir(config), name), acl)
 
 
+class Sender:
+    """This session's identity in a request's source info: an edge matches the id to the certificate of
+    the link it came over (seod.offload.server). Zenoh gives an entity id only to declared entities:
+    a querier on `key` (never used to query) provides one."""
+
+    def __init__(self, session: Any, key: str = "seo/sender") -> None:
+        self._querier = session.declare_querier(key)
+        self.id = self._querier.id
+
+    def info(self, sn: int = 0) -> Any:
+        return zenoh.SourceInfo(self.id, sn)
+
+    def close(self) -> None:
+        self._querier.undeclare()
+
+
 def get_as_self(session: Any, key: str, **kwargs: Any) -> list[Any]:
     """`session.get(key, …)` carrying this session's source info, so that an edge can match the request
     to the sender's certificate (OffloadClient does the same on every request). Blocking; for tools
     and tests."""
-    querier = session.declare_querier(key, timeout=kwargs.pop("timeout", 10.0))
+    sender = Sender(session, key)
     try:
-        return list(querier.get(source_info=zenoh.SourceInfo(querier.id, 0), **kwargs))
+        return list(session.get(key, source_info=sender.info(), **kwargs))
     finally:
-        querier.undeclare()
+        sender.close()
