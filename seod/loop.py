@@ -286,6 +286,11 @@ class SeoLoop:
     def _delta_max_s(self) -> float:
         return self.safety.expiration_s(self._obstacles(), self._command.steering_rad, self._speed())
 
+    def delta_max_now(self) -> float:
+        """Δmax for the current state and command: a probe (the scheduler samples it at window starts
+        only); the virtual fleet records it every tick."""
+        return self._delta_max_s()
+
     def optimize_update(self) -> tuple[TickPlan, TickRecord]:
         """The window logic of Algorithm 1 for Λ': gate, offload, accept, or run each model."""
         now = self.clock.now()

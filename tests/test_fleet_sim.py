@@ -10,19 +10,26 @@ import pytest
 from seod_tools import eval as eval_cli
 
 from seod.config import DEFAULT_CONFIG, load_config
-from seod.offload.fleet_sim import DriveTrace, FleetSpec, VirtualFleet, offload_config, traces_for
+from seod.offload.fleet_sim import (
+    FLEET_CONFIG,
+    DriveTrace,
+    FleetSpec,
+    VirtualFleet,
+    offload_config,
+    traces_for,
+)
 
 ROW_KEYS = {"vehicles", "edges", "acceptance", "gain", "gain_gating", "late_outputs", "fairness"}
 
 
 @pytest.fixture(scope="module")
 def traces() -> list[DriveTrace]:
-    return traces_for(DEFAULT_CONFIG, drives=2, seed=0)
+    return traces_for(FLEET_CONFIG, drives=2, seed=0)
 
 
 @pytest.fixture(scope="module")
 def config():  # type: ignore[no-untyped-def]
-    return offload_config(load_config(DEFAULT_CONFIG))
+    return offload_config(load_config(FLEET_CONFIG))
 
 
 def test_a_drive_trace_holds_delta_max_per_tick_and_the_bits_actually_sent(traces: list[DriveTrace]) -> None:
@@ -91,3 +98,9 @@ def test_seo_eval_fleet_refuses_bad_sizes_in_one_line(capsys: pytest.CaptureFixt
     assert eval_cli.main(["fleet", "--vehicles", "0"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("seo-eval fleet:") and "\n" not in err
+
+
+def test_seo_eval_fleet_refuses_a_config_without_the_simulator_in_one_line(capsys: pytest.CaptureFixture[str]) -> None:
+    assert eval_cli.main(["fleet", "--config", str(DEFAULT_CONFIG), "--vehicles", "1", "--drives", "1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("seo-eval fleet:") and "sim_" in err and "\n" not in err

@@ -23,7 +23,7 @@ from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
-from seod.config import DEFAULT_CONFIG, load_config
+from seod.config import load_config
 from seod.offload import fleet_sim
 
 Mapper = Callable[[Callable[[Any], Any], list[Any]], Iterable[Any]]
@@ -33,7 +33,7 @@ def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="seo-eval fleet", description="Capacity of a fleet of edges in virtual time (SEO.md §7)."
     )
-    p.add_argument("--config", type=Path, default=DEFAULT_CONFIG)
+    p.add_argument("--config", type=Path, default=fleet_sim.FLEET_CONFIG, help="in-process vehicle config")
     p.add_argument("--vehicles", type=int, nargs="+", default=[1, 8, 64, 256])
     p.add_argument("--edges", type=int, nargs="+", default=[1, 4])
     p.add_argument("--duration-s", type=float, default=10.0, help="virtual time per cell")
@@ -150,15 +150,19 @@ def main(argv: list[str]) -> int:
         return 2
     load_config(args.config)  # fail early, with the config's own error
     start = time.perf_counter()
-    results = fleet_sim.sweep(
-        args.vehicles,
-        args.edges,
-        duration_s=args.duration_s,
-        seed=args.seed,
-        drives=args.drives,
-        config_path=args.config,
-        mapper=_mapper(args),
-    )
+    try:
+        results = fleet_sim.sweep(
+            args.vehicles,
+            args.edges,
+            duration_s=args.duration_s,
+            seed=args.seed,
+            drives=args.drives,
+            config_path=args.config,
+            mapper=_mapper(args),
+        )
+    except ValueError as exc:  # a config the fleet cannot drive
+        print(f"seo-eval fleet: {exc}", file=sys.stderr)
+        return 2
     wall = time.perf_counter() - start
     rows = [r.row() for r in results]
     if args.out is not None:

@@ -12,9 +12,9 @@ virtual clock, with the same policies as the real processes:
   one server whose service time is the platform's T_N for the model;
 - a network hop of `network_rtt_s / 2` each way.
 
-Drives: trace-driven. A pool of closed-loop drives of the simulator (the daemon's loop, gating, real
-detectors, Ψ and the table T) records Δmax at every tick; each vehicle replays one of them from its
-own random start, looping. Offloading and gating see the *same* Δmax sequence (`gain_gating`: the
+Drives: trace-driven. A pool of drives, each exactly as a fleet vehicle drives it (the daemon over the
+config's in-process simulator drivers, gating, real detectors, Ψ and the table T, on a virtual clock),
+records Δmax at every tick; each vehicle replays one of them from its own random start, looping. Offloading and gating see the *same* Δmax sequence (`gain_gating`: the
 same vehicles' drives with gating), so the comparison is paired. The small effect of an output's
 age on the controller is not modelled: the drive does not depend on where its outputs came from.
 
@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 
 from seod.clock import VirtualClock
-from seod.config import DEFAULT_CONFIG, Config, load_config
+from seod.config import PROJECT_ROOT, Config, load_config
 from seod.energy import EnergyLedger
 from seod.offload import codec
 from seod.offload.channel import EmulatedChannel, transmit_time_s
@@ -48,6 +48,8 @@ from seod.offload.edges import FULL_CODES, EdgeBook, jain_index
 from seod.scheduler import Decision, Scheduler
 
 ERROR_REPLY_BITS = 8 * 200  # a JSON error body and its header
+#: The fleet's vehicles drive the in-process simulator (as seo-fleet's daemons do).
+FLEET_CONFIG = PROJECT_ROOT / "config" / "inprocess.yaml"
 
 
 # --- drives -------------------------------------------------------------------------------------------
@@ -74,52 +76,63 @@ def offload_config(config: Config) -> Config:
 
 
 def record_drive(config: Config, seed: int, max_s: float = 30.0) -> DriveTrace:
-    """One closed-loop drive with gating (the daemon's loop on a virtual clock), Δmax probed every tick."""
-    from seod_sim.scenario import load_scenario
-    from seod_sim.world import Simulator
+    """One drive exactly as a fleet vehicle drives it — the daemon (`Seod`) over the config's in-process
+    simulator drivers with their seed, gating — on a virtual clock, with Δmax probed every tick."""
+    from seod_drivers.sim_drivers import WORLD_KEY
 
-    from seod.runtime import build_loop
+    from seod.daemon import Seod
+    from seod.runtime import build_drivers, build_loop
 
-    gating = config.replace(
-        pipelines=[
-            dataclasses.replace(p, optimization="gating") if p.subset == "optimizable" else p
-            for p in config.pipelines
-        ]
-    )
+    def variant(p: Any) -> Any:
+        if p.subset == "optimizable":
+            p = dataclasses.replace(p, optimization="gating")
+        if p.driver.startswith("sim_"):
+            p = dataclasses.replace(p, driver_options={**p.driver_options, "seed": seed})
+        return p
+
+    not_sim = [p.name for p in config.pipelines if not p.driver.startswith("sim_")]
+    if not_sim:
+        raise ValueError(
+            f"{config.source}: a fleet's drives need the in-process simulator drivers (sim_*), "
+            f"not {', '.join(not_sim)}'s; e.g. {FLEET_CONFIG}"
+        )
+    gating = config.replace(pipelines=[variant(p) for p in config.pipelines])
     tau = gating.runtime.tau_s
     clock = VirtualClock()
     loop = build_loop(gating, clock)
-    scenario = load_scenario(config.scenario if config.scenario is not None else "straight_2")
+    drivers = build_drivers(gating, clock)
+    if drivers.context is None or WORLD_KEY not in drivers.context.shared:
+        raise ValueError(f"{config.source}: the fleet's drives need the in-process simulator drivers (sim_*)")
+    world = drivers.context.shared[WORLD_KEY]
+    daemon = Seod.from_drivers(loop, drivers, clock)
     names = [p.name for p in gating.optimizable]
-    sim = Simulator(scenario, seed=seed)
-    radar = sim.observe().radar
     trace: list[float] = []
-    frames: dict[str, Any] = {}
     bits: dict[str, int] = {}
     reply_bits: dict[str, int] = {}
-    while not sim.done and sim.t < max_s:
-        frames = {n: sim.render(n) for n in names}
-        loop.state_update(radar, frames)
-        command = loop.controls_update()
-        trace.append(loop.safety.expiration_s(radar.state, command.steering_rad, radar.ego_speed_mps))
-        loop.optimize_update()
-        if not bits and len(trace) * tau >= 1.0:  # one exchange per model, from a frame 1 s into the drive
-            for name in names:
-                detector = loop.detectors[name]
-                feeds = detector.prepare(frames[name])
-                request = codec.encode(
-                    "request", feeds, vehicle=config.vehicle, model=name, window=0, seq=0,
-                    encoding=config.offload.encoding, level=config.offload.zlib_level, budget_ms=100.0,
-                )  # fmt: skip
-                reply = codec.encode(
-                    "reply", detector.infer(feeds), vehicle=config.vehicle, model=name, window=0, seq=0,
-                    server_ms=16.0, queue_ms=0.0, backlog_ms=0.0,
-                )  # fmt: skip
-                bits[name] = request.wire_bits
-                reply_bits[name] = reply.wire_bits
-        out = sim.step(command, tau)
-        clock.advance(tau)
-        radar = out.radar
+    try:
+        while len(trace) * tau < max_s:
+            daemon.step()
+            trace.append(loop.delta_max_now())
+            if not bits and len(trace) * tau >= 1.0:  # one exchange per model, from a frame 1 s into the drive
+                for name in names:
+                    detector = loop.detectors[name]
+                    feeds = detector.prepare(world.sim.render(name))
+                    request = codec.encode(
+                        "request", feeds, vehicle=config.vehicle, model=name, window=0, seq=0,
+                        encoding=config.offload.encoding, level=config.offload.zlib_level, budget_ms=100.0,
+                    )  # fmt: skip
+                    reply = codec.encode(
+                        "reply", detector.infer(feeds), vehicle=config.vehicle, model=name, window=0, seq=0,
+                        server_ms=16.0, queue_ms=0.0, backlog_ms=0.0,
+                    )  # fmt: skip
+                    bits[name] = request.wire_bits
+                    reply_bits[name] = reply.wire_bits
+            stats = daemon.stats
+            if stats.finished or stats.collisions or stats.off_road:
+                break
+            clock.advance(tau)
+    finally:
+        daemon.close()
     if not bits:
         raise ValueError(f"drive {seed} ended before 1 s: no frame to size the requests with")
     return DriveTrace(seed, tau, tuple(trace), bits, reply_bits)
@@ -624,7 +637,7 @@ def sweep(
     duration_s: float = 10.0,
     seed: int = 0,
     drives: int = 8,
-    config_path: str | Path = DEFAULT_CONFIG,
+    config_path: str | Path = FLEET_CONFIG,
     mapper: Mapper | None = None,
 ) -> list[FleetResult]:
     """One FleetResult per (vehicles, edges), vehicles-major. `mapper(fn, cells)` spreads the cells
