@@ -126,12 +126,17 @@ class LoopCounters:
     late_outputs: int = 0  # a window's due output delivered after its deadline, or not at all
 
 
+#: The decisions that settle what a window owes a model (its output, from the edge or computed here).
+_CONCLUDING = (Decision.COMPUTE, Decision.ACCEPT_OFFLOAD, Decision.FALLBACK)
+
+
 @dataclass
 class _Window:
     """What the current window owes (SEO.md §5): each model's output by its deadline, tick δmax."""
 
     deadline_s: float = math.inf
     due: dict[str, int] = field(default_factory=dict)  # model → its fallback tick last_i
+    concluded: set[str] = field(default_factory=set)  # its due decision came (at last_i, or earlier if the window ended early)
     delivered: set[str] = field(default_factory=set)
 
 
@@ -316,9 +321,11 @@ class SeoLoop:
         offload_ms: dict[str, float] = {}
         done: dict[str, Decision] = {}  # what actually happened (a bad edge reply becomes a fallback)
         for name, decision in plan.decisions.items():
-            if decision is not Decision.IDLE:
-                if name in self._offload_models and self._window.due.get(name) == plan.window_tick:
+            if decision in _CONCLUDING and name in self._window.due and name not in self._window.concluded:
+                self._window.concluded.add(name)
+                if name in self._offload_models:
                     self.counters.offload_opportunities += 1  # (a window cut short by the end is not one)
+            if decision is not Decision.IDLE:
                 decision = self._execute(name, decision, plan, now, inference_ms, offload_ms)
             self.ledger.record(name, decision)
             done[name] = decision
@@ -405,8 +412,8 @@ class SeoLoop:
         self._window = _Window(now + max(span, plan.delta_max * self.scheduler.tau_s), due)
 
     def _delivered(self, name: str, plan: TickPlan) -> None:
-        """`name`'s output entered Θ; at its due tick, it must be in by the window's deadline."""
-        if self._window.due.get(name) == plan.window_tick:
+        """`name`'s output entered Θ; the one the window owes must be in by the window's deadline."""
+        if name in self._window.due and name not in self._window.delivered:
             self._window.delivered.add(name)
             if self.clock.now() > self._window.deadline_s:
                 self.counters.late_outputs += 1
