@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test lint typecheck pytest bench models luts replay-ref clean
+.PHONY: run test lint typecheck pytest bench models luts replay-ref screenshot wheel-check clean fuzz
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -30,23 +30,45 @@ bench: $(STAMP)
 	for b in bench/*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
 
 luts: $(STAMP)
-	$(BIN)/seo-lut build --config config/default.yaml --method path --out models/luts/path.npz
-	$(BIN)/seo-lut build --config config/default.yaml --method lipschitz --out models/luts/lipschitz.npz
+	$(BIN)/seo-lut build --config config/default.yaml --method path --out models/luts/path.npz --force
+	$(BIN)/seo-lut build --config config/default.yaml --method lipschitz --out models/luts/lipschitz.npz --force
 
 # The project's own ONNX models (detectors, neural policy), trained on simulator data with torch (CPU,
 # the `train` extra; ~10 min on 2 cores). The .onnx files and their cards are committed.
 models: $(STAMP)
 	$(BIN)/pip install --quiet --disable-pip-version-check 'torch==2.13.0'
-	$(BIN)/python -m models.train_detectors
-	$(BIN)/python -m models.train_policy
-	$(BIN)/python -m models.model_cards
+	$(BIN)/python -m seod.share.models.train_detectors
+	$(BIN)/python -m seod.share.models.train_policy
+	$(BIN)/python -m seod.share.models.model_cards
 
 # The replay reference (tests/data): a short recorded drive and seod's decisions on it. Re-run after
 # changing the models, the table or the loop on purpose, and review the diff of the decisions.
 replay-ref: $(STAMP)
 	rm -rf tests/data/drive
 	$(BIN)/seo-record --scenario tests/data/short_drive.yaml --out tests/data/drive --seed 5
-	$(BIN)/seo-replay tests/data/drive --out tests/data/drive.decisions.jsonl
+	$(BIN)/seo-replay tests/data/drive --out tests/data/drive.decisions.jsonl --force
+
+# The README's picture of the Rerun viewer: an in-process drive (straight_2), rendered headless in
+# Debian's chromium (apt-get install chromium) — see tools/viewer_screenshot.py.
+screenshot: $(STAMP)
+	mkdir -p out
+	$(BIN)/seod --config config/inprocess.yaml --no-offload --rrd out/screenshot.rrd --summary-json out/screenshot.json
+	$(BIN)/python -m seod_tools.viewer_screenshot out/screenshot.rrd --out docs/viewer.png
+
+# The product as a user gets it: build the wheel, install it into a fresh venv, run the commands from
+# an empty directory (no checkout on the path). ~1 min and ~1 GB in $(WHEEL_CHECK); not part of `make test`.
+WHEEL_CHECK ?= /tmp/seod-wheel-check
+wheel-check: $(STAMP)
+	rm -rf $(WHEEL_CHECK) && mkdir -p $(WHEEL_CHECK)/empty
+	$(BIN)/pip wheel --quiet --disable-pip-version-check --no-deps -w $(WHEEL_CHECK)/dist .
+	$(PYTHON) -m venv $(WHEEL_CHECK)/venv
+	$(WHEEL_CHECK)/venv/bin/pip install --quiet --disable-pip-version-check $(WHEEL_CHECK)/dist/*.whl
+	cd $(WHEEL_CHECK)/empty && sh $(CURDIR)/tools/wheel_check.sh $(WHEEL_CHECK)/venv/bin
 
 clean:
 	rm -rf $(VENV) out build *.egg-info .mypy_cache .ruff_cache .pytest_cache
+
+# The long fuzz campaign (issue 13): ≥ 10^5 inputs per input boundary, counts per outcome; fails on any
+# crash, hang or memory beyond its bound. A short campaign runs in make test (tests/test_fuzz_boundaries.py).
+fuzz: $(STAMP)
+	$(BIN)/python -m tests.fuzz --inputs 100000

@@ -27,10 +27,11 @@ import time
 from pathlib import Path
 from typing import Any
 
-from seod.config import PROJECT_ROOT, load_config
+from seod import resources
+from seod.config import load_config
 from seod.offload.fleet_sim import FleetSpec, VirtualFleet, offload_config, record_drives
 
-CONFIG = PROJECT_ROOT / "config" / "inprocess.yaml"
+CONFIG = resources.shipped_config("inprocess.yaml")
 
 
 def real_fleet(n: int, m: int, duration_s: float, out: Path) -> dict[str, Any]:

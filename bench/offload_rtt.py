@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from seod import pki
+from seod import pki, resources
 from seod.clock import MonotonicClock
 from seod.config import OffloadConfig, RadioConfig
 from seod.energy import WifiRadio
@@ -48,7 +48,6 @@ from seod.offload.server import offload_key
 from seod.offload.session import PKI_ENV, ROSTER_ENV, VEHICLE_ZENOH, Security, open_session
 from seod.roster import Roster, vehicle_acl
 
-ROOT = Path(__file__).resolve().parent.parent
 ROUNDS = 600
 WARMUP = 50
 
@@ -115,7 +114,7 @@ def setup_time_s(edge: EdgeProcess, open_it: Any, rounds: int = 5) -> float:
 
 def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
-        model_path = ROOT / "models" / "camera_detector.onnx"
+        model_path = resources.model("camera_detector.onnx")
         if not model_path.is_file():
             model_path = stand_in_model(Path(tmp) / "camera_stand_in.onnx")
         runner = OnnxRunner(model_path, name="camera")

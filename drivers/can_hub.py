@@ -29,17 +29,11 @@ import time
 from types import TracebackType
 from typing import Any
 
+from seod.ports import free_port
+
 TOKEN_ENV = "SEOD_CAN_HUB_TOKEN"
 
 log = logging.getLogger(__name__)
-
-
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that nothing listens on right now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
 
 
 def new_token() -> str:

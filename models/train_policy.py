@@ -7,7 +7,7 @@ seod.controller.classical_command (models/policy_data.py); then one DAgger round
 exported policy visits in closed loop (seod.closed_loop) on the §9 scenarios (with the detectors and Ψ, half the runs
 with steering perturbations), labelled by the classical law, are added and the policy fine-tuned.
 
-    .venv/bin/python -m models.train_policy [--samples N] [--epochs E] [--out models/policy.onnx]
+    .venv/bin/python -m seod.share.models.train_policy [--samples N] [--epochs E] [--out models/policy.onnx]
 """
 
 from __future__ import annotations
@@ -24,8 +24,6 @@ import numpy as np
 import torch
 from torch import nn
 
-from models.common import MODELS_DIR, export, seed_all, train
-from models.policy_data import labels, synthetic_features
 from seod.aggregate import Theta
 from seod.closed_loop import simulate
 from seod.config import DEFAULT_CONFIG, Config, ControllerConfig, load_config
@@ -33,6 +31,9 @@ from seod.controller import EXTRA_FEATURES, feature_count, features
 from seod.drivers import ActuatorCommand
 from seod.loop import ControllerPort
 from seod.runtime import build_detectors
+
+from .common import MODELS_DIR, export, seed_all, train
+from .policy_data import labels, synthetic_features
 
 HIDDEN = 96
 

@@ -11,19 +11,19 @@ import dataclasses
 import math
 import types
 import typing
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, TypeVar, get_args, get_origin
 
 import yaml
 
+from seod import resources
 from seod.names import name_problem
 
 T = TypeVar("T")
 
-PROJECT_ROOT = Path(__file__).resolve().parent.parent
-DEFAULT_CONFIG = PROJECT_ROOT / "config" / "default.yaml"
+DEFAULT_CONFIG = resources.default_config()
 
 
 class ConfigError(ValueError):
@@ -79,8 +79,14 @@ def load_yaml(path: Path) -> Any:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ConfigError(path, "", "a readable YAML file", exc.strerror) from None
+    except UnicodeDecodeError as exc:  # found by make fuzz: a traceback, not a config error
+        raise ConfigError(path, "", "UTF-8 text", f"a byte that is not UTF-8 at offset {exc.start}") from None
     try:
         return yaml.safe_load(text)
+    except RecursionError:  # found by make fuzz: YAML nested thousands deep
+        raise ConfigError(path, "", "valid YAML", "nesting too deep") from None
+    except ValueError as exc:  # an integer of more than 4300 digits (int_max_str_digits)
+        raise ConfigError(path, "", "valid YAML", str(exc)[:100]) from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1}, column {mark.column + 1}" if mark is not None else "?"
@@ -167,7 +173,10 @@ def _convert(tp: Any, value: Any, file: Path, key: str) -> Any:
         raise ConfigError(file, key, "an integer", value)
     if tp is float:
         if isinstance(value, (int, float)) and not isinstance(value, bool):
-            number = float(value)
+            try:
+                number = float(value)
+            except OverflowError:  # found by make fuzz: an integer beyond a float's range
+                raise ConfigError(file, key, "a number in a float's range", "an integer too large") from None
             if math.isnan(number):
                 raise ConfigError(file, key, "a number", value)
             return number
@@ -351,7 +360,7 @@ class SafetyConfig:
     @property
     def lut_path(self) -> Path:
         """The table file: `lut` if set, else the shipped table for `method` (models/luts/)."""
-        return self.lut if self.lut is not None else PROJECT_ROOT / "models" / "luts" / f"{self.method}.npz"
+        return self.lut if self.lut is not None else resources.lut(self.method)
 
 
 @dataclass(frozen=True)
@@ -388,7 +397,7 @@ class OffloadConfig:
 
     zenoh: Path | None = field(default=None, metadata=meta(doc="Zenoh JSON5 config of the vehicle session"))
     edge_zenoh: Path = field(
-        default=PROJECT_ROOT / "config" / "zenoh" / "edge.json5", metadata=meta(doc="seo-edge's Zenoh config")
+        default=resources.zenoh_dir() / "edge.json5", metadata=meta(doc="seo-edge's Zenoh config")
     )
     key_prefix: str = field(default="seo", metadata=meta(check=name_problem, doc="first key chunk"))
     encoding: Literal["raw", "zlib"] = "zlib"
@@ -424,10 +433,11 @@ class SecurityConfig:
     """Mutual TLS and access control of every Zenoh link (seod.pki, seod.roster, seod.offload.session)."""
 
     pki: Path = field(
-        default=PROJECT_ROOT / "out" / "pki", metadata=meta(doc="CA + NAME.pem/NAME.key; $SEOD_PKI overrides")
+        default=Path("out") / "pki",
+        metadata=meta(doc="CA + NAME.pem/NAME.key (default: out/pki in the current directory); $SEOD_PKI overrides"),
     )
     roster: Path = field(
-        default=PROJECT_ROOT / "config" / "fleet.yaml", metadata=meta(doc="fleet roster; $SEOD_ROSTER overrides")
+        default=resources.config_dir() / "fleet.yaml", metadata=meta(doc="fleet roster; $SEOD_ROSTER overrides")
     )
 
 
@@ -550,7 +560,9 @@ def check_window(config: Config) -> None:
 
 
 def _load_with_base(path: Path, depth: int = 0) -> Any:
-    """YAML of `path`; with `extends: BASE.yaml` (same directory), BASE deep-merged under it.
+    """YAML of `path`; with `extends: BASE.yaml`, BASE deep-merged under it. BASE is the file of that
+    name beside `path`, else the shipped config of that name (so a site file anywhere can extend
+    `default.yaml`).
 
     Mappings merge key by key; anything else (lists included) is replaced by the extending file.
     """
@@ -560,7 +572,37 @@ def _load_with_base(path: Path, depth: int = 0) -> Any:
     base_name = data.pop("extends")
     if not isinstance(base_name, str) or "/" in base_name or depth > 8:
         raise ConfigError(path, "extends", "the name of a config file in the same directory", base_name)
-    return _merge(_load_with_base(path.parent / base_name, depth + 1), data)
+    base = path.parent / base_name
+    if not base.exists() and (resources.config_dir() / base_name).is_file():
+        base = resources.config_dir() / base_name
+    if not base.is_file():
+        raise ConfigError(
+            path, "extends", f"a config file beside it or a shipped one ({resources.config_dir()})", base_name
+        )
+    base_data = _load_with_base(base, depth + 1)
+    if base.parent.resolve() != path.parent.resolve():  # the base's relative paths stay the base's
+        base_data = _anchor_paths(Config, base_data, base.parent)
+    return _merge(base_data, data)
+
+
+def _anchor_paths(tp: Any, value: Any, directory: Path) -> Any:
+    """`value` (raw YAML of type `tp`) with its relative path values made absolute against `directory`."""
+    origin = get_origin(tp)
+    if tp is Path:
+        if isinstance(value, str) and value and not Path(value).expanduser().is_absolute():
+            return str((directory / value).resolve())
+        return value
+    if origin in (types.UnionType, typing.Union):
+        for option in get_args(tp):
+            if option is Path or dataclasses.is_dataclass(option) or get_origin(option) in (list, tuple):
+                value = _anchor_paths(option, value, directory)
+        return value
+    if origin in (list, tuple) and isinstance(value, list):
+        return [_anchor_paths(get_args(tp)[0], v, directory) for v in value]
+    if dataclasses.is_dataclass(tp) and isinstance(tp, type) and isinstance(value, dict):
+        hints = typing.get_type_hints(tp)
+        return {k: _anchor_paths(hints[k], v, directory) if k in hints else v for k, v in value.items()}
+    return value
 
 
 def _merge(base: Any, override: Any) -> Any:
@@ -618,14 +660,3 @@ def _check_network(config: Config, path: Path) -> None:
                     path, f"{key}.driver_options.connect", "a loopback endpoint such as tls/127.0.0.1:7450", str(exc)
                 ) from None
 
-
-def describe(config: Config) -> Mapping[str, Any]:
-    """A plain summary for logs and `meta.yaml` files."""
-    return {
-        "vehicle": config.vehicle,
-        "source": str(config.source),
-        "tau_ms": config.runtime.tau_ms,
-        "pipelines": [
-            dataclasses.asdict(p) | {"model": str(p.model) if p.model else None} for p in config.pipelines
-        ],
-    }

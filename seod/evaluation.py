@@ -36,6 +36,7 @@ from seod.closed_loop import OUTCOMES, Outcome, simulate
 from seod.config import Config, Optimization, SafetyConfig, check_window
 from seod.detectors import OnnxDetector
 from seod.energy import EnergyLedger, ModelEnergy
+from seod.resources import portable_name
 from seod.runtime import build_detectors
 from seod.safety.table import ExpirationTable, default_table
 from seod.scheduler import ModelSpec, Scheduler
@@ -536,7 +537,7 @@ def results_document(
 ) -> dict[str, Any]:
     """The content of results.json (README: "results.json")."""
     return {
-        "protocol": protocol.as_dict() | {"config": str(base.source)},
+        "protocol": protocol.as_dict() | {"config": portable_name(base.source)},
         "cells": [dataclasses.asdict(c) for c in cells],
         "runs": [r.as_dict() for r in results],
     }

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from seod.clock import Clock
-from seod.config import Config, SafetyConfig
+from seod.config import Config, ConfigError, SafetyConfig
 from seod.controller import make_controller
 from seod.detectors import OnnxDetector
 from seod.drivers import (
@@ -29,6 +29,7 @@ from seod.safety.filter import SafetyFilter
 from seod.safety.model import beta_from_steering, cbf_condition, steering_from_beta
 from seod.safety.road import RoadView, keeps_road
 from seod.safety.table import ExpirationTable, default_table
+from seod.telemetry import RoadGeometry
 
 log = logging.getLogger(__name__)
 
@@ -61,7 +62,7 @@ class TableSafety:
         obstacles = self.closer(obstacles)
         try:
             steering, result = self.filter.filter_steering(obstacles, steering_rad)
-        except ValueError as exc:  # a bad critical state: keep the command, the fail-safe handles Δmax
+        except (ValueError, ArithmeticError) as exc:  # a bad critical state: the fail-safe handles Δmax
             log.warning("safety filter skipped: %s", exc)
             return Shielded(steering_rad, False, [])
         h = list(result.h)
@@ -179,6 +180,7 @@ class Drivers:
     ground_truth: SensorSource | None = None
     context: DriverContext | None = None
     extra: dict[str, Any] = field(default_factory=dict)
+    road: RoadGeometry | None = None  # the simulated road, for drawing the scene
 
     def close(self) -> None:
         for driver in (self.radar, *self.sources.values(), self.actuator, self.ground_truth):
@@ -222,4 +224,25 @@ def build_drivers(config: Config, clock: Clock, shared: dict[str, Any] | None = 
             raise TypeError(f"driver for {name} is not a sensor source: {type(driver).__name__}")
     if not isinstance(actuator, ActuatorSink):
         raise TypeError(f"actuator driver {config.actuator.driver!r} is not an actuator sink")
-    return Drivers(radar, sources, actuator, truth, context)
+    return Drivers(radar, sources, actuator, truth, context, road=road_geometry(config, truth))
+
+
+def road_geometry(config: Config, truth: SensorSource | None) -> RoadGeometry | None:
+    """The road the ground truth comes from: the truth driver's own (`road` attribute: the in-process
+    simulator, a recording), else the config's scenario (a separate plant runs it); None without a
+    ground truth (a real vehicle: no road is drawn)."""
+    if truth is None:
+        return None
+    road = getattr(truth, "road", None)
+    if isinstance(road, RoadGeometry):
+        return road
+    if config.scenario is None:
+        return None
+    from seod_sim.scenario import load_scenario  # the simulated world: only where there is one
+
+    try:
+        geometry: RoadGeometry = load_scenario(config.scenario).road_geometry()
+    except (ConfigError, OSError) as exc:  # only the drawing needs it: the plant reports its own error
+        log.warning("no road in the telemetry scene: %s", exc)
+        return None
+    return geometry

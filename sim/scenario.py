@@ -26,9 +26,11 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from seod.config import PROJECT_ROOT, ConfigError, build, in_range, load_yaml, meta, non_negative, positive
+from seod import resources
+from seod.config import ConfigError, build, in_range, load_yaml, meta, non_negative, positive
+from seod.telemetry import RoadGeometry
 
-SCENARIO_DIR = PROJECT_ROOT / "config" / "scenarios"
+SCENARIO_DIR = resources.scenario_dir()
 
 
 @dataclass(frozen=True)
@@ -131,6 +133,12 @@ class Scenario:
     @property
     def speed_band_mps(self) -> tuple[float, float]:
         return self.speed_min_kmh / 3.6, self.speed_max_kmh / 3.6
+
+    def road_geometry(self) -> RoadGeometry:
+        """The road and the ego body, for drawing the scene (telemetry)."""
+        return RoadGeometry(
+            self.road_length_m, self.road_width_m, self.lanes, self.vehicle.length_m, self.vehicle.width_m
+        )
 
     def with_seed(self, seed: int) -> Scenario:
         from dataclasses import replace

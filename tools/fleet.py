@@ -31,10 +31,10 @@ from pathlib import Path
 from typing import Any
 
 import yaml
-from seod_tools.supervise import Supervisor, bin_path, free_port, wait_for_port
+from seod_tools.supervise import Supervisor, bin_path, wait_for_port
 
-from seod import pki
-from seod.config import PROJECT_ROOT, ConfigError, load_config
+from seod import pki, resources
+from seod.config import ConfigError, load_config
 from seod.fleet import (
     FleetError,
     client_zenoh,
@@ -45,9 +45,10 @@ from seod.fleet import (
     vehicle_entry,
 )
 from seod.offload.session import PKI_ENV, ROSTER_ENV
+from seod.ports import free_port
 from seod.roster import load_roster
 
-DEFAULT_FLEET_CONFIG = PROJECT_ROOT / "config" / "inprocess.yaml"
+DEFAULT_FLEET_CONFIG = resources.shipped_config("inprocess.yaml")
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -136,7 +137,7 @@ def main(argv: list[str] | None = None) -> int:
         + yaml.safe_dump(roster, sort_keys=False)
     )
     try:
-        issued = pki.ensure(out / "pki", load_roster(roster_file).nodes())  # type: ignore[arg-type]
+        issued = pki.ensure(out / "pki", load_roster(roster_file).nodes())
     except (pki.PkiError, ConfigError) as exc:
         print(f"seo-fleet: {exc}", file=sys.stderr)
         return 2
@@ -156,7 +157,7 @@ def main(argv: list[str] | None = None) -> int:
                 [bin_path("seo-router"), "--config", str(args.config), "--listen", router, "--id", "router"],
                 env=secure,
             )
-            wait_for_port("127.0.0.1", router_port, timeout_s=args.startup_timeout_s, proc=proc)  # type: ignore[arg-type]
+            wait_for_port("127.0.0.1", router_port, timeout_s=args.startup_timeout_s, proc=proc)
             edge_procs = {}
             for e in edges:
                 edge_procs[e] = group.start(

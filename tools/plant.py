@@ -1,7 +1,8 @@
 """seo-plant: the simulated vehicle as its own process — radar out / actuators in over CAN, camera,
 LiDAR and ground truth out over Zenoh, in real time. Stops on SIGTERM/SIGINT or after --duration-s.
 
-    python -m can_remote -i virtual -c vbus -H 127.0.0.1 -p 54701 &
+    export SEOD_CAN_HUB_TOKEN=$(python -c "import secrets; print(secrets.token_urlsafe(24))")
+    python -m seod_drivers.can_hub --port 54701 &
     seo-plant --scenario straight_2 --can-interface remote --can-channel ws://127.0.0.1:54701/ \
               --zenoh-listen tls/127.0.0.1:7450 --duration-s 10
 
@@ -14,61 +15,88 @@ Prints one JSON summary line (ticks, commands, frames, errors, final ground trut
 from __future__ import annotations
 
 import argparse
-import logging
 import signal
 import sys
-from pathlib import Path
 from types import FrameType
+
+from seod_tools import cli
 
 from seod import strict_json
 from seod.clock import MonotonicClock
-from seod.config import DEFAULT_CONFIG, CanConfig, ConfigError, load_config
+from seod.config import CanConfig, load_config
+
+
+def parser() -> argparse.ArgumentParser:
+    from seod_drivers.zenoh_frames import PLANT_CONFIG
+
+    p = cli.parser("seo-plant", __doc__.split("\n\n")[0])
+    cli.add_config(p)
+    p.add_argument(
+        "--scenario", default=None, help="scenario file or name (default: the config's, else straight_0)"
+    )
+    p.add_argument("--seed", type=int, default=None, help="obstacle seed (default: the scenario's)")
+    p.add_argument("--vehicle", default=None, help="vehicle name in the Zenoh keys (default: the config's)")
+    cli.add_tau(p)
+    p.add_argument(
+        "--can-interface",
+        choices=["socketcan", "virtual", "remote"],
+        default=None,
+        help="default: the config's",
+    )
+    p.add_argument(
+        "--can-channel",
+        default=None,
+        help="vcan0, a virtual channel or ws://127.0.0.1:PORT/ (default: the config's)",
+    )
+    cli.add_zenoh(p, PLANT_CONFIG)
+    p.add_argument(
+        "--id", default=None, help="plant id: certificate name (default: the roster's first plant)"
+    )
+    p.add_argument("--no-zenoh", action="store_true", help="CAN only: no camera, LiDAR or ground truth out")
+    cli.add_duration(
+        p, "stop after this long (s; default: until SIGTERM or the episode's end with --exit-at-end)"
+    )
+    p.add_argument(
+        "--command-timeout-ms",
+        type=cli.positive_float,
+        default=200.0,
+        help="no actuator command for this long: --until-command takes over (default: 200)",
+    )
+    p.add_argument(
+        "--until-command",
+        choices=["autopilot", "coast", "brake"],
+        default="autopilot",
+        help="who drives before the first command and after a timeout (default: autopilot)",
+    )
+    p.add_argument("--exit-at-end", action="store_true", help="stop when the episode ends")
+    return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="seo-plant", description=__doc__.splitlines()[0])
-    parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="vehicle config (name, τ, CAN)")
-    parser.add_argument(
-        "--scenario", default=None, help="scenario file or name (default: config's, else straight_0)"
-    )
-    parser.add_argument("--seed", type=int, default=None)
-    parser.add_argument("--vehicle", default=None, help="vehicle name in the Zenoh keys (default: config's)")
-    parser.add_argument("--tau-ms", type=float, default=None, help="tick period (default: config's τ)")
-    parser.add_argument("--can-interface", choices=["socketcan", "virtual", "remote"], default=None)
-    parser.add_argument("--can-channel", default=None)
-    parser.add_argument("--zenoh-config", type=Path, default=None, help="default: config/zenoh/plant.json5")
-    parser.add_argument("--zenoh-listen", default=None, help="endpoint, e.g. tls/127.0.0.1:7450")
-    parser.add_argument("--id", default=None, help="plant id: certificate name (default: the roster's first plant)")
-    parser.add_argument("--no-zenoh", action="store_true", help="CAN only")
-    parser.add_argument("--duration-s", type=float, default=None)
-    parser.add_argument("--command-timeout-ms", type=float, default=200.0)
-    parser.add_argument("--until-command", choices=["autopilot", "coast", "brake"], default="autopilot")
-    parser.add_argument("--exit-at-end", action="store_true", help="stop when the episode ends")
-    parser.add_argument("-v", "--verbose", action="store_true")
-    args = parser.parse_args(argv)
-    logging.basicConfig(
-        level=logging.INFO if args.verbose else logging.WARNING, format="%(name)s: %(message)s"
-    )
+    return cli.run(parser(), plant, argv)
 
+
+def plant(args: argparse.Namespace) -> int:
     from seod_drivers.can_bus import open_bus
-    from seod_drivers.zenoh_frames import PLANT_CONFIG, ZenohFramePublisher
+    from seod_drivers.zenoh_frames import ZenohFramePublisher
     from seod_sim.plant import Plant
     from seod_sim.scenario import load_scenario
     from seod_sim.world import Simulator
 
+    from seod.names import check_name
     from seod.offload.session import ZenohConfigError, node_security, open_session, roster_of
 
+    config = load_config(args.config)
+    scenario = load_scenario(args.scenario or config.scenario or "straight_0")
     try:
-        config = load_config(args.config)
-        scenario = load_scenario(args.scenario or config.scenario or "straight_0")
-        security = None
-        if not args.no_zenoh:
-            roster = roster_of(config)
-            plant_id = args.id or (roster.plants[0] if roster.plants else "")
-            security = node_security(config, "plant", plant_id, roster)
-    except ConfigError as exc:
-        print(f"seo-plant: {exc}", file=sys.stderr)
-        return 2
+        vehicle = check_name(args.vehicle or config.vehicle, "--vehicle")
+    except ValueError as exc:
+        raise cli.UsageError(str(exc)) from None
+    security = None
+    if not args.no_zenoh:
+        roster = roster_of(config)
+        plant_id = args.id or (roster.plants[0] if roster.plants else "")
+        security = node_security(config, "plant", plant_id, roster)
     can_cfg = CanConfig(
         interface=args.can_interface or config.can.interface,
         channel=args.can_channel or config.can.channel,
@@ -78,20 +106,17 @@ def main(argv: list[str] | None = None) -> int:
     try:
         bus = open_bus(can_cfg)
     except Exception as exc:  # python-can raises several kinds (CanError, OSError, ValueError …)
-        print(f"seo-plant: cannot open CAN {can_cfg.interface}:{can_cfg.channel}: {exc}", file=sys.stderr)
-        return 3
+        raise cli.UsageError(f"cannot open CAN {can_cfg.interface}:{can_cfg.channel}: {exc}") from None
     session = None
     publisher = None
     try:
         if not args.no_zenoh:
-            listen = [args.zenoh_listen] if args.zenoh_listen else None
             try:
-                session = open_session(args.zenoh_config or PLANT_CONFIG, listen=listen, security=security)
+                session = open_session(args.zenoh_config, listen=args.zenoh_listen, security=security)
             except ZenohConfigError as exc:
-                print(f"seo-plant: {exc}", file=sys.stderr)
-                return 2
+                raise cli.UsageError(str(exc)) from None
             publisher = ZenohFramePublisher(
-                session, args.vehicle or config.vehicle, config.offload.key_prefix
+                session, vehicle, config.offload.key_prefix
             )
         from seod_drivers.can_codec import CanCodec
 
@@ -111,7 +136,10 @@ def main(argv: list[str] | None = None) -> int:
 
         signal.signal(signal.SIGTERM, stop)
         signal.signal(signal.SIGINT, stop)
-        print(strict_json.dumps({"event": "ready", "scenario": scenario.name, "seed": plant.sim.seed}), flush=True)
+        print(
+            strict_json.dumps({"event": "ready", "scenario": scenario.name, "seed": plant.sim.seed}),
+            flush=True,
+        )
         stats = plant.run(args.duration_s, args.exit_at_end)
         t = plant.truth
         summary = {

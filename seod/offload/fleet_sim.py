@@ -38,8 +38,9 @@ from typing import Any
 
 import numpy as np
 
+from seod import resources
 from seod.clock import VirtualClock
-from seod.config import PROJECT_ROOT, Config, load_config
+from seod.config import Config, load_config
 from seod.energy import EnergyLedger
 from seod.offload import codec
 from seod.offload.channel import EmulatedChannel, transmit_time_s
@@ -49,7 +50,7 @@ from seod.scheduler import Decision, Scheduler
 
 ERROR_REPLY_BITS = 8 * 200  # a JSON error body and its header
 #: The fleet's vehicles drive the in-process simulator (as seo-fleet's daemons do).
-FLEET_CONFIG = PROJECT_ROOT / "config" / "inprocess.yaml"
+FLEET_CONFIG = resources.shipped_config("inprocess.yaml")
 
 
 # --- drives -------------------------------------------------------------------------------------------
