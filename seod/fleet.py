@@ -33,11 +33,11 @@ class FleetError(ValueError):
 
 
 def config_document(value: Any) -> Any:
-    """A loaded config as plain YAML data (paths absolute, as resolved at load), for a derived file."""
+    """A loaded config as plain YAML data (every path absolute), for a derived file anywhere."""
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
         return {f.name: config_document(getattr(value, f.name)) for f in dataclasses.fields(value) if f.init}
-    if isinstance(value, Path):
-        return str(value)
+    if isinstance(value, Path):  # a default relative to the working directory stays so, made explicit
+        return str(value if value.is_absolute() else value.absolute())
     if isinstance(value, (list, tuple)):
         return [config_document(v) for v in value]
     if isinstance(value, Mapping):

@@ -104,7 +104,7 @@ def test_seo_router_serves_on_loopback_tls_and_stops_on_sigterm(tmp_path: Path) 
 
     port = free_port()
     proc = subprocess.Popen(
-        [sys.executable, "-m", "seod_tools.router", "--listen", f"tls/127.0.0.1:{port}"],
+        [sys.executable, "-m", "seod_tools.router", "--zenoh-listen", f"tls/127.0.0.1:{port}"],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env={**os.environ, **_router_pki(tmp_path)},
     )  # fmt: skip
     try:
@@ -123,10 +123,10 @@ def test_seo_router_refuses_a_wildcard_or_plaintext_listener(endpoint: str, tmp_
     import os
 
     done = subprocess.run(
-        [sys.executable, "-m", "seod_tools.router", "--listen", endpoint],
+        [sys.executable, "-m", "seod_tools.router", "--zenoh-listen", endpoint],
         capture_output=True, text=True, timeout=30, env={**os.environ, **_router_pki(tmp_path)},
     )  # fmt: skip
-    assert done.returncode == 2 and done.stderr.startswith("seo-router:") and done.stderr.strip().count("\n") == 0
+    assert done.returncode == 2 and done.stderr.startswith("seo-router: error:") and done.stderr.strip().count("\n") == 0
 
 
 @pytest.mark.integration
@@ -151,13 +151,13 @@ def test_through_the_router_a_vehicle_keeps_to_its_own_keys(tmp_path: Path) -> N
     port = free_port()
     client = tmp_path / "client.json5"
     client.write_text(client_zenoh(f"tls/127.0.0.1:{port}"))
-    router = subprocess.Popen([sys.executable, "-m", "seod_tools.router", "--listen", f"tls/127.0.0.1:{port}"],
+    router = subprocess.Popen([sys.executable, "-m", "seod_tools.router", "--zenoh-listen", f"tls/127.0.0.1:{port}"],
                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)  # fmt: skip
     procs = [router]
     sessions: list[object] = []
     try:
         assert router.stdout is not None and router.stdout.readline().startswith("seo-router: ready")
-        edge = subprocess.Popen([sys.executable, "-m", "seod_tools.edge", "--config", str(INPROCESS), "--zenoh",
+        edge = subprocess.Popen([sys.executable, "-m", "seod_tools.edge", "--config", str(INPROCESS), "--zenoh-config",
                                  str(client), "--id", "edge1"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                 text=True, env=env)  # fmt: skip
         procs.append(edge)

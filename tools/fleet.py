@@ -31,10 +31,11 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+from seod_tools import cli
 from seod_tools.supervise import Supervisor, bin_path, wait_for_port
 
 from seod import pki, resources
-from seod.config import ConfigError, load_config
+from seod.config import load_config
 from seod.fleet import (
     FleetError,
     client_zenoh,
@@ -51,22 +52,31 @@ from seod.roster import load_roster
 DEFAULT_FLEET_CONFIG = resources.shipped_config("inprocess.yaml")
 
 
-def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(prog="seo-fleet", description=__doc__.splitlines()[0])
-    p.add_argument("--vehicles", type=int, default=2, help="vehicle daemons (default 2)")
-    p.add_argument("--edges", type=int, default=1, help="edge servers (default 1)")
-    p.add_argument("--duration-s", type=float, default=6.0, help="how long the vehicles drive (default 6)")
-    p.add_argument("--out", type=Path, required=True, help="output directory (fleet.json, logs/)")
+def parser() -> argparse.ArgumentParser:
+    p = cli.parser("seo-fleet", __doc__.split("\n\n")[0])
+    p.add_argument("--vehicles", type=cli.positive_int, default=2, help="vehicle daemons (default 2)")
+    p.add_argument("--edges", type=cli.positive_int, default=1, help="edge servers (default 1)")
     p.add_argument(
-        "--config", type=Path, default=DEFAULT_FLEET_CONFIG, help="base vehicle config (in-process drive)"
+        "--duration-s", type=cli.positive_float, default=6.0, help="how long the vehicles drive (default 6)"
     )
-    p.add_argument("--kill-edge", action="append", default=[], metavar="ID@SECONDS")
-    p.add_argument("--seed", type=int, default=0, help="vehicle i drives scenario seed SEED + i")
+    p.add_argument("--out", type=Path, required=True, help="output directory (fleet.json, logs/, pki/)")
+    cli.add_config(p)
+    p.set_defaults(config=DEFAULT_FLEET_CONFIG)  # the vehicles drive the in-process simulator
     p.add_argument(
-        "--service-ms", type=float, default=None, help="edge service time (default: the platform's T_N)"
+        "--kill-edge", action="append", default=[], metavar="ID@SECONDS", help="SIGKILL an edge then (repeatable)"
     )
-    p.add_argument("--startup-timeout-s", type=float, default=90.0)
-    return p.parse_args(argv)
+    p.add_argument("--seed", type=int, default=0, help="vehicle i drives scenario seed SEED + i (default 0)")
+    p.add_argument(
+        "--service-ms", type=cli.positive_float, default=None, help="edge service time (default: the platform's T_N)"
+    )
+    p.add_argument(
+        "--startup-timeout-s", type=cli.positive_float, default=90.0, help="for every process to be ready"
+    )
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    return cli.run(parser(), run_fleet, argv)
 
 
 def _wait_line(path: Path, prefix: str, proc: Any, timeout_s: float) -> None:
@@ -103,22 +113,16 @@ def _strict(value: Any) -> Any:
     return value
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = parse_args(argv)
-    if args.vehicles < 1 or args.edges < 1 or not (args.duration_s > 0 and math.isfinite(args.duration_s)):
-        print("seo-fleet: --vehicles and --edges must be >= 1, --duration-s > 0", file=sys.stderr)
-        return 2
+def run_fleet(args: argparse.Namespace) -> int:
     edges = [f"edge{i + 1}" for i in range(args.edges)]
     vehicles = [f"veh{i + 1}" for i in range(args.vehicles)]
+    base = load_config(args.config)
     try:
-        base = load_config(args.config)
         kills = sorted((s, e) for e, s in (parse_kill(k, edges) for k in args.kill_edge))
-    except (ConfigError, FleetError) as exc:
-        print(f"seo-fleet: {exc}", file=sys.stderr)
-        return 2
+    except FleetError as exc:
+        raise cli.UsageError(str(exc)) from None
     if not any(p.optimization == "offload" for p in base.optimizable):
-        print(f"seo-fleet: {args.config}: no pipeline offloads; nothing for the edges to do", file=sys.stderr)
-        return 2
+        raise cli.UsageError(f"{args.config}: no pipeline offloads; nothing for the edges to do")
     service_ms = args.service_ms
     if service_ms is None:
         first = next(p for p in base.optimizable if p.optimization == "offload")
@@ -138,9 +142,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     try:
         issued = pki.ensure(out / "pki", load_roster(roster_file).nodes())
-    except (pki.PkiError, ConfigError) as exc:
-        print(f"seo-fleet: {exc}", file=sys.stderr)
-        return 2
+    except pki.PkiError as exc:
+        raise cli.UsageError(str(exc)) from None
     if issued:
         print(f"seo-fleet: issued certificates in {out / 'pki'} for {', '.join(issued)}", flush=True)
     secure = {PKI_ENV: str(out / "pki"), ROSTER_ENV: str(roster_file)}  # every child finds them here
@@ -154,7 +157,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             proc = group.start(
                 "seo-router",
-                [bin_path("seo-router"), "--config", str(args.config), "--listen", router, "--id", "router"],
+                [bin_path("seo-router"), "--config", str(args.config), "--zenoh-listen", router, "--id", "router"],
                 env=secure,
             )
             wait_for_port("127.0.0.1", router_port, timeout_s=args.startup_timeout_s, proc=proc)
@@ -162,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
             for e in edges:
                 edge_procs[e] = group.start(
                     e,
-                    [bin_path("seo-edge"), "--config", str(args.config), "--zenoh", str(client), "--id", e,
+                    [bin_path("seo-edge"), "--config", str(args.config), "--zenoh-config", str(client), "--id", e,
                      "--service-ms", f"{service_ms:g}", "--summary-json", str(out / "edges" / f"{e}.json")],
                     env=secure,
                 )  # fmt: skip
