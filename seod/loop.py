@@ -134,8 +134,24 @@ class LoopCounters:
     accepted_offloads: int = 0
     fallbacks: int = 0
     fallback_reasons: Counter[str] = field(default_factory=Counter)
+    offload_opportunities: int = 0  # (window, offload model) pairs not done at once, counted at the due tick
+    late_outputs: int = 0  # a window's due output delivered after its deadline, or not at all
     critical_faults: Counter[str] = field(default_factory=Counter)  # radar scans refused, by reason
     bad_inputs: Counter[str] = field(default_factory=Counter)  # frames a detector could not take
+
+
+#: The decisions that settle what a window owes a model (its output, from the edge or computed here).
+_CONCLUDING = (Decision.COMPUTE, Decision.ACCEPT_OFFLOAD, Decision.FALLBACK)
+
+
+@dataclass
+class _Window:
+    """What the current window owes (SEO.md §5): each model's output by its deadline, tick δmax."""
+
+    deadline_s: float = math.inf
+    due: dict[str, int] = field(default_factory=dict)  # model → its fallback tick last_i
+    concluded: set[str] = field(default_factory=set)  # its due decision came (at last_i, or earlier if the window ended early)
+    delivered: set[str] = field(default_factory=set)
 
 
 class SeoLoop:
@@ -181,6 +197,8 @@ class SeoLoop:
         self._t0 = clock.now()
         self._was_stale = False
         self._offloaded: dict[str, tuple[float, float]] = {}  # name → (frame stamp, send time)
+        self._window = _Window()
+        self._offload_models = {m.name for m in self.scheduler.models if m.optimization == "offload"}
 
     # -- phase 1 ------------------------------------------------------------------------------------
 
@@ -342,6 +360,11 @@ class SeoLoop:
     def _delta_max_s(self) -> float:
         return self.safety.expiration_s(self._obstacles(), self._command.steering_rad, self._speed())
 
+    def delta_max_now(self) -> float:
+        """Δmax for the current state and command: a probe (the scheduler samples it at window starts
+        only); the virtual fleet records it every tick."""
+        return self._delta_max_s()
+
     def optimize_update(self) -> tuple[TickPlan, TickRecord]:
         """The window logic of Algorithm 1 for Λ': gate, offload, accept, or run each model."""
         now = self.clock.now()
@@ -362,10 +385,16 @@ class SeoLoop:
             critical_stale=self._stale,
             now_s=now,  # the wall-clock rule: Δmax is a promise in seconds (SEO.md §5)
         )
+        if plan.new_window:
+            self._open_window(plan, now, sampled[0] if sampled else 0.0)
         inference_ms: dict[str, float] = {}
         offload_ms: dict[str, float] = {}
         done: dict[str, Decision] = {}  # what actually happened (a bad edge reply becomes a fallback)
         for name, decision in plan.decisions.items():
+            if decision in _CONCLUDING and name in self._window.due and name not in self._window.concluded:
+                self._window.concluded.add(name)
+                if name in self._offload_models:
+                    self.counters.offload_opportunities += 1  # (a window cut short by the end is not one)
             if decision is not Decision.IDLE:
                 decision = self._execute(name, decision, plan, now, inference_ms, offload_ms)
             self.ledger.record(name, decision)
@@ -411,6 +440,7 @@ class SeoLoop:
             if self._accept(name, self.offload.accept(name), stamp):
                 offload_ms[name] = (now - sent) * 1000.0  # send → accepted, on tick resolution
                 self.counters.accepted_offloads += 1
+                self._delivered(name, plan)
                 return decision
             decision = Decision.FALLBACK  # the reply did not fit Θ: run locally after all
         elif decision is Decision.FALLBACK:
@@ -444,8 +474,27 @@ class SeoLoop:
             self._bad_input(name, exc)
             return decision
         inference_ms[name] = detector.last_latency_ms
-        self._accept(name, outputs, frame.timestamp)
+        if self._accept(name, outputs, frame.timestamp):
+            self._delivered(name, plan)
         return decision
+
+    def _open_window(self, plan: TickPlan, now: float, promise_s: float) -> None:
+        """A window starts: settle the last one's debts (late_outputs), note this one's.
+
+        The deadline is the promise in seconds, Δmax after it was sampled (SEO.md §5, wall-clock rule);
+        with no finite Δmax (nothing in range), the window's own end, tick δmax."""
+        if not plan.stale:  # the fail-safe supersedes a window: every model then runs at full rate
+            self.counters.late_outputs += len(set(self._window.due) - self._window.delivered)
+        due = {n: last for n, last in plan.last_ticks.items() if last is not None}
+        span = promise_s if math.isfinite(promise_s) else plan.delta_max * self.scheduler.tau_s
+        self._window = _Window(now + max(span, plan.delta_max * self.scheduler.tau_s), due)
+
+    def _delivered(self, name: str, plan: TickPlan) -> None:
+        """`name`'s output entered Θ; the one the window owes must be in by the window's deadline."""
+        if name in self._window.due and name not in self._window.delivered:
+            self._window.delivered.add(name)
+            if self.clock.now() > self._window.deadline_s:
+                self.counters.late_outputs += 1
 
     def _bad_input(self, name: str, exc: Exception) -> None:
         self.counters.bad_inputs[name] += 1
@@ -476,6 +525,8 @@ class SeoLoop:
             "accepted_offloads": self.counters.accepted_offloads,
             "fallbacks": self.counters.fallbacks,
             "fallback_reasons": dict(self.counters.fallback_reasons),
+            "offload_opportunities": self.counters.offload_opportunities,
+            "late_outputs": self.counters.late_outputs,
             "filter_interventions": self.counters.filter_interventions,
             "braking_ticks": self.counters.braking_ticks,
             "stale_critical_ticks": self.counters.stale_critical_ticks,

@@ -17,9 +17,9 @@ from test_offload_client import SIDES, check_invariant, drive, make_client
 
 from seod.inference import OnnxRunner
 from seod.offload import codec
-from seod.offload.process import EdgeProcess
+from seod.offload.process import EdgeProcess, free_port
 from seod.offload.server import offload_key
-from seod.offload.session import VEHICLE_ZENOH, Sender, open_session
+from seod.offload.session import VEHICLE_ZENOH, open_session
 
 pytestmark = pytest.mark.integration
 
@@ -65,21 +65,21 @@ def test_an_edge_killed_mid_run_is_dropped_at_once_and_the_other_takes_over(
     edges: Any, runners: dict[str, OnnxRunner], test_pki: Any
 ) -> None:
     # Both edges hold each reply 120 ms (δmax·τ = 200 ms): a request is in flight most of the time, so
-    # the kill catches some. Equal estimates: the tie goes to e1, the one killed.
-    e1 = edges("e1", "--fault-delay-ms", "120")
-    e2 = edges("e2", "--fault-delay-ms", "120")
-    session = open_session(VEHICLE_ZENOH, connect=[e1.endpoint, e2.endpoint], security=test_pki.vehicle("ego1"))
+    # the kill catches some. Equal estimates: the tie goes to edge1, the one killed.
+    edge1 = edges("edge1", "--fault-delay-ms", "120")
+    edge2 = edges("edge2", "--fault-delay-ms", "120")
+    session = open_session(VEHICLE_ZENOH, connect=[edge1.endpoint, edge2.endpoint], security=test_pki.vehicle("ego1"))
     seen: dict[str, Any] = {}
     try:
         with make_client(session, runners, discovery="liveliness", retry_after_ms=2000.0) as client:
-            wait_alive(client, ["e1", "e2"])
+            wait_alive(client, ["edge1", "edge2"])
 
             def between(k: int) -> None:
                 if k == 45:
                     seen["before"] = client.counters()
                     seen["in_flight_before"] = client.in_flight()
                     seen["killed_at"] = time.monotonic()
-                    e1.kill()  # SIGKILL: no goodbye; the router/peer sees the link close
+                    edge1.kill()  # SIGKILL: no goodbye; the router/peer sees the link close
                 elif k == 50:  # 100 ms later: far less than any timeout, less than one held reply
                     seen["in_flight_after"] = client.in_flight()
                     seen["alive_after"] = client.edges()["alive"]
@@ -92,18 +92,18 @@ def test_an_edge_killed_mid_run_is_dropped_at_once_and_the_other_takes_over(
         session.close()
     check_invariant(run)  # every window delivered by its deadline, before and after the kill
     before, after = seen["before"], seen["after"]
-    assert before["accepted"] > 0 and "e1" in used["used"]
-    assert seen["alive_after"] == ["e2"] and after["edges_lost"] == 1
-    # nothing still waits on e1 100 ms after the kill
-    assert "e1" not in seen["in_flight_after"].values()
-    lost_now = sum(1 for e in seen["in_flight_before"].values() if e == "e1")
+    assert before["accepted"] > 0 and "edge1" in used["used"]
+    assert seen["alive_after"] == ["edge2"] and after["edges_lost"] == 1
+    # nothing still waits on edge1 100 ms after the kill
+    assert "edge1" not in seen["in_flight_after"].values()
+    lost_now = sum(1 for e in seen["in_flight_before"].values() if e == "edge1")
     reasons = after["fallbacks"]
-    if lost_now:  # what was in flight on e1 fell back without a timeout
+    if lost_now:  # what was in flight on edge1 fell back without a timeout
         assert reasons.get("edge_lost", 0) + reasons.get("no_server", 0) >= lost_now
         assert reasons.get("timeout", 0) == before["fallbacks"].get("timeout", 0)
-    # after the kill every offload goes to e2 and is accepted there
-    assert counters["accepted"] > after["accepted"] and "e2" in used["used"]
-    assert used["per_edge"]["e2"]["accepted"] == counters["accepted"] - used["per_edge"]["e1"]["accepted"]
+    # after the kill every offload goes to edge2 and is accepted there
+    assert counters["accepted"] > after["accepted"] and "edge2" in used["used"]
+    assert used["per_edge"]["edge2"]["accepted"] == counters["accepted"] - used["per_edge"]["edge1"]["accepted"]
 
 
 def test_every_edge_full_means_gating_not_radio_energy(
@@ -111,14 +111,14 @@ def test_every_edge_full_means_gating_not_radio_energy(
 ) -> None:
     # One edge whose service takes 250 ms, longer than any window's budget (≤ 180 ms). It advertises
     # that on its health key and in each refusal (would_miss, at once): the vehicle gates.
-    e1 = edges("e1", "--service-ms", "250")
-    session = open_session(VEHICLE_ZENOH, connect=[e1.endpoint], security=test_pki.vehicle("ego1"))
+    edge1 = edges("edge1", "--service-ms", "250")
+    session = open_session(VEHICLE_ZENOH, connect=[edge1.endpoint], security=test_pki.vehicle("ego1"))
     try:
         with make_client(session, runners, discovery="liveliness") as client:
-            wait_alive(client, ["e1"])
+            wait_alive(client, ["edge1"])
             run = drive(client, runners, 100)
             counters = client.counters()
-            health = e1.health(session)
+            health = edge1.health(session)
     finally:
         session.close()
     check_invariant(run)
@@ -131,77 +131,80 @@ def test_every_edge_full_means_gating_not_radio_energy(
     assert set(counters["fallbacks"]) <= {"edge_full"} and run.decisions["gate"] > 0
 
 
-class _Vehicle:
-    """A vehicle's own authenticated session (its certificate) and its id for requests' source info."""
+class Vehicles:
+    """One authenticated session per vehicle id (the edge matches each request to its sender's
+    certificate), and asynchronous camera requests from any of them."""
 
-    def __init__(self, name: str, endpoint: str, test_pki: Any) -> None:
-        self.name = name
-        self.session = open_session(VEHICLE_ZENOH, connect=[endpoint], security=test_pki.vehicle(name))
-        self.sender = Sender(self.session)
+    def __init__(self, test_pki: Any, endpoint: str, names: list[str]) -> None:
+        self.sessions = {
+            v: open_session(VEHICLE_ZENOH, connect=[endpoint], security=test_pki.vehicle(v)) for v in names
+        }
+        self.queriers: list[Any] = []
+        self.image = smooth_image(SIDES["camera"], seed=1)
+
+    def ask(self, vehicle: str, budget_ms: float, results: list[tuple[str, float, str]]) -> None:
+        """The outcome (vehicle, budget, "ok" or the error code) is appended to `results`."""
+        m = codec.encode(
+            "request", {"image": self.image}, vehicle=vehicle, model="camera", window=0, seq=0, budget_ms=budget_ms
+        )
+
+        def on_reply(reply: Any) -> None:
+            code = "ok" if reply.ok is not None else json.loads(reply.err.payload.to_bytes())["error"]
+            results.append((vehicle, budget_ms, code))
+
+        querier = self.sessions[vehicle].declare_querier(offload_key("seo", vehicle, "camera"), timeout=8.0)
+        self.queriers.append(querier)
+        querier.get(
+            zenoh.handlers.Callback(on_reply),
+            payload=m.payload,
+            attachment=m.attachment,
+            source_info=zenoh.SourceInfo(querier.id, 0),
+        )
 
     def close(self) -> None:
-        self.sender.close()
-        self.session.close()
-
-
-def _ask(vehicle_: _Vehicle, budget_ms: float, results: list[tuple[str, float, str]]) -> None:
-    """An asynchronous camera request; its outcome (vehicle, budget, "ok" or the error code) is appended."""
-    session, vehicle = vehicle_.session, vehicle_.name
-    image = smooth_image(SIDES["camera"], seed=1)
-    m = codec.encode(
-        "request", {"image": image}, vehicle=vehicle, model="camera", window=0, seq=0, budget_ms=budget_ms
-    )
-
-    def on_reply(reply: Any) -> None:
-        code = "ok" if reply.ok is not None else json.loads(reply.err.payload.to_bytes())["error"]
-        results.append((vehicle, budget_ms, code))
-
-    key = offload_key("seo", vehicle, "camera")
-    session.get(
-        key, zenoh.handlers.Callback(on_reply), payload=m.payload, attachment=m.attachment, timeout=5.0,
-        source_info=vehicle_.sender.info(),
-    )  # fmt: skip
+        for q in self.queriers:
+            q.undeclare()
+        for s in self.sessions.values():
+            s.close()
 
 
 def test_the_edge_serves_earliest_deadline_first_across_vehicles(edges: Any, test_pki: Any) -> None:
-    e1 = edges("e1", "--service-ms", "100")
-    vehicles = {name: _Vehicle(name, e1.endpoint, test_pki) for name in ("v0", "v1", "v2", "v3", "v4", "v5")}
-    session = vehicles["v0"].session
+    edge1 = edges("edge1", "--service-ms", "300")  # long services: the queue forms even on a loaded machine
+    names = ["ego1", "ego2", "ego3", "fz", "bench", "truck-7"]
+    fleet = Vehicles(test_pki, edge1.endpoint, names)
     try:
-        for v in vehicles.values():
-            e1.wait_reachable(v.session)
+        probe = fleet.sessions["ego1"]
+        edge1.wait_reachable(probe)
         results: list[tuple[str, float, str]] = []
-        _ask(vehicles["v0"], 5000.0, results)  # occupies the server for 100 ms
-        deadline = time.monotonic() + 5
-        while (e1.health(session) or {}).get("load", {}).get("busy") != 1:
+        fleet.ask("ego1", 5000.0, results)  # occupies the server for 300 ms
+        deadline = time.monotonic() + 8
+        while (edge1.health(probe) or {}).get("load", {}).get("busy") != 1:
             assert time.monotonic() < deadline, "the first request never reached the server"
         # these queue behind it and must come out by deadline, not by arrival
-        for vehicle, budget in [("v1", 2000.0), ("v2", 900.0), ("v3", 1500.0), ("v4", 700.0)]:
-            _ask(vehicles[vehicle], budget, results)
-        _ask(vehicles["v5"], 40.0, results)  # 100 ms in service ahead of it: cannot make 40 ms
+        for vehicle, budget in [("ego2", 4000.0), ("ego3", 2500.0), ("fz", 3000.0), ("bench", 2000.0)]:
+            fleet.ask(vehicle, budget, results)
+        fleet.ask("truck-7", 40.0, results)  # 300 ms in service ahead of it: cannot make 40 ms
         while len(results) < 6 and time.monotonic() < deadline:
             time.sleep(0.01)
     finally:
-        for v in vehicles.values():
-            v.close()
+        fleet.close()
     assert len(results) == 6, results
-    assert results[0] == ("v5", 40.0, "would_miss")  # refused at once, while v0 was still served
+    assert results[0] == ("truck-7", 40.0, "would_miss")  # refused at once, while ego1 was still served
     order = [v for v, _, c in results if c == "ok"]
-    assert order == ["v0", "v4", "v2", "v3", "v1"], results
+    assert order == ["ego1", "bench", "ego3", "fz", "ego2"], results
 
 
 def test_a_flooding_vehicle_does_not_starve_another(edges: Any, test_pki: Any) -> None:
-    e1 = edges("e1", "--service-ms", "5")
-    flooding, victim = _Vehicle("flood", e1.endpoint, test_pki), _Vehicle("ego2", e1.endpoint, test_pki)
-    session = victim.session
+    edge1 = edges("edge1", "--service-ms", "5")
+    fleet = Vehicles(test_pki, edge1.endpoint, ["fz", "ego2"])
     stop = threading.Event()
     flood_results: list[tuple[str, float, str]] = []
     try:
-        e1.wait_reachable(session)
+        edge1.wait_reachable(fleet.sessions["ego2"])
 
         def flood() -> None:
             while not stop.is_set():
-                _ask(flooding, 60.0, flood_results)
+                fleet.ask("fz", 60.0, flood_results)
                 time.sleep(0.0005)
 
         flooder = threading.Thread(target=flood, daemon=True)
@@ -209,16 +212,41 @@ def test_a_flooding_vehicle_does_not_starve_another(edges: Any, test_pki: Any) -
         time.sleep(0.2)
         mine: list[tuple[str, float, str]] = []
         for _ in range(30):  # a vehicle's pace: one request per 40 ms with a 60 ms budget
-            _ask(victim, 60.0, mine)
+            fleet.ask("ego2", 60.0, mine)
             time.sleep(0.04)
         stop.set()
         flooder.join(2)
-        time.sleep(0.2)
-        health = e1.health(session)
+        time.sleep(0.3)
+        health = edge1.health(fleet.sessions["ego2"])
     finally:
-        victim.close()
-        flooding.close()
+        fleet.close()
     ok = sum(1 for _, _, c in mine if c == "ok")
     assert len(mine) == 30 and ok >= 0.95 * 30, mine
     assert health is not None and health["overloaded"] > 0  # the flood hit its quota
-    assert health["served_by_vehicle"]["flood"] > health["served_by_vehicle"]["ego2"]  # it was served too
+    assert health["served_by_vehicle"]["fz"] > health["served_by_vehicle"]["ego2"]  # it was served too
+
+
+def test_with_no_edge_yet_the_vehicle_gates_then_offloads_once_one_appears(
+    model_files: dict[str, Path], runners: dict[str, OnnxRunner], test_pki: Any
+) -> None:
+    port = free_port()
+    session = open_session(VEHICLE_ZENOH, connect=[f"tls/127.0.0.1:{port}"], security=test_pki.vehicle("ego1"))
+    edge = EdgeProcess(model_files, port=port, edge_id="edge0")
+    try:
+        with make_client(session, runners, discovery="liveliness") as client:
+            seen: dict[str, Any] = {}
+
+            def between(k: int) -> None:
+                if k == 20:
+                    seen["before"] = client.counters()
+                    edge.start()  # the session reconnects; the token arrives by liveliness
+
+            run = drive(client, runners, 220, between=between)
+            counters = client.counters()
+    finally:
+        edge.stop()
+        session.close()
+    check_invariant(run)
+    before = seen["before"]
+    assert before["sent"] == 0 and before["skipped_no_edge"] > 0  # gated: nothing to send to
+    assert counters["accepted"] > 0 and counters["edges_used"] == ["edge0"]

@@ -23,6 +23,7 @@ from typing import Any
 from seod_tools import cli
 
 from seod.config import DEFAULT_CONFIG, Config, load_config
+from seod.daemon import write_summary
 from seod.inference import InferenceError, OnnxRunner
 from seod.names import check_name
 from seod.offload.server import EdgeServer, FaultInjection, ServerLimits, health_key
@@ -106,6 +107,9 @@ def parser() -> argparse.ArgumentParser:
         help="each service lasts at least this long: emulates the edge's accelerator (e.g. the platform's T_N)",
     )
     p.add_argument(
+        "--summary-json", type=Path, default=None, help="keep the counters here (rewritten every second, and at exit)"
+    )
+    p.add_argument(
         "--allow-plaintext",
         action="store_true",
         help="benchmarks only: accept a tcp/ listen endpoint, no TLS, no access control, no identity check",
@@ -181,7 +185,11 @@ def serve(args: argparse.Namespace) -> int:
         notifier.ready(ready)
         print(f"seo-edge: ready, {ready}; health on {health_key(server.prefix, edge_id)}", flush=True)
         wait_s = min(0.5, notifier.watchdog_interval_s or 0.5)
+        last_summary = 0.0
         while not flags.stop.wait(wait_s):
+            if args.summary_json is not None and time.monotonic() - last_summary >= 1.0:
+                last_summary = time.monotonic()
+                write_summary(args.summary_json, server.counters())
             if flags.reload.is_set():
                 flags.reload.clear()
                 logging.getLogger("seod.offload.server").info(
@@ -197,6 +205,8 @@ def serve(args: argparse.Namespace) -> int:
     finally:
         server.stop()
         session.close()
+        if args.summary_json is not None:
+            write_summary(args.summary_json, server.counters())
     print(f"seo-edge: stopped; {server.counters()['received']} requests received", flush=True)
     return 0
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 import time
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
@@ -33,6 +34,7 @@ Mapper = Callable[[Callable[[Any], Any], list[Any]], Iterable[Any]]
 def parser() -> argparse.ArgumentParser:
     p = cli.parser("seo-eval fleet", "Capacity of a fleet of edges in virtual time (SEO.md §7).")
     cli.add_config(p)
+    p.set_defaults(config=fleet_sim.FLEET_CONFIG)  # the fleet's vehicles drive the in-process simulator
     p.add_argument(
         "--vehicles",
         type=cli.positive_int,
@@ -169,15 +171,19 @@ def run_fleet(args: argparse.Namespace) -> int:
         raise cli.UsageError("--scheduler needs --backend dask")
     load_config(args.config)  # fail early, with the config's own error
     start = time.perf_counter()
-    results = fleet_sim.sweep(
-        args.vehicles,
-        args.edges,
-        duration_s=args.duration_s,
-        seed=args.seed,
-        drives=args.drives,
-        config_path=args.config,
-        mapper=_mapper(args),
-    )
+    try:
+        results = fleet_sim.sweep(
+            args.vehicles,
+            args.edges,
+            duration_s=args.duration_s,
+            seed=args.seed,
+            drives=args.drives,
+            config_path=args.config,
+            mapper=_mapper(args),
+        )
+    except ValueError as exc:  # a config the fleet cannot drive
+        print(f"seo-eval fleet: {exc}", file=sys.stderr)
+        return 2
     wall = time.perf_counter() - start
     rows = [r.row() for r in results]
     if args.out is not None:
