@@ -82,10 +82,15 @@ def plant(args: argparse.Namespace) -> int:
     from seod_sim.scenario import load_scenario
     from seod_sim.world import Simulator
 
+    from seod.names import check_name
     from seod.offload.session import ZenohConfigError, node_security, open_session, roster_of
 
     config = load_config(args.config)
     scenario = load_scenario(args.scenario or config.scenario or "straight_0")
+    try:
+        vehicle = check_name(args.vehicle or config.vehicle, "--vehicle")
+    except ValueError as exc:
+        raise cli.UsageError(str(exc)) from None
     security = None
     if not args.no_zenoh:
         roster = roster_of(config)
@@ -109,9 +114,7 @@ def plant(args: argparse.Namespace) -> int:
                 session = open_session(args.zenoh_config, listen=args.zenoh_listen, security=security)
             except ZenohConfigError as exc:
                 raise cli.UsageError(str(exc)) from None
-            publisher = ZenohFramePublisher(
-                session, args.vehicle or config.vehicle, config.offload.key_prefix
-            )
+            publisher = ZenohFramePublisher(session, vehicle, config.offload.key_prefix)
         from seod_drivers.can_codec import CanCodec
 
         plant = Plant(
