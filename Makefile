@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test lint typecheck pytest bench models luts replay-ref screenshot wheel-check clean
+.PHONY: run test lint typecheck pytest bench models luts replay-ref screenshot wheel-check clean fuzz
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -67,3 +67,8 @@ wheel-check: $(STAMP)
 
 clean:
 	rm -rf $(VENV) out build *.egg-info .mypy_cache .ruff_cache .pytest_cache
+
+# The long fuzz campaign (issue 13): ≥ 10^5 inputs per input boundary, counts per outcome; fails on any
+# crash, hang or memory beyond its bound. A short campaign runs in make test (tests/test_fuzz_boundaries.py).
+fuzz: $(STAMP)
+	$(BIN)/python -m tests.fuzz --inputs 100000

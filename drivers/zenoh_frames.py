@@ -6,10 +6,11 @@ the daemon subscribes with the drivers ``zenoh_camera``, ``zenoh_lidar``, ``zeno
 
 Driver options: ``zenoh_config`` (JSON5 file; default config/zenoh/plant_peer.json5), ``connect``
 (an endpoint such as ``tls/127.0.0.1:7450`` overriding the file's), ``key`` (default from the config's
-vehicle name and the offload key prefix), ``stale_after_ms``, ``max_queue_bytes``. The session opens
-through the project's one loader (seod.offload.session): mutual TLS with the vehicle's certificate,
-access control from the fleet roster (frames only from the roster's plants, on this vehicle's keys),
-scouting off, loopback only, no listener.
+vehicle name and the offload key prefix), ``stale_after_ms`` (how long without a frame before
+`status().stale`; seod counts the stale ticks per source, `source_stale_ticks`), ``max_queue_bytes``.
+The session opens through the project's one loader (seod.offload.session): mutual TLS with the
+vehicle's certificate, access control from the fleet roster (frames only from the roster's plants,
+on this vehicle's keys), scouting off, loopback only, no listener.
 `read()` never blocks: it drains the subscriber's queue, bounded by count and by bytes (a flood
 pushes out the oldest frames, counted as ``queue_overflow``); malformed payloads are counted
 (``bad_payload``), logged and dropped.

@@ -42,6 +42,7 @@ MAX_RANK = 8
 MAX_TENSORS = 16
 MAX_HEADER_BYTES = 16 * 1024
 MAX_NAME = 128
+MAX_MS = 1e9  # a duration in a header: beyond ~11 days it is damage, not a budget
 
 # Little-endian (or byte-order-free) element types only: no object, string or structured dtypes.
 _DTYPES: dict[str, np.dtype[Any]] = {
@@ -172,10 +173,10 @@ def _optional_ms(body: Mapping[str, Any], name: str) -> float | None:
     if (
         isinstance(value, bool)
         or not isinstance(value, (int, float))
-        or not math.isfinite(value)
-        or value < 0
+        or not math.isfinite(value if isinstance(value, float) else 0.0)
+        or not 0 <= value <= MAX_MS  # (an int beyond a float's range would raise in math.isfinite)
     ):
-        raise CodecError("bad_header", f"field {name!r} must be a finite number >= 0")
+        raise CodecError("bad_header", f"field {name!r} must be a finite number in [0, {MAX_MS:g}]")
     return float(value)
 
 
@@ -193,8 +194,8 @@ def parse_header(attachment: bytes | None, *, max_bytes: int = DEFAULT_MAX_BYTES
         raise CodecError("bad_header", f"header of {len(attachment)} bytes exceeds {MAX_HEADER_BYTES}")
     try:
         body = json.loads(attachment)
-    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
-        raise CodecError("bad_header", f"not JSON: {exc}") from None
+    except (ValueError, RecursionError) as exc:  # ValueError: also a >4300-digit integer (int_max_str_digits)
+        raise CodecError("bad_header", f"not JSON: {str(exc)[:120]}") from None
     if not isinstance(body, dict):
         raise CodecError("bad_header", "not a JSON object")
     if type(body.get("seod")) is not int or body["seod"] != VERSION:  # (True == 1 in Python)
