@@ -20,6 +20,8 @@ COMMANDS = {
     "seo-lut": ["seod_tools.lut:parser"],
     "seo-plant": ["seod_tools.plant:parser"],
     "seo-replay": ["seod_tools.replay:parser"],
+    "seod": ["seod_tools.daemon:parser"],
+    "seo-record": ["seod_tools.record:parser"],
     "seo-edge": ["seod_tools.edge:parser"],
     "seo-run": ["seod_tools.run:parser"],
     "seo-pki": ["seod_tools.pki:parser"],
@@ -90,6 +92,9 @@ def test_every_option_has_help_text(command: str) -> None:
         ("seo-eval", ["sensor-gating", "--tau-ms", "0"], "expected a number > 0"),
         ("seo-eval", ["--runs", "2"], "the following arguments are required: --out"),
         ("seo-eval", ["fleet", "--vehicles", "0"], "expected an integer > 0"),
+        ("seod", ["--duration-s", "-3"], "expected a number > 0"),
+        ("seod", ["--keep-runs", "0"], "expected an integer > 0"),
+        ("seo-record", ["--scenario", "straight_0", "--out", "r", "--tau-ms", "0"], "expected a number > 0"),
         ("seo-edge", ["--workers", "0"], "expected an integer > 0"),
         ("seo-edge", ["--model", "camera"], "expected NAME=PATH"),
         ("seo-run", ["--duration-s", "-3"], "expected a number > 0"),
@@ -114,6 +119,8 @@ def test_a_bad_flag_value_is_one_line_and_exit_2(
         ("seo-lut", ["query", "--lut", "absent.npz"]),
         ("seo-replay", ["absent.dir"]),
         ("seo-eval", ["sensor-gating", "--config", "absent.yaml"]),
+        ("seod", ["--config", "absent.yaml"]),
+        ("seo-record", ["--scenario", "absent.yaml", "--out", "r"]),
         ("seo-edge", ["--config", "absent.yaml"]),
         ("seo-edge", ["--model", "camera=absent.onnx"]),
         ("seo-run", ["--config", "absent.yaml"]),
@@ -169,3 +176,34 @@ def test_run_returns_the_jobs_code_and_0_for_none() -> None:
     assert cli.run(p, lambda args: None, []) == 0
     assert cli.run(p, lambda args: 1, []) == 1
     assert cli.run(p, lambda args: 0, ["--bogus"]) == cli.EXIT_USAGE
+
+
+def test_seo_record_refuses_a_non_empty_directory_without_force(tmp_path: Path) -> None:
+    out = tmp_path / "rec"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine", encoding="utf-8")
+    args = ["--scenario", "straight_0", "--out", str(out), "--duration-s", "0.5"]
+    proc = run("seo-record", *args, cwd=tmp_path)
+    assert proc.returncode == 2 and "not empty; pass --force" in one_line_error(proc, "seo-record")
+    assert (out / "notes.txt").read_text(encoding="utf-8") == "mine" and sorted(out.iterdir()) == [
+        out / "notes.txt"
+    ]
+    proc = run("seo-record", *args, "--force", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert not (out / "notes.txt").exists() and (out / "meta.yaml").is_file()
+    (tmp_path / "file").write_text("x", encoding="utf-8")
+    proc = run("seo-record", "--scenario", "straight_0", "--out", str(tmp_path / "file"), cwd=tmp_path)
+    assert proc.returncode == 2 and "not a directory" in one_line_error(proc, "seo-record")
+
+
+def test_seod_start_up_mistakes_are_one_line(tmp_path: Path) -> None:
+    bad_bus = tmp_path / "bus.yaml"
+    bad_bus.write_text(
+        "extends: inprocess.yaml\n"
+        "pipelines:\n"
+        "  - {name: radar, subset: critical, period_ms: 20, sensor: navtech_cts350x, driver: no_such_driver}\n",
+        encoding="utf-8",
+    )
+    proc = run("seod", "--config", str(bad_bus), "--no-offload", "--duration-s", "0.2", cwd=tmp_path)
+    assert proc.returncode == 2
+    assert "no_such_driver" in one_line_error(proc, "seod")

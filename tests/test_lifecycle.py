@@ -27,7 +27,7 @@ INPROCESS = ROOT / "config" / "inprocess.yaml"
 
 def seod(*args: str) -> subprocess.Popen[bytes]:
     return subprocess.Popen(
-        [str(BIN / "seod"), "--config", str(INPROCESS), "--no-offload", "--log-level", "WARNING", *args],
+        [str(BIN / "seod"), "--config", str(INPROCESS), "--no-offload", "-q", *args],
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
     )
@@ -59,7 +59,7 @@ def test_the_summary_is_written_before_a_close_that_hangs(tmp_path: Path) -> Non
         seod.daemon.Seod.close = lambda self: time.sleep(600)
         from seod_tools.daemon import main
         sys.exit(main(["--config", {str(INPROCESS)!r}, "--no-offload", "--duration-s", "0.5",
-                       "--summary-json", {str(summary_path)!r}, "--log-level", "WARNING"]))
+                       "--summary-json", {str(summary_path)!r}, "-q"]))
         """
     )
     started = time.monotonic()
@@ -137,13 +137,14 @@ def test_seo_record_realtime_pace_takes_the_drive_s_time(tmp_path: Path) -> None
             str(tmp_path / "rt"),
             "--pace",
             "realtime",
-            "--max-time-s",
+            "--duration-s",
             "1.0",
         ],
         capture_output=True,
         text=True,
         timeout=60,
     )
-    assert result.returncode == 1  # the 100 m drive does not finish in 1 s
+    assert result.returncode == 0  # a complete recording of a drive cut at --duration-s (it did not finish)
+    assert json.loads(result.stdout)["finished"] is False
     assert json.loads(result.stdout)["t_s"] == pytest.approx(1.0)
     assert time.monotonic() - started >= 1.0  # a second of drive took at least a second

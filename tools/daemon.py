@@ -18,12 +18,11 @@ import logging
 import os
 import re
 import shutil
-import sys
 import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 from seod.service import SignalFlags
 
@@ -81,65 +80,66 @@ def close_within(steps: list[tuple[str, Callable[[], Any]]], timeout_s: float) -
     return current[0] if closer.is_alive() and current else None
 
 
-def main(argv: list[str] | None = None) -> int:
-    flags = SignalFlags().install()  # first: before any slow start-up step
-    parser = argparse.ArgumentParser(prog="seod", description=__doc__.splitlines()[0])
-    parser.add_argument("--config", type=Path, default=None, help="vehicle config (YAML)")
-    parser.add_argument(
-        "--duration-s",
-        type=float,
+def parser() -> argparse.ArgumentParser:
+    from seod_tools import cli
+
+    p = cli.parser("seod", __doc__.split("\n\n")[0])
+    p.add_argument(
+        "--config",
+        type=cli.existing_file,
         default=None,
-        help="stop after this long (default: run until the plant ends the drive or SIGTERM)",
+        help="vehicle config (YAML; default: the shipped one)",
     )
-    parser.add_argument("--rrd", type=Path, default=None, help="write a Rerun recording here")
-    parser.add_argument("--summary-json", type=Path, default=None, help="write the run summary here at exit")
-    parser.add_argument(
+    cli.add_duration(p, "stop after this long (s; default: run until the plant ends the drive or SIGTERM)")
+    p.add_argument("--rrd", type=Path, default=None, help="write a Rerun recording here")
+    p.add_argument("--summary-json", type=Path, default=None, help="write the run summary here at exit")
+    p.add_argument(
         "--runs-dir",
         type=Path,
         default=None,
         help="one directory per run here (run.rrd, summary.json; `latest` links the newest)",
     )
-    parser.add_argument(
-        "--keep-runs", type=int, default=20, help="with --runs-dir: keep the newest N runs (default 20)"
+    p.add_argument(
+        "--keep-runs",
+        type=cli.positive_int,
+        default=20,
+        help="with --runs-dir: keep the newest N runs (default 20)",
     )
-    parser.add_argument(
+    p.add_argument(
         "--no-offload", action="store_true", help="do not connect to seo-edge: offload models are gated"
     )
-    parser.add_argument(
+    p.add_argument(
         "--realtime",
         choices=("auto", "off"),
         default=os.environ.get("SEOD_REALTIME", "auto"),
         help="auto: SCHED_FIFO for the loop thread, mlockall, gc frozen, each when permitted (default; "
         "env SEOD_REALTIME); off: none of them",
     )
-    parser.add_argument("--log-level", default="INFO")
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    if args.keep_runs < 1:
-        print("seod: --keep-runs must be at least 1", file=sys.stderr)
-        return 2
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    flags = SignalFlags().install()  # first: before any slow start-up step
+    from seod_tools import cli
+
+    return cli.run(parser(), lambda args: _start(args, flags), argv)
+
+
+def _start(args: argparse.Namespace, flags: SignalFlags) -> int:
+    from seod_tools import cli
+
+    from seod.config import DEFAULT_CONFIG, load_config
+
     if args.runs_dir is not None and (args.rrd is not None or args.summary_json is not None):
-        print(
-            "seod: --runs-dir names the recording and summary itself; drop --rrd/--summary-json",
-            file=sys.stderr,
-        )
-        return 2
-
-    from seod.config import DEFAULT_CONFIG, ConfigError, load_config
-
-    try:
-        config = load_config(args.config or DEFAULT_CONFIG)
-    except ConfigError as exc:
-        print(f"seod: {exc}", file=sys.stderr)
-        return 2
+        raise cli.UsageError("--runs-dir names the recording and summary itself; drop --rrd/--summary-json")
+    config = load_config(args.config or DEFAULT_CONFIG)
     rrd, summary_path = args.rrd or config.telemetry.rrd, args.summary_json
     this_run = run_id()
     if args.runs_dir is not None:
         try:
             run_dir = prepare_run_dir(args.runs_dir, args.keep_runs, this_run)
         except OSError as exc:
-            print(f"seod: --runs-dir {args.runs_dir}: {exc.strerror or exc}", file=sys.stderr)
-            return 2
+            raise cli.UsageError(f"--runs-dir {args.runs_dir}: {exc.strerror or exc}") from None
         rrd, summary_path = run_dir / "run.rrd", run_dir / "summary.json"
     return _run(args, config, flags, rrd, summary_path, this_run)
 
@@ -188,24 +188,24 @@ def _run(
                 security = node_security(config, "vehicle", config.vehicle)
                 session = open_session(config.offload.zenoh, security=security)
             except (ConfigError, ZenohConfigError) as exc:
-                print(f"seod: {exc}", file=sys.stderr)
-                telemetry.event(0, f"start-up failed: {exc}")
-                _close(telemetry, closers)
-                return 2
+                _startup_failed(telemetry, closers, exc)
             closers.append(("the Zenoh session", session.close))
             offload_factory = zenoh_offload_factory(config, clock, session)
         step("loading the models and the table")
-        loop = build_loop(config, clock, offload_factory=offload_factory)
+        from seod.inference import InferenceError
+        from seod.safety.table import LutError
+
+        try:
+            loop = build_loop(config, clock, offload_factory=offload_factory)
+        except (InferenceError, LutError) as exc:  # a model file or a table that does not fit the config
+            _startup_failed(telemetry, closers, exc)
         if loop.offload is not None and hasattr(loop.offload, "close"):
             closers.insert(0, ("the offload client", loop.offload.close))
         step("starting the drivers")
         try:
             drivers = build_drivers(config, clock)
         except DriverError as exc:
-            print(f"seod: {exc}", file=sys.stderr)
-            telemetry.event(0, f"start-up failed: {exc}")
-            _close(telemetry, closers)
-            return 3
+            _startup_failed(telemetry, closers, exc)
         step("starting the loop")
         daemon = Seod.from_drivers(loop, drivers, clock, telemetry=telemetry, notifier=ServiceNotifier())
     except StartupInterrupted as stop:
@@ -255,6 +255,16 @@ def _run(
     if rrd:
         print(f"Rerun recording: {rrd}  (view: rerun {rrd})")
     return code
+
+
+def _startup_failed(telemetry: Any, closers: list[tuple[str, Callable[[], Any]]], exc: Exception) -> NoReturn:
+    """A user's mistake found at start-up (a Zenoh file, a model, a table, a bus): recorded in the
+    recording's events, everything opened so far closed, then one line and exit 2 (seod_tools.cli)."""
+    from seod_tools import cli
+
+    telemetry.event(0, f"start-up failed: {exc}")
+    _close(telemetry, closers)
+    raise cli.UsageError(str(exc)) from None
 
 
 def _summary(daemon: Any, loop: Any, this_run: str, code: int) -> dict[str, Any]:

@@ -1,21 +1,27 @@
 """seo-record: run a scenario closed loop with the built-in policy and record it to a directory
 (can.log, sensors.mcap, meta.yaml — formats in seod_drivers.recording).
 
-    seo-record --scenario straight_2 --out runs/s2 --seed 7 [--pace realtime]
+    seo-record --scenario straight_2 --out runs/s2 --seed 7 [--pace realtime] [--force]
 
-SIGTERM or SIGINT ends the drive early with every file finished (can.log flushed, MCAP footer,
-meta.yaml with ``result.interrupted: true``); the exit code is then 0, as for seod stopped by a signal.
+--out must be a new or empty directory (--force: replace what is in it). The exit code is 0 when the
+recording is complete, whatever the drive did (a collision is a fact in meta.yaml, not a failure of the
+recording). SIGTERM or SIGINT ends the drive early with every file finished (can.log flushed, MCAP
+footer, meta.yaml with ``result.interrupted: true``); the exit code is then 0, as for seod stopped by a
+signal.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import signal
 import sys
 import threading
 from pathlib import Path
 from types import FrameType
+
+from seod_tools import cli
 
 STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT)
 
@@ -36,38 +42,44 @@ def main(argv: list[str] | None = None) -> int:
             signal.signal(s, h)
 
 
-def _main(argv: list[str] | None, stop: threading.Event) -> int:
-    from seod.config import ConfigError
-
-    parser = argparse.ArgumentParser(prog="seo-record", description=__doc__.splitlines()[0])
-    parser.add_argument(
-        "--scenario", required=True, help="scenario file or name (config/scenarios/<name>.yaml)"
+def parser() -> argparse.ArgumentParser:
+    p = cli.parser("seo-record", __doc__.split("\n\n")[0])
+    p.add_argument(
+        "--scenario", required=True, help="scenario file or name (a shipped scenarios/<name>.yaml)"
     )
-    parser.add_argument("--out", required=True, type=Path, help="output directory")
-    parser.add_argument("--seed", type=int, default=None, help="default: the scenario's seed")
-    parser.add_argument("--dt-ms", type=float, default=20.0, help="control tick (default 20 ms)")
-    parser.add_argument("--max-time-s", type=float, default=60.0)
-    parser.add_argument(
+    p.add_argument("--out", required=True, type=Path, help="output directory (new or empty)")
+    p.add_argument("--force", action="store_true", help="--out may hold files: they are replaced")
+    p.add_argument("--seed", type=int, default=None, help="obstacle seed (default: the scenario's)")
+    p.add_argument("--tau-ms", type=cli.positive_float, default=20.0, help="control tick τ (default 20 ms)")
+    cli.add_duration(p, "longest drive (s of simulated time; default 60)")
+    p.set_defaults(duration_s=60.0)
+    p.add_argument(
         "--pace",
         choices=("asap", "realtime"),
         default="asap",
         help="asap: as fast as the simulator runs (default); realtime: at the drive's own pace",
     )
-    args = parser.parse_args(argv)
+    return p
 
+
+def _main(argv: list[str] | None, stop: threading.Event) -> int:
+    return cli.run(parser(), lambda args: record(args, stop), argv)
+
+
+def record(args: argparse.Namespace, stop: threading.Event) -> int:
     from seod_sim.recorder import record_scenario
     from seod_sim.scenario import load_scenario
 
-    try:
-        scenario = load_scenario(args.scenario)
-    except ConfigError as exc:
-        print(f"seo-record: {exc}", file=sys.stderr)
-        return 2
-    if args.dt_ms <= 0:
-        print("seo-record: --dt-ms must be > 0", file=sys.stderr)
-        return 2
+    scenario = load_scenario(args.scenario)
+    out: Path = args.out
+    if out.exists() and not out.is_dir():
+        raise cli.UsageError(f"--out {out}: not a directory")
+    if out.is_dir() and any(out.iterdir()):
+        if not args.force:
+            raise cli.UsageError(f"--out {out} is not empty; pass --force to replace its contents")
+        shutil.rmtree(out)
     summary = record_scenario(
-        scenario, args.out, args.seed, args.dt_ms / 1000.0, args.max_time_s, pace=args.pace, stop=stop
+        scenario, out, args.seed, args.tau_ms / 1000.0, args.duration_s, pace=args.pace, stop=stop
     )
     print(
         json.dumps(
@@ -83,7 +95,12 @@ def _main(argv: list[str] | None, stop: threading.Event) -> int:
             }
         )
     )
-    return 0 if summary.finished or summary.interrupted else 1
+    if summary.collided or summary.off_road:
+        print(
+            f"seo-record: the drive {'collided' if summary.collided else 'left the road'} (recorded in {out})",
+            file=sys.stderr,
+        )
+    return 0
 
 
 if __name__ == "__main__":

@@ -614,7 +614,7 @@ class OffloadEdge(Boundary):
 
         paths, self.feeds, _ = _offload_seeds()
         vehicle = security(workdir, "vehicle", "fz")  # (also creates the PKI the edge process uses)
-        self.edge = EdgeProcess(paths, extra_args=["--log-level", "ERROR", "--vehicle-quota", "64"]).start()
+        self.edge = EdgeProcess(paths, extra_args=["-qq", "--vehicle-quota", "64"]).start()
         self.session = open_session(VEHICLE_ZENOH, connect=[self.edge.endpoint], security=vehicle)
         self.edge.wait_reachable(self.session)
         self.seeds = [
