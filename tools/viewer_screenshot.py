@@ -28,6 +28,8 @@ import urllib.request
 from pathlib import Path
 from typing import Any
 
+from seod_tools import cli
+
 from seod.ports import free_port
 
 CHROMIUM_FLAGS = [
@@ -135,27 +137,29 @@ def _capture(ws_url: str, page_url: str, settle_s: float, width: int, height: in
     return png
 
 
+def parser() -> argparse.ArgumentParser:
+    p = cli.parser("python -m seod_tools.viewer_screenshot", __doc__.split("\n\n")[0])
+    p.add_argument("recording", type=cli.existing_file, help="the .rrd file to open")
+    p.add_argument("--out", type=Path, required=True, help="PNG file to write")
+    p.add_argument("--size", default="1600x1000", help="viewport WIDTHxHEIGHT in pixels (default: 1600x1000)")
+    p.add_argument(
+        "--settle-s", type=cli.positive_float, default=40.0, help="time the viewer gets to load and draw"
+    )
+    p.add_argument("--chromium", default=shutil.which("chromium") or "chromium", help="browser binary")
+    return p
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m seod_tools.viewer_screenshot", description=__doc__.split("\n\n")[0]
-    )
-    parser.add_argument("recording", type=Path, help="the .rrd file to open")
-    parser.add_argument("--out", type=Path, required=True, help="PNG file to write")
-    parser.add_argument(
-        "--size", default="1600x1000", help="viewport WIDTHxHEIGHT in pixels (default: 1600x1000)"
-    )
-    parser.add_argument("--settle-s", type=float, default=40.0, help="time the viewer gets to load and draw")
-    parser.add_argument("--chromium", default=shutil.which("chromium") or "chromium", help="browser binary")
-    args = parser.parse_args(argv)
-    if not args.recording.is_file():
-        parser.error(f"{args.recording}: no such recording")
+    return cli.run(parser(), screenshot, argv)
+
+
+def screenshot(args: argparse.Namespace) -> int:
     try:
         width, height = (int(v) for v in args.size.lower().split("x"))
     except ValueError:
-        parser.error(f"--size: expected WIDTHxHEIGHT, got {args.size!r}")
+        raise cli.UsageError(f"--size: expected WIDTHxHEIGHT, got {args.size!r}") from None
     if shutil.which(args.chromium) is None:
-        print(f"error: {args.chromium}: not found (Debian: apt-get install chromium)", file=sys.stderr)
-        return 2
+        raise cli.UsageError(f"{args.chromium}: not found (Debian: apt-get install chromium)")
     rerun = Path(sys.executable).with_name("rerun")
     web_port, file_port, devtools_port = free_port(), free_port(), free_port()
     with tempfile.TemporaryDirectory(prefix="seod-shot-") as tmp:
