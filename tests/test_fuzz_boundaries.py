@@ -9,13 +9,13 @@ from pathlib import Path
 
 import can
 import pytest
+from fuzz.boundaries import BOUNDARIES  # tests/ is on the path (pytest rootdir-less import mode)
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from seod_drivers.can_codec import CanCodec, ErrorCounts, RadarScanDecoder
 from seod_drivers.frame_codec import FrameFormatError, decode_frame
 
 from seod.offload import codec
-from tests.fuzz.boundaries import BOUNDARIES
 
 pytestmark = pytest.mark.integration
 
