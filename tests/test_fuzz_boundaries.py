@@ -9,7 +9,7 @@ from pathlib import Path
 
 import can
 import pytest
-from fuzz.boundaries import BOUNDARIES  # tests/ is on the path (pytest rootdir-less import mode)
+from fuzz.boundaries import BOUNDARIES
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from seod_drivers.can_codec import CanCodec, ErrorCounts, RadarScanDecoder
