@@ -245,6 +245,7 @@ class Seod:
 
     def summary(self) -> dict[str, Any]:
         radar = self.radar.status()
+        critical = self.loop.config.critical[0].name  # the config's name for the radar pipeline
         statuses: dict[str, DriverStatus] = {n: s.status() for n, s in self.sources.items()}
         summary: dict[str, Any] = self.loop.summary()
         summary.update(
@@ -257,7 +258,7 @@ class Seod:
                 "collisions": self.stats.collisions,
                 "off_road": self.stats.off_road,
                 "finished": self.stats.finished,
-                "driver_errors": {"radar": radar.errors, **{n: s.errors for n, s in statuses.items()}},
+                "driver_errors": {critical: radar.errors, **{n: s.errors for n, s in statuses.items()}},
                 "source_stale_ticks": dict(self.stats.source_stale_ticks),
                 "realtime": (
                     dict(self._realtime.report) | {"gc_collections_in_slack": str(self._realtime.collections)}

@@ -219,7 +219,7 @@ def build_drivers(config: Config, clock: Clock, shared: dict[str, Any] | None = 
             config, clock, None, dict(config.ground_truth.driver_options), context.shared
         )
         truth = _create(config.ground_truth.driver, "the ground truth", truth_context)
-    for name, driver in [("radar", radar), *sources.items(), ("ground truth", truth)]:
+    for name, driver in [(critical[0].name, radar), *sources.items(), ("ground truth", truth)]:
         if driver is not None and not isinstance(driver, SensorSource):
             raise TypeError(f"driver for {name} is not a sensor source: {type(driver).__name__}")
     if not isinstance(actuator, ActuatorSink):

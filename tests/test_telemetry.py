@@ -163,6 +163,7 @@ pipelines:
     summary = daemon.summary()
     daemon.close()
     assert set(summary["gain"]["per_model"]) == {"front_cam", "roof_lidar"}
+    assert set(summary["driver_errors"]) == {"front_radar", "front_cam", "roof_lidar"}
     paths = entity_paths(rrd)
     assert {"/decision/front_cam", "/decision/roof_lidar", "/camera/image"} <= set(paths)
 
