@@ -2,7 +2,7 @@
 LiDAR and ground truth out over Zenoh, in real time. Stops on SIGTERM/SIGINT or after --duration-s.
 
     export SEOD_CAN_HUB_TOKEN=$(python -c "import secrets; print(secrets.token_urlsafe(24))")
-    python -m seod_drivers.can_hub --port 54701 &
+    python -m seod_drivers.can_hub --port 54701 &     # or seod_drivers.can_hub.CanHub
     seo-plant --scenario straight_2 --can-interface remote --can-channel ws://127.0.0.1:54701/ \
               --zenoh-listen tls/127.0.0.1:7450 --duration-s 10
 
@@ -115,9 +115,7 @@ def plant(args: argparse.Namespace) -> int:
                 session = open_session(args.zenoh_config, listen=args.zenoh_listen, security=security)
             except ZenohConfigError as exc:
                 raise cli.UsageError(str(exc)) from None
-            publisher = ZenohFramePublisher(
-                session, vehicle, config.offload.key_prefix
-            )
+            publisher = ZenohFramePublisher(session, vehicle, config.offload.key_prefix)
         from seod_drivers.can_codec import CanCodec
 
         plant = Plant(
