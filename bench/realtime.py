@@ -120,6 +120,10 @@ def drive(seconds: float, realtime: str) -> tuple[dict[str, object], dict[str, f
             print(f"seo-run failed with {code}", file=sys.stderr)
             raise SystemExit(1)
         summary: dict[str, object] = json.loads((out / "summary.json").read_text())
+        # Which ticks overran, from seod's own log (rate-limited there: the first five, then every 100th).
+        log_file = out / "logs" / "seod.log"
+        lines = log_file.read_text(errors="replace").splitlines() if log_file.exists() else []
+        summary["overrun_log"] = [line.split(" WARNING ", 1)[-1] for line in lines if "overran" in line][:10]
     return summary, cpu, wall
 
 
@@ -160,6 +164,8 @@ def main(argv: list[str] | None = None) -> dict[str, object]:
         "late_window_ends": rt.get("late_window_ends", 0),
         "tick_work_p99_ms": f(rt, "tick_work_p99_ms"),
         "realtime": rt.get("realtime", {}),
+        "overrun_log": rt.get("overrun_log", []),
+        "overrun_log_no_rt": no_rt.get("overrun_log", []),
         "ticks_no_rt": no_rt["ticks"],
         "jitter_p50_ms_no_rt": f(no_rt, "tick_jitter_p50_ms"),
         "jitter_p99_ms_no_rt": p99_no,

@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 
 log = logging.getLogger(__name__)
 
-MCL_CURRENT, MCL_FUTURE = 1, 2
+MCL_CURRENT, MCL_FUTURE, MCL_ONFAULT = 1, 2, 4
 
 
 @dataclass
@@ -85,8 +85,14 @@ class Realtime:
         if libc_name is None:
             return "unsupported (no libc)"
         libc = ctypes.CDLL(libc_name, use_errno=True)
-        if libc.mlockall(MCL_CURRENT | MCL_FUTURE) == 0:
-            return "on"
+        # What is mapped now is locked and made resident now (start-up); what is mapped later is locked
+        # when first touched (MCL_ONFAULT): with plain MCL_FUTURE every later mapping — a thread's 8 MB
+        # stack, a malloc arena — would be populated in full inside the tick that maps it.
+        if libc.mlockall(MCL_CURRENT) == 0:
+            if libc.mlockall(MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT) == 0:
+                return "on (future mappings on fault)"
+            if libc.mlockall(MCL_CURRENT | MCL_FUTURE) == 0:  # a kernel before 4.4
+                return "on"
         errno = ctypes.get_errno()
         soft, _ = resource.getrlimit(resource.RLIMIT_MEMLOCK)
         return f"not permitted ({os.strerror(errno)}; RLIMIT_MEMLOCK {soft} bytes)"
@@ -122,7 +128,7 @@ class Realtime:
             self._frozen = False
         if self._previous_switch is not None:
             sys.setswitchinterval(self._previous_switch)
-        if self.report.get("mlockall") == "on":
+        if self.report.get("mlockall", "").startswith("on"):
             libc_name = ctypes.util.find_library("c")
             if libc_name is not None:
                 ctypes.CDLL(libc_name).munlockall()

@@ -154,6 +154,11 @@ def _run(
 ) -> int:
     from seod.telemetry import NullTelemetry, RerunTelemetry, Telemetry
 
+    if rrd:
+        # Rerun converts line strips (the road, the scene) through numpy.ma, which numpy imports lazily:
+        # ~20 ms on the first tick that logs a scene, an overrun of tick 1 in every run. Import it now.
+        import numpy.ma  # noqa: F401
+
     # The recording first, so that even a start-up cut short leaves one (with the reason in `events`).
     telemetry: Telemetry = (
         RerunTelemetry(rrd, recording_id=f"{config.vehicle}-{this_run}") if rrd else NullTelemetry()
