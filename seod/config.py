@@ -47,12 +47,17 @@ def _show(value: Any) -> str:
 Check = Callable[[Any], "str | None"]
 
 
+def _finite(value: Any) -> bool:
+    # math.isfinite(10**400) raises OverflowError (found by make fuzz): an int is finite by nature.
+    return isinstance(value, int) or math.isfinite(value)
+
+
 def positive(value: Any) -> str | None:
-    return None if value > 0 and math.isfinite(value) else "a finite number > 0"
+    return None if value > 0 and _finite(value) else "a finite number > 0"
 
 
 def non_negative(value: Any) -> str | None:
-    return None if value >= 0 and math.isfinite(value) else "a finite number >= 0"
+    return None if value >= 0 and _finite(value) else "a finite number >= 0"
 
 
 def in_range(low: float, high: float) -> Check:
@@ -548,7 +553,11 @@ def check_window(config: Config) -> None:
     least Δmax T gives a state it certified safe over its whole horizon, `certified_window_s`)."""
     rt, safety = config.runtime, config.safety
     certified = safety.horizon_m / safety.v_max_mps
-    if rt.max_window * rt.tau_s > certified * (1.0 + 1e-12):
+    try:
+        too_long = rt.max_window * rt.tau_s > certified * (1.0 + 1e-12)
+    except OverflowError:  # an integer beyond a float's range (found by make fuzz)
+        too_long = True
+    if too_long:
         raise ConfigError(
             config.source,
             "runtime.max_window",
@@ -619,6 +628,8 @@ def _check_network(config: Config, path: Path) -> None:
         refs.append(("ground_truth", config.ground_truth.driver_options))
     for key, options in refs:
         connect = options.get("connect")
+        if connect is not None and not isinstance(connect, (str, list)):  # found by make fuzz
+            raise ConfigError(path, f"{key}.driver_options.connect", "an endpoint or a list of endpoints", connect)
         for endpoint in [connect] if isinstance(connect, str) else (connect or []):
             try:
                 require_loopback(endpoint)

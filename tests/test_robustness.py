@@ -467,3 +467,20 @@ def test_a_huge_integer_in_a_config_file_is_a_config_error(tmp_path: Path, value
     path.write_text(f"extends: default.yaml\nruntime: {{stale_after_ms: {value}}}\n")
     with pytest.raises(ConfigError, match=r"site\.yaml"):
         load_config(path)
+
+
+@pytest.mark.parametrize(
+    "override",
+    [
+        "runtime: {max_window: 1" + "0" * 400 + "}",
+        "pipelines: [{name: camera, driver_options: {connect: 7}}]",
+    ],
+)
+def test_config_values_the_fuzzer_found_are_config_errors(tmp_path: Path, override: str) -> None:
+    from seod.config import ConfigError
+
+    shutil.copytree(Path(__file__).parents[1] / "config", tmp_path / "config")
+    path = tmp_path / "config" / "site.yaml"
+    path.write_text(f"extends: default.yaml\n{override}\n")
+    with pytest.raises(ConfigError):
+        load_config(path)
