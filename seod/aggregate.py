@@ -46,6 +46,18 @@ def kinematic_yaw_rate(
     return speed_mps * math.sin(beta) / l_r_m
 
 
+def _columns(x: npt.NDArray[np.float64], y: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """(x, y) as float64[N, 2] (np.stack's values without its per-call overhead: this runs every tick)."""
+    out = np.empty((x.shape[0], 2))
+    out[:, 0] = x
+    out[:, 1] = y
+    return out
+
+
+def _stamp(point: tuple[float, float, float, float]) -> float:
+    return point[0]
+
+
 class AggregateError(ValueError):
     """A model output or state update that cannot enter Θ (wrong shape, non-finite, unknown model)."""
 
@@ -102,7 +114,7 @@ class Detections:
         hit = self.presence >= threshold
         r = self.range_m[hit].astype(np.float64)
         b = self.bearing_rad[hit].astype(np.float64)
-        return np.stack([r * np.cos(b), r * np.sin(b)], axis=1).reshape(-1, 2)
+        return _columns(r * np.cos(b), r * np.sin(b))
 
 
 @dataclass(frozen=True)
@@ -124,7 +136,7 @@ class RadarState:
         """Obstacle points (x, y) in the vehicle frame; ξ = ±π is dead ahead, so bearing = ξ − π."""
         r = np.asarray(self.r_m, dtype=np.float64)
         xi = np.asarray(self.xi_rad, dtype=np.float64)
-        return np.stack([-r * np.cos(xi), -r * np.sin(xi)], axis=1).reshape(-1, 2)
+        return _columns(-r * np.cos(xi), -r * np.sin(xi))
 
 
 @dataclass(frozen=True)
@@ -138,10 +150,9 @@ class Motion:
     def to_now(self, points: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
         """Points (x, y) fixed in the world, seen from the past frame → seen from the current frame."""
         c, s = math.cos(self.dyaw_rad), math.sin(self.dyaw_rad)
-        shifted = points - np.array([self.dx_m, self.dy_m])
-        return np.stack(
-            [c * shifted[:, 0] + s * shifted[:, 1], -s * shifted[:, 0] + c * shifted[:, 1]], axis=1
-        )
+        x = points[:, 0] - self.dx_m
+        y = points[:, 1] - self.dy_m
+        return _columns(c * x + s * y, -s * x + c * y)
 
 
 @dataclass(frozen=True)
@@ -271,8 +282,7 @@ class Aggregate:
             dt = t - t0
             mid = yaw + 0.5 * w * dt
             return x + v * dt * math.cos(mid), y + v * dt * math.sin(mid), yaw + w * dt
-        times = [p[0] for p in self._track]
-        i = bisect.bisect_right(times, t)
+        i = bisect.bisect_right(self._track, t, key=_stamp)
         a, b = self._track[i - 1], self._track[i]
         f = (t - a[0]) / (b[0] - a[0])
         return a[1] + f * (b[1] - a[1]), a[2] + f * (b[2] - a[2]), a[3] + f * (b[3] - a[3])

@@ -28,6 +28,7 @@ Features (`features()`, shared by both so that the neural policy can learn the c
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Protocol
@@ -89,7 +90,15 @@ def feature_count(config: ControllerConfig) -> int:
 
 
 def lane_positions(config: ControllerConfig) -> npt.NDArray[np.float64]:
-    return np.linspace(-config.half_width_m, config.half_width_m, config.profile_bins)
+    return _lane_positions(config.half_width_m, config.profile_bins)
+
+
+@functools.lru_cache(maxsize=16)
+def _lane_positions(half_width_m: float, bins: int) -> npt.NDArray[np.float64]:
+    # Asked for on every tick: computed once per (half width, bins), read-only so no caller can alter it.
+    positions = np.linspace(-half_width_m, half_width_m, bins)
+    positions.flags.writeable = False
+    return positions
 
 
 def lane_now(theta: Theta) -> Lane:
@@ -135,9 +144,9 @@ def features(theta: Theta, config: ControllerConfig) -> npt.NDArray[np.float32]:
     lane = lane_now(theta)
     points = obstacles_now(theta, config)
     c, s = math.cos(lane.heading_rad), math.sin(lane.heading_rad)
-    lane_points = np.stack(
-        [points[:, 0] * c - points[:, 1] * s, lane.offset_m + points[:, 0] * s + points[:, 1] * c], axis=1
-    )
+    lane_points = np.empty_like(points)
+    lane_points[:, 0] = points[:, 0] * c - points[:, 1] * s
+    lane_points[:, 1] = lane.offset_m + points[:, 0] * s + points[:, 1] * c
     profile = occupancy_profile(lane_points, config)
     extra = [
         lane.offset_m / config.half_width_m,

@@ -128,6 +128,9 @@ class OnnxRunner:
         self.inputs = tuple(_spec(a, self.path) for a in self._session.get_inputs())
         self.outputs = tuple(_spec(a, self.path) for a in self._session.get_outputs())
         self._output_names = [o.name for o in self.outputs]
+        # (input, dtype, shape) combinations already accepted: the per-tick feeds repeat them, and a
+        # repeat needs no second check (validation stays exact for anything new).
+        self._accepted: set[tuple[str, np.dtype[Any], tuple[int, ...]]] = set()
         self.last_latency_s: float | None = None
         self.runs = 0
         self.warmed_up = self.warm_up(warmup_runs, warmup_feeds)
@@ -159,6 +162,13 @@ class OnnxRunner:
 
     def validate(self, feeds: Mapping[str, np.ndarray] | np.ndarray) -> dict[str, np.ndarray]:
         """Check `feeds` against the declared inputs; a bare array is accepted for a one-input model."""
+        if isinstance(feeds, dict) and len(feeds) == len(self.inputs):
+            accepted = self._accepted
+            for key, value in feeds.items():
+                if not isinstance(value, np.ndarray) or (key, value.dtype, value.shape) not in accepted:
+                    break
+            else:
+                return feeds
         if isinstance(feeds, np.ndarray):
             if len(self.inputs) != 1:
                 names = ", ".join(s.name for s in self.inputs)
@@ -181,6 +191,7 @@ class OnnxRunner:
                 got = f"{value.dtype.name}[{', '.join(str(s) for s in value.shape)}]"
                 raise InputMismatch(self.path, spec.name, spec.describe(), got)
             checked[spec.name] = value
+        self._accepted.update((name, value.dtype, value.shape) for name, value in checked.items())
         return checked
 
     def run(self, feeds: Mapping[str, np.ndarray] | np.ndarray) -> dict[str, np.ndarray]:

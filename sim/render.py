@@ -68,6 +68,11 @@ class CameraRenderer:
         self.fwd_half = np.maximum(0.5, 0.5 * self.fwd / rows_below)
         self.far = (depth >= FAR_M)[self.ground]
         self.sky_classes = np.full((h, w), 5, dtype=np.uint8)
+        # The ground is every row below the horizon (a suffix of whole rows, in C order like the masked
+        # arrays above): a frame fills rows [ground_row, h) and copies the sky above.
+        self.ground_row = h - int(self.ground[:, 0].sum())
+        self.road_reach = scenario.road_width_m / 2.0 + self.line_half
+        self.sky = np.take(PALETTE, self.sky_classes[: self.ground_row], axis=0)
         # Uniform integer pixel noise in [−k, k]: std = sqrt(((2k+1)² − 1)/12) ≈ noise_std.
         self.noise_k = round(math.sqrt(3.0 * spec.noise_std**2 + 0.25) - 0.5) if spec.noise_std > 0 else 0
 
@@ -81,25 +86,30 @@ class CameraRenderer:
         gy = pose.y + self.fwd * si + self.lat * c
         half = s.road_width_m / 2.0
         lane_w = s.lane_width_m
-        on_road = np.abs(gy) <= half + self.line_half
-        # Distance to the nearest lane boundary (index k = 0..lanes, from the right edge).
-        k = np.clip(np.rint((gy + half) / lane_w), 0, s.lanes)
-        to_line = np.abs(gy + half - k * lane_w)
+        on_road = np.abs(gy) <= self.road_reach
+        # Distance to the nearest lane boundary (index k = 0..lanes, from the right edge). The same
+        # values as np.clip / masked assignment, with fewer passes: this runs for every camera sample.
+        from_right = gy + half
+        k = np.minimum(np.maximum(np.rint(from_right / lane_w), 0), s.lanes)
+        to_line = np.abs(from_right - k * lane_w)
         edge = (k == 0) | (k == s.lanes)
         dashed_on = gx - (2 * DASH_M) * np.floor(gx * (0.5 / DASH_M)) < DASH_M  # (np.mod is 10× slower)
         marking = on_road & (to_line <= self.line_half) & (edge | dashed_on)
         finish = on_road & (np.abs(gx - s.road_length_m) <= self.fwd_half)
         cls = on_road.astype(np.uint8)  # 0 grass, 1 road
-        cls[marking] = 2
-        cls[finish] = 3
-        cls[self.far] = 4
-        classes = self.sky_classes.copy()
-        classes[self.ground] = cls
-        img = np.take(PALETTE, classes, axis=0)
+        np.putmask(cls, marking, 2)
+        np.putmask(cls, finish, 3)
+        np.putmask(cls, self.far, 4)
+        h, w = self.spec.height, self.spec.width
+        img = np.empty((h, w, 3), dtype=np.uint8)
+        img[: self.ground_row] = self.sky
+        np.take(PALETTE, cls.reshape(h - self.ground_row, w), axis=0, out=img[self.ground_row :])
         self._draw_obstacles(img, pose, obstacles)
         if self.noise_k > 0:
             noise = rng.integers(-self.noise_k, self.noise_k + 1, size=img.shape, dtype=np.int16)
-            img = np.clip(img.astype(np.int16) + noise, 0, 255).astype(np.uint8)
+            noise += img
+            np.clip(noise, 0, 255, out=noise)
+            return noise.astype(np.uint8)
         return img
 
     def _draw_obstacles(
