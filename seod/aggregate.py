@@ -71,7 +71,7 @@ def _vector(outputs: Mapping[str, np.ndarray], name: str, model: str, length: in
     if value.ndim != 1 or (length is not None and value.shape[0] != length):
         want = f"[1, {length if length is not None else 'K'}]"
         raise AggregateError(f"{model}: output {name!r}: expected shape {want}, got {list(value.shape)}")
-    if not np.all(np.isfinite(value)):
+    if not np.isfinite(value).all():
         raise AggregateError(f"{model}: output {name!r} has non-finite values")
     return value.astype(np.float32, copy=False)
 
@@ -206,6 +206,9 @@ class Aggregate:
         self._track: deque[tuple[float, float, float, float]] = deque()
         self._horizon_s = odometry_horizon_s
         self._last_odometry: tuple[float, float] | None = None  # (speed, yaw rate) of the last update
+        # Poses already interpolated on the current track (several outputs share `now` and stamps
+        # within a tick); emptied whenever the track or the odometry changes.
+        self._poses: dict[float, tuple[float, float, float]] = {}
         self.out_of_order = 0
 
     def update_model(self, name: str, detections: Detections, stamp_s: float) -> bool:
@@ -243,12 +246,14 @@ class Aggregate:
             raise AggregateError(f"odometry: non-finite speed {speed_mps}, yaw rate {yaw_rate} or stamp")
         self.update_speed(speed_mps, stamp_s)
         if not self._track:
+            self._poses.clear()
             self._track.append((stamp_s, 0.0, 0.0, 0.0))
         else:
             t, x, y, yaw = self._track[-1]
             dt = stamp_s - t
             if dt <= 0:
                 return
+            self._poses.clear()
             # The motion over [t, stamp] is the one measured at t (a zero-order hold), midpoint yaw.
             v, w = self._last_odometry if self._last_odometry is not None else (speed_mps, yaw_rate)
             mid = yaw + 0.5 * w * dt
@@ -275,6 +280,12 @@ class Aggregate:
         return Motion(c * dx + s * dy, -s * dx + c * dy, yaw1 - yaw0)
 
     def _pose_at(self, t: float) -> tuple[float, float, float]:
+        pose = self._poses.get(t)
+        if pose is None:
+            pose = self._poses[t] = self._interpolate(t)
+        return pose
+
+    def _interpolate(self, t: float) -> tuple[float, float, float]:
         first, last = self._track[0], self._track[-1]
         if t <= first[0] or t >= last[0]:
             t0, x, y, yaw = first if t <= first[0] else last
