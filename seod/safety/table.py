@@ -352,9 +352,10 @@ class ExpirationTable:
         d = r - self._r_bar / (self._sigma * math.cos(0.5 * xi) + self._one_minus_sigma) - self._d_min
         if d < 0.0:
             return 0.0
-        i = int(d * self._inv_dd)
-        if i >= self._n_d:
+        band = d * self._inv_dd  # may overflow to inf for a huge (finite) r: beyond the horizon too
+        if not band < self._n_d:
             return self._beyond(r, xi, beta)
+        i = int(band)
         j = int(xi * self._inv_dxi)
         if j >= self._n_xi:
             j = self._n_xi - 1
