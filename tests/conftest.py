@@ -2,15 +2,19 @@
 
 from __future__ import annotations
 
+import uuid
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
+import can
 import pytest
 import yaml
+from seod_drivers.can_bus import open_bus
 from seod_drivers.can_hub import CanHub
 
 from seod import pki
+from seod.config import CanConfig
 from seod.offload.session import PKI_ENV, ROSTER_ENV, Security
 from seod.roster import Roster, edge_acl, load_roster, plant_acl, vehicle_acl
 
@@ -71,3 +75,16 @@ def hub() -> Iterator[CanHub]:
         yield server
     finally:
         server.stop()
+
+
+@pytest.fixture
+def buses() -> Iterator[tuple[can.BusABC, can.BusABC]]:
+    """Two python-can virtual buses on one fresh channel: a frame sent on one arrives on the other."""
+    channel = f"test-{uuid.uuid4().hex}"
+    tx = open_bus(CanConfig(interface="virtual", channel=channel))
+    rx = open_bus(CanConfig(interface="virtual", channel=channel))
+    try:
+        yield tx, rx
+    finally:
+        tx.shutdown()
+        rx.shutdown()

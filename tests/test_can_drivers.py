@@ -9,7 +9,6 @@ import sys
 import textwrap
 import time
 import uuid
-from collections.abc import Iterator
 
 import can
 import pytest
@@ -32,17 +31,6 @@ def scan(n: int = 3, seq: int = 0) -> RadarScan:
     objs = tuple(RadarObject(i, 10.0 + 5 * i, -1.5 + i, -11.0, 0.2 * i) for i in range(n))
     return RadarScan(0.0, seq, objs, 11.1)
 
-
-@pytest.fixture
-def buses() -> Iterator[tuple[can.BusABC, can.BusABC]]:
-    channel = f"test-{uuid.uuid4().hex}"
-    tx = open_bus(CanConfig(interface="virtual", channel=channel))
-    rx = open_bus(CanConfig(interface="virtual", channel=channel))
-    try:
-        yield tx, rx
-    finally:
-        tx.shutdown()
-        rx.shutdown()
 
 
 def send_all(bus: can.BusABC, frames: list[can.Message]) -> None:

@@ -10,8 +10,6 @@ import struct
 import threading
 import time
 import tracemalloc
-import uuid
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -20,7 +18,6 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from seod_drivers.can_bus import open_bus
 from seod_drivers.can_codec import RADAR_STATUS, CanCodec
 from seod_drivers.can_radar import CanRadarSource
 from seod_drivers.frame_codec import HEADER, MAGIC, FrameFormatError, decode_frame, encode_frame
@@ -138,17 +135,6 @@ def test_a_small_camera_frame_is_counted_and_the_loop_goes_on(detectors: dict[st
 
 # --- radar: RadarStatus before any EgoSpeed, NaN stamps --------------------------------------------------
 
-
-@pytest.fixture
-def buses() -> Iterator[tuple[can.BusABC, can.BusABC]]:
-    channel = f"robust-{uuid.uuid4().hex}"
-    tx = open_bus(CanConfig(interface="virtual", channel=channel))
-    rx = open_bus(CanConfig(interface="virtual", channel=channel))
-    try:
-        yield tx, rx
-    finally:
-        tx.shutdown()
-        rx.shutdown()
 
 
 def test_a_scan_before_any_ego_speed_is_a_critical_fault_not_a_crash(
