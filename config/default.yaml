@@ -60,8 +60,8 @@ ground_truth:                         # the plant's status (collisions, end of r
 #   replay_lidar, replay_truth (driver_options: recording: DIR, pace: recorded | asap).
 
 can:                    # radar object frames in, actuator commands out (SEO.md §8; config/seod.dbc)
-  interface: remote     # socketcan (vcan0: config/vcan.yaml) | virtual (in-process) | remote (python-can-remote hub)
-  channel: ws://127.0.0.1:54701/   # vcan0 | a virtual channel name | ws://127.0.0.1:PORT/ for remote
+  interface: remote     # socketcan (vcan0: config/vcan.yaml) | virtual (in-process) | remote (seod's CAN hub)
+  channel: unix         # vcan0 | a virtual channel name | remote: unix (socket in seo-run's 0700 dir) or tcp/127.0.0.1:0
 
 scenario: scenarios/straight_2.yaml   # the simulator's world (sim_* drivers, seo-plant): SEO.md §9
 

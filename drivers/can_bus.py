@@ -2,22 +2,37 @@
 
 - ``socketcan``: a Linux SocketCAN interface (``vcan0`` for hardware-in-the-loop tests);
 - ``virtual``: python-can's in-process bus (a bus does not receive its own frames);
-- ``remote``: the token-checking python-can-remote hub of seod_drivers.can_hub, channel
-  ``ws://127.0.0.1:PORT/[TOKEN]``; without a token in the URL, ``$SEOD_CAN_HUB_TOKEN`` (seo-run sets
-  it per run). Only loopback IP literals are accepted (parsed: seod.endpoints): the bus must not
-  leave the machine. For benches and tests; a vehicle uses SocketCAN.
+- ``remote``: seod's CAN hub (seod_drivers.can_hub) for benches and tests, reached with the role's
+  credential file (``$SEOD_CAN_CREDENTIAL`` or `open_bus(..., credential=)`; format in
+  seod_drivers.can_hub_protocol). The channel says where seo-run starts the hub (``unix``: an AF_UNIX
+  socket in a private directory; ``tcp/127.0.0.1:PORT``, 0 = chosen at start-up); a client goes where
+  its credential says, and only after the hub proved it holds the role's key (`HubBus`).
+  A vehicle uses SocketCAN.
 """
 
 from __future__ import annotations
 
 import os
+import select
 import socket
+import threading
+from pathlib import Path
 
 import can
-from seod_drivers.can_hub import TOKEN_ENV
+from seod_drivers.can_hub import connect
+from seod_drivers.can_hub_protocol import (
+    CREDENTIAL_ENV,
+    ClientHandshake,
+    CredentialError,
+    ProtocolError,
+    decode_frame,
+    encode_frame,
+    load_credential,
+    record,
+    split_record,
+)
 
 from seod.config import CanConfig
-from seod.endpoints import HubUrl, parse_hub_url
 
 INTERFACES = ("socketcan", "virtual", "remote")
 
@@ -39,26 +54,92 @@ def socketcan_available(channel: str = "vcan0") -> str | None:
     return None
 
 
-def hub_url(url: str) -> str:
-    """The hub URL with its token: ValueError when it is not loopback or no token is known."""
-    parsed = parse_hub_url(url)
-    token = parsed.token or os.environ.get(TOKEN_ENV)
-    if not token:
-        raise ValueError(
-            f"remote CAN hub {url!r}: no token (in the URL or ${TOKEN_ENV}); the hub serves only its own run"
+class HubBus(can.BusABC):
+    """A client of seod's CAN hub. Opening it runs the mutual handshake: the hub must prove it holds
+    the role's key before this process sends anything but its role name and a nonce; a hub that
+    cannot (a squatter, a fake, a relay without the key) raises HubAuthError and learns nothing."""
+
+    def __init__(self, credential: Path, timeout_s: float = 5.0) -> None:
+        cred = load_credential(credential)
+        self.role = cred.role
+        self._sock = connect(cred.hub, timeout_s)
+        self._buffer = bytearray()
+        self._send_lock = threading.Lock()
+        try:
+            shake = ClientHandshake(cred)
+            self._sock.sendall(record(shake.hello()))
+            self._sock.sendall(record(shake.on_challenge(self._read_record(timeout_s))))
+            self.allowed = shake.on_welcome(self._read_record(timeout_s))
+        except BaseException:
+            self._sock.close()
+            raise
+        assert shake.session is not None
+        self._session = shake.session
+        self._sock.settimeout(None)
+        super().__init__(channel=cred.hub)
+        self.channel_info = f"seod CAN hub {cred.hub} as {cred.role}"
+
+    def _read_record(self, timeout_s: float | None) -> bytes:
+        body = self._next_record(timeout_s)
+        if body is None:
+            raise ProtocolError("the CAN hub sent nothing in time")
+        return body
+
+    def _next_record(self, timeout_s: float | None) -> bytes | None:
+        while (body := split_record(self._buffer)) is None:
+            ready, _, _ = select.select([self._sock], [], [], timeout_s)
+            if not ready:
+                return None
+            chunk = self._sock.recv(65536)
+            if not chunk:
+                raise can.CanOperationError("the CAN hub closed the connection")
+            self._buffer += chunk
+        return body
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        try:
+            body = self._next_record(timeout)
+            return (None if body is None else decode_frame(self._session.recv.open(body))), False
+        except ProtocolError as exc:  # the stream is no longer trustworthy: nothing more is read from it
+            self._sock.close()
+            raise can.CanOperationError(str(exc)) from None
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        with self._send_lock:
+            try:
+                self._sock.sendall(record(self._session.send.seal(encode_frame(msg))))
+            except OSError as exc:
+                raise can.CanOperationError(f"the CAN hub connection failed: {exc}") from None
+
+    def fileno(self) -> int:
+        return self._sock.fileno()
+
+    def shutdown(self) -> None:
+        super().shutdown()
+        self._sock.close()
+
+
+def credential_path(explicit: Path | None = None) -> Path:
+    """The role's credential file: `explicit`, else ``$SEOD_CAN_CREDENTIAL``."""
+    if explicit is not None:
+        return explicit
+    named = os.environ.get(CREDENTIAL_ENV)
+    if not named:
+        raise CredentialError(
+            f"remote CAN hub: no credential (${CREDENTIAL_ENV} names none); the hub serves only its own run"
         )
-    return HubUrl(parsed.host, parsed.port, token).url
+    return Path(named)
 
 
-def open_bus(config: CanConfig) -> can.BusABC:
-    """A python-can bus for `config`. Raises ValueError for an unsupported interface, can.CanError
-    (or OSError) when the bus cannot be opened."""
+def open_bus(config: CanConfig, credential: Path | None = None) -> can.BusABC:
+    """A python-can bus for `config`. Raises ValueError for an unsupported interface or a bad
+    credential, can.CanError (HubAuthError: a hub that is not ours) or OSError when it cannot open."""
     if config.interface == "socketcan":
         return can.Bus(interface="socketcan", channel=config.channel, receive_own_messages=False)
     if config.interface == "virtual":
         return can.Bus(interface="virtual", channel=config.channel, receive_own_messages=False)
     if config.interface == "remote":
-        return can.Bus(interface="remote", channel=hub_url(config.channel))
+        return HubBus(credential_path(credential))
     raise ValueError(f"CAN interface {config.interface!r}: expected one of {', '.join(INTERFACES)}")
 
 

@@ -373,10 +373,11 @@ class CanConfig:
     """The CAN bus carrying radar object frames in and actuator commands out (SEO.md §8)."""
 
     interface: Literal["socketcan", "virtual", "remote"] = field(
-        default="virtual", metadata=meta(doc="socketcan (Linux), virtual (in-process), remote (python-can-remote hub)")
+        default="virtual", metadata=meta(doc="socketcan (Linux), virtual (in-process), remote (seod's CAN hub)")
     )
     channel: str = field(
-        default="seod", metadata=meta(doc="vcan0 / a virtual channel name / ws://127.0.0.1:PORT/ for remote")
+        default="seod",
+        metadata=meta(doc="vcan0 / a virtual channel name / remote: unix or tcp/127.0.0.1:PORT (0: any) for the hub"),
     )
     dbc: Path | None = field(default=None, metadata=meta(doc="default: config/seod.dbc"))
 
@@ -649,13 +650,14 @@ def _check_references(config: Config, path: Path) -> None:
 
 def _check_network(config: Config, path: Path) -> None:
     """Endpoints parsed at load (seod.endpoints): loopback IP literals only, nothing string-matched."""
-    from seod.endpoints import EndpointError, parse_hub_url, require_loopback
+    from seod.endpoints import EndpointError, require_loopback
 
-    if config.can.interface == "remote":
+    if config.can.interface == "remote" and config.can.channel != "unix":  # where seo-run starts the hub
         try:
-            parse_hub_url(config.can.channel)
+            if require_loopback(config.can.channel).protocol != "tcp":
+                raise EndpointError("not tcp/")
         except EndpointError as exc:
-            raise ConfigError(path, "can.channel", "ws://127.0.0.1:PORT/ (a loopback IP literal)", str(exc)) from None
+            raise ConfigError(path, "can.channel", "unix or tcp/127.0.0.1:PORT (a loopback IP literal)", str(exc)) from None
     refs = [(f"pipelines[{i}]", p.driver_options) for i, p in enumerate(config.pipelines)]
     if config.ground_truth is not None:
         refs.append(("ground_truth", config.ground_truth.driver_options))

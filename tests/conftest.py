@@ -69,7 +69,8 @@ def test_pki(tmp_path_factory: pytest.TempPathFactory) -> Iterator[TestPki]:
 
 @pytest.fixture
 def hub() -> Iterator[CanHub]:
-    """The token-checking CAN hub (`python -m seod_drivers.can_hub`) on a free port; `hub.url` carries the token."""
+    """seod's CAN hub (`python -m seod_drivers.can_hub`) on an AF_UNIX socket in a private directory;
+    `hub.bus(role)` opens a client, `hub.env(role)` hands a subprocess its credential file."""
     server = CanHub().start()
     try:
         yield server

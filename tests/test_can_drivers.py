@@ -4,6 +4,7 @@ across processes, and vcan0 where SocketCAN exists."""
 from __future__ import annotations
 
 import math
+import os
 import subprocess
 import sys
 import textwrap
@@ -230,10 +231,11 @@ def test_drivers_come_from_the_registry_and_share_one_bus() -> None:
 def test_remote_hub_carries_radar_frames_across_processes(hub: CanHub) -> None:
     script = textwrap.dedent(
         """
-        import sys, can
+        from seod.config import CanConfig
         from seod.drivers import RadarObject, RadarScan
+        from seod_drivers.can_bus import open_bus
         from seod_drivers.can_codec import CanCodec, RadarScanEncoder
-        bus = can.Bus(interface="remote", channel=sys.argv[1])
+        bus = open_bus(CanConfig(interface="remote", channel="unix"))  # the credential: $SEOD_CAN_CREDENTIAL
         enc = RadarScanEncoder(CanCodec())
         for k in range(5):
             for f in enc.encode(RadarScan(0.0, k, (RadarObject(7, 20.0 - k, 1.0, -10.0, 0.0),), 10.0)):
@@ -241,10 +243,10 @@ def test_remote_hub_carries_radar_frames_across_processes(hub: CanHub) -> None:
         bus.shutdown()
         """
     )
-    rx = open_bus(CanConfig(interface="remote", channel=hub.url))
+    rx = open_bus(CanConfig(interface="remote", channel="unix"), credential=hub.credential("seod"))
     try:
         radar = CanRadarSource(rx, CODEC, VirtualClock(), 0.1)
-        subprocess.run([sys.executable, "-c", script, hub.url], check=True, timeout=30)
+        subprocess.run([sys.executable, "-c", script], check=True, timeout=30, env={**os.environ, **hub.env("plant")})
         scans: list[RadarScan] = []
         for _ in range(200):
             scans += radar.read()
@@ -258,8 +260,10 @@ def test_remote_hub_carries_radar_frames_across_processes(hub: CanHub) -> None:
 
 
 def test_remote_rejects_non_loopback_hubs() -> None:
+    from seod_drivers.can_hub import connect
+
     with pytest.raises(ValueError, match="loopback"):
-        open_bus(CanConfig(interface="remote", channel="ws://10.1.2.3:5000/"))
+        connect("tcp/10.1.2.3:5000", 1.0)
 
 
 REASON = socketcan_available("vcan0")

@@ -153,13 +153,12 @@ def start_plant(hub: CanHub, zport: int, *extra: str) -> subprocess.Popen[str]:
         "3",
         "--can-interface",
         "remote",
-        "--can-channel",
-        hub.url,
         "--zenoh-listen",
         f"tls/127.0.0.1:{zport}",
         *extra,
     ]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    env = {**os.environ, **hub.env("plant")}
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
         line = proc.stdout.readline()  # type: ignore[union-attr]
         assert line and json.loads(line)["event"] == "ready", proc.stderr.read()  # type: ignore[union-attr]
@@ -187,7 +186,7 @@ def test_plant_process_over_remote_can_and_zenoh(hub: CanHub, test_pki: Any) -> 
     try:
         # The session first (a TLS handshake): the bus buffers frames from the moment it opens.
         session = open_session(PEER_CONFIG, connect=[f"tls/127.0.0.1:{zport}"], security=test_pki.vehicle("ego1"))
-        bus = open_bus(CanConfig(interface="remote", channel=hub.url))
+        bus = hub.bus("seod")
         clock = MonotonicClock()
         radar = CanRadarSource(bus, CanCodec(), clock, 0.1)
         cam = ZenohFrameSource(session, sensor_key("ego1", "camera"), clock, 0.2)
@@ -243,7 +242,7 @@ def test_plant_brakes_when_commands_stop(hub: CanHub) -> None:
         "100",
     )
     try:
-        bus = open_bus(CanConfig(interface="remote", channel=hub.url))
+        bus = hub.bus("seod")
         act = ActuatorCodec(CanCodec())
         for _ in range(10):
             bus.send(act.encode(ActuatorCommand(throttle=0.1)))

@@ -496,57 +496,6 @@ def test_a_flooding_vehicle_does_not_starve_another(model: Path, test_pki: Any) 
     assert outcomes.count("accepted") >= 0.95 * len(outcomes), outcomes
 
 
-# --- the CAN hub ---------------------------------------------------------------------------------------------
-
-
-def test_the_can_hub_serves_only_clients_with_its_token(hub: Any, monkeypatch: pytest.MonkeyPatch) -> None:
-    import http.client
-
-    import can
-    from seod_drivers.can_bus import open_bus
-    from seod_drivers.can_hub import TOKEN_ENV
-
-    from seod.config import CanConfig
-
-    monkeypatch.delenv(TOKEN_ENV, raising=False)
-    base = f"ws://127.0.0.1:{hub.port}/"
-    with pytest.raises(ValueError, match="no token"):
-        open_bus(CanConfig(interface="remote", channel=base))
-    for wrong in (base + "guess", base + hub.token + "x"):
-        with pytest.raises(AssertionError, match="Unexpected response status"):
-            can.Bus(interface="remote", channel=wrong)  # python-can-remote's client: refused with 403
-    # its trace page (which reads files by URL path) is not served at all
-    conn = http.client.HTTPConnection("127.0.0.1", hub.port, timeout=5)
-    conn.request("GET", "/../../../../etc/passwd")
-    assert conn.getresponse().status == 403
-    conn.close()
-    # with the token (in the URL, or in the environment as seo-run hands it over): frames pass
-    monkeypatch.setenv(TOKEN_ENV, hub.token)
-    rx, tx = open_bus(CanConfig(interface="remote", channel=base)), open_bus(CanConfig(interface="remote", channel=hub.url))
-    try:
-        tx.send(can.Message(arbitration_id=0x123, data=b"\x01", is_extended_id=False))
-        got = rx.recv(timeout=5.0)
-        assert got is not None and got.arbitration_id == 0x123
-    finally:
-        rx.shutdown()
-        tx.shutdown()
-
-
-def test_the_can_hub_refuses_to_start_without_a_secret_or_off_loopback(monkeypatch: pytest.MonkeyPatch) -> None:
-    from seod_drivers.can_hub import TOKEN_ENV
-
-    def run(*args: str, token: str) -> subprocess.CompletedProcess[str]:
-        env = {**os.environ, TOKEN_ENV: token}
-        return subprocess.run([sys.executable, "-m", "seod_drivers.can_hub", *args], capture_output=True,
-                              text=True, timeout=30, env=env)  # fmt: skip
-
-    port = str(free_port())
-    short = run("--port", port, token="")
-    assert short.returncode == 2 and "at least 16 characters" in short.stderr
-    wildcard = run("--host", "0.0.0.0", "--port", port, token="x" * 24)
-    assert wildcard.returncode == 2 and "wildcard" in wildcard.stderr
-
-
 def test_frame_queues_are_bounded_by_bytes_not_only_by_count(test_pki: Any) -> None:
     endpoint = f"tls/127.0.0.1:{free_port()}"
     plant = open_session(PLANT_CONFIG, listen=[endpoint], security=test_pki.plant())

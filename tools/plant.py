@@ -1,9 +1,8 @@
 """seo-plant: the simulated vehicle as its own process — radar out / actuators in over CAN, camera,
 LiDAR and ground truth out over Zenoh, in real time. Stops on SIGTERM/SIGINT or after --duration-s.
 
-    export SEOD_CAN_HUB_TOKEN=$(python -c "import secrets; print(secrets.token_urlsafe(24))")
-    python -m seod_drivers.can_hub --port 54701 &     # or seod_drivers.can_hub.CanHub
-    seo-plant --scenario straight_2 --can-interface remote --can-channel ws://127.0.0.1:54701/ \
+    # the CAN hub: seod_drivers.can_hub.CanHub (or seo-run) writes DIR/plant.credential (0600)
+    SEOD_CAN_CREDENTIAL=DIR/plant.credential seo-plant --scenario straight_2 --can-interface remote \
               --zenoh-listen tls/127.0.0.1:7450 --duration-s 10
 
 Its Zenoh session is mutual TLS with the plant's certificate (`--id`, default: the roster's first
@@ -46,7 +45,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--can-channel",
         default=None,
-        help="vcan0, a virtual channel or ws://127.0.0.1:PORT/ (default: the config's)",
+        help="vcan0 or a virtual channel; remote: the hub named by $SEOD_CAN_CREDENTIAL (default: the config's)",
     )
     cli.add_zenoh(p, PLANT_CONFIG)
     p.add_argument(

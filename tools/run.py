@@ -2,12 +2,14 @@
 
 Every Zenoh link is mutual TLS: on first use a development PKI is created where the config's
 `security.pki` points (out/pki/ in the current directory for the shipped config; $SEOD_PKI overrides), one certificate per
-node of the fleet roster. Starts, in order: a python-can-remote hub on 127.0.0.1 (when the config's CAN interface is `remote`;
-it serves only clients holding this run's secret token, passed to the children in $SEOD_CAN_HUB_TOKEN),
-`seo-edge` (when a pipeline offloads), `seod` — and waits for its sd_notify READY on a private
-socket, exactly as systemd would — then `seo-plant`, the simulated vehicle. When the plant ends the
-drive, seod writes OUT/run.rrd and OUT/summary.json and prints the summary; every process started
-here is stopped at the end, on error and on Ctrl-C.
+node of the fleet roster. Starts, in order: the CAN hub (when the config's CAN interface is `remote`:
+seod_drivers.can_hub, on an AF_UNIX socket in this run's private directory or a loopback port it picks
+at start-up, with fresh keys; seod and seo-plant each get their own role's 0600 credential file, named
+in $SEOD_CAN_CREDENTIAL, and nobody else gets one), `seo-edge` (when a pipeline offloads), `seod` — and
+waits for its sd_notify READY on a private socket, exactly as systemd would — then `seo-plant`, the
+simulated vehicle. When the plant ends the drive, seod writes OUT/run.rrd and OUT/summary.json and
+prints the summary. Any child that fails to start or dies before the drive ends stops the run: exit 1,
+naming it and its log. Every process started here is stopped at the end, on error and on Ctrl-C.
 """
 
 from __future__ import annotations
@@ -22,16 +24,17 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
-from seod_drivers.can_hub import TOKEN_ENV, CanHub, new_token
+from seod_drivers.can_hub import CanHub, HubError
+from seod_drivers.can_hub_protocol import CREDENTIAL_ENV
 from seod_tools import cli
-from seod_tools.supervise import Supervisor, bin_path, wait_for_port
+from seod_tools.supervise import Supervisor, bin_path
 
 from seod import pki
 from seod.config import Config, load_config
 from seod.daemon import format_summary
-from seod.endpoints import parse_hub_url
 from seod.offload.session import ZenohConfigError, load_zenoh_config, node_security, pki_dir, roster_of
 
 
@@ -60,13 +63,14 @@ def ensure_dev_pki(config: Config) -> None:
         print(f"seo-run: development PKI in {directory}: issued {', '.join(issued)} (keys 0600)")
 
 
-def wait_ready(sock: socket.socket, proc_alive: object, timeout_s: float) -> None:
-    """Wait for READY=1 from the daemon on its NOTIFY_SOCKET."""
+def wait_ready(sock: socket.socket, problem: Callable[[], str | None], timeout_s: float) -> None:
+    """Wait for READY=1 from the daemon on its NOTIFY_SOCKET; RuntimeError when `problem()` names one."""
     deadline = time.monotonic() + timeout_s
     sock.settimeout(0.2)
     while time.monotonic() < deadline:
-        if callable(proc_alive) and not proc_alive():
-            raise RuntimeError("seod exited before it was ready")
+        reason = problem()
+        if reason is not None:
+            raise RuntimeError(reason)
         try:
             message = sock.recv(4096).decode(errors="replace")
         except TimeoutError:
@@ -105,22 +109,46 @@ def run_main_job(args: argparse.Namespace) -> int:
         stale.unlink(missing_ok=True)
     config_arg = ["--config", str(args.config)]
     interrupted = False
-    plant_failed = False
+    failure: str | None = None
+    logs = args.out / "logs"
 
     def on_sigint(_signum: int, _frame: object) -> None:
         nonlocal interrupted
         interrupted = True
 
     previous = signal.signal(signal.SIGINT, on_sigint)
-    with Supervisor(log_dir=args.out / "logs") as group, tempfile.TemporaryDirectory() as tmp:
+    with Supervisor(log_dir=logs, withhold=[CREDENTIAL_ENV]) as group, tempfile.TemporaryDirectory() as tmp:
+
+        def child_failure(skip: tuple[str, ...] = ()) -> str | None:
+            """A child that died (seo-plant may end the drive with 0), by name and log."""
+            death = group.first_death(skip=skip, may_finish=["seo-plant"])
+            return (
+                None
+                if death is None
+                else f"{death[0]} exited with code {death[1]}; see {logs / (death[0] + '.log')}"
+            )
+
         try:
+            can_env: dict[str, dict[str, str]] = {"seod": {}, "plant": {}}
             if config.can.interface == "remote":
-                # The hub serves only this run: a fresh secret in the children's environment.
-                hub_address = parse_hub_url(config.can.channel)
-                os.environ[TOKEN_ENV] = hub_address.token or new_token()
-                hub_cmd = CanHub(hub_address.port, "seo-run", token=os.environ[TOKEN_ENV]).command()
-                hub = group.start("can-hub", [*hub_cmd, "--host", hub_address.host])
-                wait_for_port(hub_address.host, hub_address.port, proc=hub)
+                # Fresh keys every run; each role gets its own credential file, the edge gets none.
+                logs.mkdir(parents=True, exist_ok=True)
+                hub_dir = Path(tmp) / "can"
+                hub_dir.mkdir(mode=0o700)
+                hub = CanHub(
+                    config.can.channel,
+                    ("seod", "plant"),
+                    hub_dir,
+                    config.can.dbc,
+                    log_path=logs / "can-hub.log",
+                )
+                try:
+                    hub.start()
+                except HubError as exc:
+                    raise cli.JobFailed(f"{exc}; see {logs / 'can-hub.log'}") from None
+                assert hub.process is not None
+                group.adopt("can-hub", hub.process)
+                can_env = {role: hub.env(role) for role in can_env}
             if any(p.optimization == "offload" for p in config.optimizable):
                 listen = [a for e in edge_listen for a in ("--zenoh-listen", e)]
                 group.start("seo-edge", [bin_path("seo-edge"), *config_arg, *listen])
@@ -131,12 +159,17 @@ def run_main_job(args: argparse.Namespace) -> int:
                 "seod",
                 [bin_path("seod"), *config_arg, "--rrd", str(rrd), "--summary-json", str(summary),
                  "--duration-s", str(args.duration_s)],
-                env={"NOTIFY_SOCKET": notify_path, "WATCHDOG_USEC": "2000000"},
+                env={"NOTIFY_SOCKET": notify_path, "WATCHDOG_USEC": "2000000", **can_env["seod"]},
             )  # fmt: skip
             try:
-                wait_ready(notify, lambda: seod.poll() is None, timeout_s=60.0)
-            except (RuntimeError, TimeoutError) as exc:  # seod died or hung at start-up: its log says why
-                raise cli.JobFailed(f"{exc}; see {args.out / 'logs' / 'seod.log'}") from None
+                wait_ready(notify, child_failure, timeout_s=60.0)
+            except (
+                RuntimeError,
+                TimeoutError,
+            ) as exc:  # a child died or seod hung at start-up: its log says why
+                raise cli.JobFailed(
+                    f"{exc}; see {logs / 'seod.log'}" if "see " not in str(exc) else str(exc)
+                ) from None
             notify.close()  # nothing reads it from now on; seod drops further messages
             plant_args = [
                 bin_path("seo-plant"),
@@ -149,29 +182,28 @@ def run_main_job(args: argparse.Namespace) -> int:
                 plant_args += ["--seed", str(args.seed)]
             endpoint = plant_endpoint(config)
             plant_args += ["--zenoh-listen", endpoint] if endpoint else ["--no-zenoh"]
-            plant = group.start("seo-plant", plant_args)
+            group.start("seo-plant", plant_args, env=can_env["plant"])
             names = ", ".join(name for name, _ in group.children)
-            print(f"seo-run: {names} running (logs in {args.out / 'logs'}); Ctrl-C stops them")
+            print(f"seo-run: {names} running (logs in {logs}); Ctrl-C stops them")
             while seod.poll() is None and not interrupted:
                 time.sleep(0.1)
-                if plant.poll() not in (None, 0):
-                    plant_failed = True  # the vehicle is gone: no point driving on stale radar
-                    print(
-                        f"seo-run: seo-plant exited with code {plant.returncode}; stopping seod",
-                        file=sys.stderr,
-                    )
+                failure = child_failure(skip=("seod",))  # seod's own end is the loop's condition
+                if failure is not None:  # the vehicle, its bus or its edge is gone: no point driving on
+                    print(f"seo-run: {failure}; stopping seod", file=sys.stderr)
                     break
-            if (interrupted or plant_failed) and seod.poll() is None:
+            if (interrupted or failure) and seod.poll() is None:
                 seod.send_signal(signal.SIGTERM)  # seod finishes its tick and writes the summary
                 with contextlib.suppress(subprocess.TimeoutExpired):
                     seod.wait(10)  # else the supervisor kills it
         finally:
             signal.signal(signal.SIGINT, previous)
     if not summary.exists():
-        raise cli.JobFailed(f"seod wrote no summary (exit code {seod.returncode}); see {args.out / 'logs'}")
+        raise cli.JobFailed(failure or f"seod wrote no summary (exit code {seod.returncode}); see {logs}")
     print(format_summary(json.loads(summary.read_text())))
     print(f"summary: {summary}\nRerun recording: {rrd}  (view: rerun {rrd})")
-    return 0 if seod.returncode == 0 and not plant_failed else 1
+    if failure is not None:
+        raise cli.JobFailed(failure)
+    return 0 if seod.returncode == 0 else 1
 
 
 if __name__ == "__main__":

@@ -16,10 +16,13 @@ from pathlib import Path
 class Supervisor:
     """Children in their own process groups, stopped with SIGTERM, then SIGKILL after a grace period."""
 
-    def __init__(self, log_dir: Path | None = None, grace_s: float = 5.0) -> None:
+    def __init__(
+        self, log_dir: Path | None = None, grace_s: float = 5.0, withhold: Sequence[str] = ()
+    ) -> None:
         self.children: list[tuple[str, subprocess.Popen[bytes]]] = []
         self.log_dir = log_dir
         self.grace_s = grace_s
+        self.withhold = set(withhold)  # environment variables no child inherits (it gets them by `env` only)
 
     def start(
         self, name: str, argv: Sequence[str], env: dict[str, str] | None = None
@@ -33,11 +36,25 @@ class Supervisor:
             stdout=out,
             stderr=subprocess.STDOUT if out is not None else None,
             stdin=subprocess.DEVNULL,
-            env={**os.environ, **(env or {})},
+            env={**{k: v for k, v in os.environ.items() if k not in self.withhold}, **(env or {})},
             start_new_session=True,  # Ctrl-C reaches us only; we stop the children in order
         )
         self.children.append((name, proc))
         return proc
+
+    def adopt(self, name: str, proc: subprocess.Popen[bytes]) -> None:
+        """Watch and stop a child started elsewhere (in its own session, like ours)."""
+        self.children.append((name, proc))
+
+    def first_death(self, skip: Sequence[str] = (), may_finish: Sequence[str] = ()) -> tuple[str, int] | None:
+        """The first child (not in `skip`) that has exited, with its code; a child in `may_finish`
+        that exited with 0 has done its job and does not count."""
+        for name, proc in self.children:
+            code = proc.poll()
+            if name in skip or code is None or (code == 0 and name in may_finish):
+                continue
+            return name, code
+        return None
 
     def stop_all(self) -> None:
         for _, proc in reversed(self.children):

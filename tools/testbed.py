@@ -12,11 +12,12 @@ from seod.ports import free_port
 
 def config_tree(tmp: Path, **overrides: Any) -> tuple[Path, list[int]]:
     """Write `tmp/config/test.yaml`: the shipped default config (`extends: default.yaml`) with every
-    endpoint (plant, edge, CAN hub) on a free port of 127.0.0.1. Returns it and the ports.
+    Zenoh endpoint (plant, edge) on a free port of 127.0.0.1 and the CAN hub on an AF_UNIX socket in
+    seo-run's private directory. Returns it and the ports.
     `overrides` are more top-level keys of the variant (e.g. ``scenario=...``)."""
     config = tmp / "config"
     config.mkdir(parents=True)
-    plant, edge, hub = free_port(), free_port(), free_port()
+    plant, edge = free_port(), free_port()
     (config / "test_vehicle.json5").write_text(
         json.dumps(
             {
@@ -51,10 +52,10 @@ def config_tree(tmp: Path, **overrides: Any) -> tuple[Path, list[int]]:
             optimizable("lidar", 40, "velodyne_hdl32e"),
         ],
         "ground_truth": {"driver": "zenoh_truth", "driver_options": connect},
-        "can": {"interface": "remote", "channel": f"ws://127.0.0.1:{hub}/"},
+        "can": {"interface": "remote", "channel": "unix"},
         "offload": {"zenoh": "test_vehicle.json5"},
         **overrides,
     }
     path = config / "test.yaml"
     path.write_text(json.dumps(variant))  # JSON is YAML
-    return path, [plant, edge, hub]
+    return path, [plant, edge]
