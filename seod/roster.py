@@ -5,7 +5,10 @@
     edges: [edge0]
     plants: [plant]        # simulated vehicles on a bench: they publish sensor frames to vehicles
     routers: []            # Zenoh routers (fleet topology)
+    revoked: [ego9]        # ids whose certificates must no longer be accepted (seod.pki: revocation)
 
+A revoked id is dropped from every list at load, so it is in no access rule of any session (edge, vehicle,
+plant, router: the certificate still verifies, but it is allowed nothing) and no node starts as it.
 Every id is a certificate common name (seod.pki) and a key-expression chunk (seod.names). Each
 node's session gets an `access_control` block with `default_permission: deny`, naming peers by
 `cert_common_names`; a message is let through only where a rule below allows it:
@@ -44,6 +47,7 @@ class Roster:
     plants: tuple[str, ...] = ()
     routers: tuple[str, ...] = ()
     source: Path = field(default=Path("<memory>"), compare=False)
+    revoked: tuple[str, ...] = ()
 
     def role_of(self, name: str) -> str | None:
         for role, names in (
@@ -67,6 +71,8 @@ class Roster:
         return out
 
     def require(self, name: str, role: str) -> None:
+        if name in self.revoked:
+            raise ConfigError(self.source, "revoked", f"a list without {name!r} (this node's id is revoked)")
         if self.role_of(name) != role:
             raise ConfigError(self.source, f"{role}s", f"a list naming {name!r} (this node's id)")
 
@@ -75,10 +81,14 @@ def load_roster(path: Path | str = DEFAULT_ROSTER) -> Roster:
     path = Path(path)
     data = load_yaml(path)
     if not isinstance(data, dict):
-        raise ConfigError(path, "", "a mapping with key_prefix, vehicles, edges, plants, routers", data)
-    unknown = set(data) - {"key_prefix", "vehicles", "edges", "plants", "routers"}
+        raise ConfigError(
+            path, "", "a mapping with key_prefix, vehicles, edges, plants, routers, revoked", data
+        )
+    unknown = set(data) - {"key_prefix", "vehicles", "edges", "plants", "routers", "revoked"}
     if unknown:
-        raise ConfigError(path, sorted(unknown)[0], "one of key_prefix, vehicles, edges, plants, routers")
+        raise ConfigError(
+            path, sorted(unknown)[0], "one of key_prefix, vehicles, edges, plants, routers, revoked"
+        )
     prefix = data.get("key_prefix", "seo")
     if name_problem(prefix):
         raise ConfigError(path, "key_prefix", NAME_RULE, prefix)
@@ -95,7 +105,13 @@ def load_roster(path: Path | str = DEFAULT_ROSTER) -> Roster:
                 raise ConfigError(path, f"{key}[{i}]", f"an id used once (already in {seen[name]})", name)
             seen[name] = key
         lists[key] = tuple(names)
-    return Roster(prefix, lists["vehicles"], lists["edges"], lists["plants"], lists["routers"], path)
+    revoked = data.get("revoked") or []
+    if not isinstance(revoked, list) or any(name_problem(n) for n in revoked):
+        raise ConfigError(path, "revoked", f"a list of ids ({NAME_RULE})", revoked)
+    kept = {k: tuple(n for n in v if n not in revoked) for k, v in lists.items()}
+    return Roster(
+        prefix, kept["vehicles"], kept["edges"], kept["plants"], kept["routers"], path, tuple(revoked)
+    )
 
 
 # --- access control -----------------------------------------------------------------------------------
@@ -155,7 +171,9 @@ def vehicle_acl(roster: Roster, vehicle: str) -> dict[str, Any]:
     acl.allow("queries", ["query"], ["egress"], [offload, health], "servers", servers)
     # An edge declares one queryable for every vehicle (`<p>/*/offload/<model>`): let the declaration
     # in (it only tells where to route), but replies only on this vehicle's own keys.
-    acl.allow("edge-declares", ["declare_queryable"], ["ingress"], [f"{p}/*/offload/**", health], "servers", servers)
+    acl.allow(
+        "edge-declares", ["declare_queryable"], ["ingress"], [f"{p}/*/offload/**", health], "servers", servers
+    )
     acl.allow("edge-replies", ["reply"], ["ingress"], [offload, health], "servers", servers)
     acl.allow("edges-alive", ["liveliness_token"], ["ingress"], [alive], "servers", servers)
     acl.allow("watch-edges", ["declare_liveliness_subscriber", "liveliness_query"], ["egress"], [alive],
@@ -197,10 +215,14 @@ def router_acl(roster: Roster) -> dict[str, Any]:
     acl.allow("to-edges", ["query", "declare_queryable"], ["egress"], edge_keys, "edges", roster.edges)
     acl.allow("watch-to-edges", watch, ["egress"], alive, "edges", roster.edges)
     # Edges declare one queryable for all vehicles: the declaration reaches every vehicle (routing only).
-    acl.allow("declare-to-vehicles", ["declare_queryable"], ["egress"], edge_keys, "vehicles", roster.vehicles)
+    acl.allow(
+        "declare-to-vehicles", ["declare_queryable"], ["egress"], edge_keys, "vehicles", roster.vehicles
+    )
     acl.allow("alive-to-vehicles", ["liveliness_token"], ["egress"], alive, "vehicles", roster.vehicles)
     acl.allow("vehicles-watch", watch, ["ingress"], alive, "vehicles", roster.vehicles)
-    acl.allow("plants-publish", ["put"], ["ingress"], [f"{p}/*/sensor/*", f"{p}/*/truth"], "plants", roster.plants)
+    acl.allow(
+        "plants-publish", ["put"], ["ingress"], [f"{p}/*/sensor/*", f"{p}/*/truth"], "plants", roster.plants
+    )
     for v in roster.vehicles:
         own = [f"{p}/{v}/offload/**", f"{p}/edge/*/health"]
         frames = [f"{p}/{v}/sensor/*", f"{p}/{v}/truth"]

@@ -12,7 +12,6 @@ import json
 import os
 import stat
 import subprocess
-import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -56,11 +55,18 @@ def test_pki_writes_a_ca_and_certificates_named_by_id_with_private_keys_0600(tmp
     pki.init_ca(d)
     identity = pki.issue(d, "ego1", role="vehicle", days=30)
     assert identity.missing() == []
-    for key in (d / "ca.key", identity.private_key):
+    assert identity.certificate.parent == d / "ego1" and not (d / "ego1" / "ca.key").exists()
+    ca_key = d / "ca" / "ca.key"  # the CA key apart from every node's directory
+    for key in (ca_key, identity.private_key):
         assert stat.S_IMODE(key.stat().st_mode) == 0o600, key
-    assert stat.S_IMODE(d.stat().st_mode) == 0o700
+    for directory in (d, d / "ca", d / "ego1"):
+        assert stat.S_IMODE(directory.stat().st_mode) == 0o700, directory
     info = pki.inspect(identity.certificate)
     assert (info.name, info.role, info.issuer) == ("ego1", "vehicle", "seod fleet CA")
+    assert "seod:vehicle:ego1" in info.uris
+    assert pki.check_identity(identity, "vehicle").role == "vehicle"
+    with pytest.raises(pki.PkiError, match="a vehicle certificate, used as a edge"):
+        pki.check_identity(identity, "edge")
     assert dt.timedelta(days=29) < info.not_after - info.not_before <= dt.timedelta(days=30, minutes=5)
     with pytest.raises(pki.PkiError, match="not re-issuing"):
         pki.issue(d, "ego1", role="vehicle")
@@ -73,24 +79,99 @@ def test_pki_writes_a_ca_and_certificates_named_by_id_with_private_keys_0600(tmp
         pki.issue(tmp_path / "empty", "ego1", role="vehicle")
 
 
-def test_seo_pki_cli(tmp_path: Path) -> None:
-    def run(*args: str) -> subprocess.CompletedProcess[str]:
-        return subprocess.run(
-            [sys.executable, "-m", "seod_tools.pki", *args], capture_output=True, text=True, timeout=60
-        )
+def test_pki_bounds_validity_and_refuses_open_directories(tmp_path: Path) -> None:
+    d = tmp_path / "pki"
+    with pytest.raises(pki.PkiError, match="validity of 36500 days"):
+        pki.init_ca(d, days=36500)
+    pki.init_ca(d, days=200)
+    with pytest.raises(pki.PkiError, match="validity of 36500 days"):
+        pki.issue(d, "ego1", role="vehicle", days=36500)
+    with pytest.raises(pki.PkiError, match="outlive the CA"):
+        pki.issue(d, "ego1", role="vehicle", days=300)
+    shared = tmp_path / "shared"
+    shared.mkdir()
+    shared.chmod(0o755)
+    with pytest.raises(pki.PkiError, match="mode 0755"):
+        pki.init_ca(shared)
+    assert stat.S_IMODE(shared.stat().st_mode) == 0o755, "an existing directory is never chmod-ed"
+
+
+def test_pki_ca_key_can_be_encrypted(tmp_path: Path) -> None:
+    d = tmp_path / "pki"
+    pki.init_ca(d, passphrase=b"correct horse")
+    assert b"ENCRYPTED" in (d / "ca" / "ca.key").read_bytes()
+    with pytest.raises(pki.PkiError, match="do not load"):
+        pki.issue(d, "ego1", role="vehicle")
+    with pytest.raises(pki.PkiError, match="do not load"):
+        pki.issue(d, "ego1", role="vehicle", passphrase=b"wrong")
+    assert pki.issue(d, "ego1", role="vehicle", passphrase=b"correct horse").missing() == []
+
+
+def test_a_certificate_without_its_role_or_of_another_ca_is_refused_by_the_loader(tmp_path: Path, test_pki: Any) -> None:
+    """Issue 23: the role is bound into the certificate and the one Zenoh loader checks it."""
+    from seod.offload.session import ZenohConfigError, load_zenoh_config
+
+    with pytest.raises(ZenohConfigError, match="a vehicle certificate, used as a edge"):
+        load_zenoh_config(VEHICLE_ZENOH, security=Security(test_pki.identity("ego1"), None, "edge"))
+    mixed = tmp_path / "mixed"
+    mixed.mkdir(mode=0o700)
+    other = tmp_path / "other"
+    pki.init_ca(other, common_name="someone else's CA")
+    foreign = pki.issue(other, "ego1", role="vehicle")
+    for f in ("ego1.pem", "ego1.key"):
+        (mixed / f).write_bytes((foreign.certificate.parent / f).read_bytes())
+    (mixed / "ca.pem").write_bytes(test_pki.identity("ego1").ca.read_bytes())
+    (mixed / "ego1.key").chmod(0o600)
+    with pytest.raises(ZenohConfigError, match=r"not (signed by|a certificate of) the CA"):
+        load_zenoh_config(VEHICLE_ZENOH, security=Security(pki.Identity(
+            mixed / "ca.pem", mixed / "ego1.pem", mixed / "ego1.key", "ego1")))  # fmt: skip
+
+
+def test_seo_pki_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from seod_tools import pki as pki_cli
+
+    def run(*args: str) -> subprocess.CompletedProcess[str]:  # in-process: the same main() as the console script
+        code = pki_cli.main(list(args))
+        out, err = capsys.readouterr()
+        return subprocess.CompletedProcess(list(args), code, out, err)
 
     d = str(tmp_path / "fleet")
     assert run("init", d).returncode == 0
     assert run("issue", d, "edge0", "--role", "edge").returncode == 0
-    shown = run("show", f"{d}/edge0.pem")
+    shown = run("show", f"{d}/edge0/edge0.pem")
     assert shown.returncode == 0 and json.loads(shown.stdout)["name"] == "edge0"
+    assert json.loads(shown.stdout)["role"] == "edge"
     again = run("issue", d, "edge0", "--role", "edge")
     assert again.returncode == 2 and again.stderr.count("\n") == 1 and "not re-issuing" in again.stderr
     bad = run("issue", d, "a/b", "--role", "vehicle")
-    assert bad.returncode == 2 and "key-expression chunk" in bad.stderr
-    dev = run("dev", d)  # the shipped roster: only the missing certificates are issued
-    assert dev.returncode == 0 and "edge0" not in dev.stdout and "ego1" in dev.stdout
+    assert bad.returncode == 2 and "vehicles" in bad.stderr  # not in the roster
+    router_as_vehicle = run("issue", d, "router", "--role", "vehicle")  # issue 23: the role is the roster's
+    assert router_as_vehicle.returncode == 2 and "'router'" in router_as_vehicle.stderr
+    assert not Path(d, "router").exists()
+    too_long = run("issue", d, "ego2", "--role", "vehicle", "--days", "36500")
+    assert too_long.returncode == 2 and "36500" in too_long.stderr
+    dev = run("dev", d)  # what seo-run uses: vehicle, edge, plant; no router where none runs
+    assert dev.returncode == 0 and "edge0" not in dev.stdout and "ego1" in dev.stdout and "plant" in dev.stdout
+    assert not Path(d, "router").exists() and not Path(d, "ego2").exists()
     assert run("dev", d).stdout.strip().endswith("nothing (all present)")
+    from seod.roster import DEFAULT_ROSTER
+
+    fleet = run("dev", d, "--fleet", "--roster", str(DEFAULT_ROSTER))  # the shipped fleet has a router
+    assert fleet.returncode == 0 and "router" in fleet.stdout
+
+
+def test_a_revoked_id_is_in_no_access_rule_and_cannot_start(tmp_path: Path) -> None:
+    from seod.config import ConfigError
+    from seod.roster import edge_acl, load_roster, router_acl
+
+    path = tmp_path / "fleet.yaml"
+    path.write_text("vehicles: [ego1, ego2]\nedges: [edge0]\nplants: [plant]\nrouters: [r1]\nrevoked: [ego2]\n")
+    roster = load_roster(path)
+    assert roster.vehicles == ("ego1",) and roster.revoked == ("ego2",)
+    for acl in (edge_acl(roster, "edge0"), vehicle_acl(roster, "ego1"), router_acl(roster)):
+        assert all("ego2" not in s["cert_common_names"] for s in acl["subjects"])
+    with pytest.raises(ConfigError, match="revoked"):
+        roster.require("ego2", "vehicle")
 
 
 # --- helpers ------------------------------------------------------------------------------------------
@@ -547,7 +628,7 @@ def test_behind_a_router_each_vehicle_keeps_to_its_own_key_space(test_pki: Any, 
     server.start()
     ego1 = client("ego1", vehicle_acl(roster, "ego1"))
     ego2 = client("ego2", None)  # a roster vehicle that ignores its own ACL
-    rogue = client("rogue", None) if (test_pki.dir / "rogue.pem").exists() else client("ego3", None)
+    rogue = client("rogue", None) if (test_pki.dir / "rogue" / "rogue.pem").exists() else client("ego3", None)
     forged: list[str] = []
     rogue_queryable = rogue.declare_queryable("seo/**", lambda q: (forged.append(str(q.key_expr)), q.drop()))
     try:

@@ -5,6 +5,7 @@ real hub process (`python -m seod_drivers.can_hub`), seod, seo-plant and seo-run
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -356,9 +357,7 @@ def test_half_sent_handshakes_time_out_on_one_thread(tcp_hub: CanHub) -> None:
     bus.shutdown()
     for s in stalled:
         s.settimeout(HANDSHAKE_TIMEOUT_S + 3)
-        try:
+        with contextlib.suppress(ConnectionResetError):  # closed with our half record unread: a reset
             assert s.recv(1) == b""  # closed by the hub
-        except ConnectionResetError:  # closed with our half record unread: a reset
-            pass
         s.close()
     assert time.monotonic() - start < HANDSHAKE_TIMEOUT_S + 3

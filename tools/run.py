@@ -1,8 +1,8 @@
 """seo-run: the main job — one 100 m drive in real time across processes, on loopback only.
 
 Every Zenoh link is mutual TLS: on first use a development PKI is created where the config's
-`security.pki` points (out/pki/ in the current directory for the shipped config; $SEOD_PKI overrides), one certificate per
-node of the fleet roster. Starts, in order: the CAN hub (when the config's CAN interface is `remote`:
+`security.pki` points (out/pki/ in the current directory for the shipped config; $SEOD_PKI overrides), with
+the identities this run uses (vehicle, edge, plant; seod.pki). Starts, in order: the CAN hub (when the config's CAN interface is `remote`:
 seod_drivers.can_hub, on an AF_UNIX socket in this run's private directory or a loopback port it picks
 at start-up, with fresh keys; seod and seo-plant each get their own role's 0600 credential file, named
 in $SEOD_CAN_CREDENTIAL, and nobody else gets one), `seo-edge` (when a pipeline offloads), `seod` — and
@@ -56,9 +56,14 @@ def edge_endpoints(config: Config) -> list[str]:
 
 
 def ensure_dev_pki(config: Config) -> None:
-    """A development PKI (CA + a certificate per roster node) where the config points, on first use."""
+    """A development PKI where the config points, on first use: the CA and the identities this run
+    uses (the vehicle, its edge, the plant; no router)."""
     directory = pki_dir(config)
-    issued = pki.ensure(directory, roster_of(config).nodes())
+    roster = roster_of(config)
+    nodes: dict[str, pki.Role] = {config.vehicle: "vehicle", config.offload.edge_id: "edge"}
+    if roster.plants:
+        nodes[roster.plants[0]] = "plant"
+    issued = pki.ensure(directory, nodes)
     if issued:
         print(f"seo-run: development PKI in {directory}: issued {', '.join(issued)} (keys 0600)")
 

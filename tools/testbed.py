@@ -25,7 +25,7 @@ def config_tree(tmp: Path, **overrides: Any) -> tuple[Path, list[int]]:
                 "listen": {"endpoints": []},
                 "connect": {"endpoints": [f"tls/127.0.0.1:{edge}"]},
                 "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
-                "transport": {"link": {"rx": {"max_message_size": 1048576}}},
+                "transport": {"link": {"rx": {"max_message_size": 1048576}}, "shared_memory": {"enabled": False}},
             }
         )
     )

@@ -10,7 +10,10 @@ Whatever the JSON5 file says:
   asks for plaintext explicitly (the benchmark's baseline);
 - access control (default deny) from the fleet roster (seod.roster) when given;
 - `max_message_size` must be set below `MAX_MESSAGE_CAP` (Zenoh's default, 1 GiB, is reassembled in
-  memory before any check of ours can run).
+  memory before any check of ours can run);
+- shared memory is off (Zenoh's default is on: same-host payloads would bypass TLS and the size cap,
+  and every peer's 16 MiB pool stays mapped here) unless the caller passes `allow_shared_memory=True`
+  knowingly (then the file's `transport.shared_memory` applies); every shipped file says `enabled: false`.
 
 `listen` / `connect` override the file's endpoints (tests: a free port on 127.0.0.1).
 """
@@ -29,7 +32,7 @@ import zenoh
 from seod import resources
 from seod.config import Config, ConfigError
 from seod.endpoints import EndpointError, require_loopback
-from seod.pki import Identity
+from seod.pki import Identity, PkiError, check_identity
 from seod.roster import Roster, edge_acl, load_roster, plant_acl, router_acl, vehicle_acl
 
 ZENOH_CONFIG_DIR = resources.zenoh_dir()
@@ -52,6 +55,7 @@ class Security:
 
     identity: Identity
     access_control: Mapping[str, Any] | None = None
+    role: str | None = None  # checked against the certificate's SAN URI (None: any one role)
 
 
 def _endpoints(config: Any, section: str) -> list[str]:
@@ -68,6 +72,7 @@ def load_zenoh_config(
     connect: Sequence[str] | None = None,
     security: Security | None = None,
     allow_plaintext: bool = False,
+    allow_shared_memory: bool = False,
 ) -> Any:
     """A checked `zenoh.Config` from `path` (see the module docstring)."""
     path = Path(path)
@@ -83,6 +88,8 @@ def load_zenoh_config(
         config.insert_json5("connect/endpoints", json.dumps(list(connect)))
     config.insert_json5("scouting/multicast/enabled", "false")
     config.insert_json5("scouting/gossip/enabled", "false")
+    if not allow_shared_memory:
+        config.insert_json5("transport/shared_memory/enabled", "false")
     protocols = set()
     for section in ("listen", "connect"):
         for endpoint in _endpoints(config, section):
@@ -109,8 +116,12 @@ def load_zenoh_config(
     if missing:
         raise ZenohConfigError(
             f"{path}: {identity.name}'s TLS files are missing: {', '.join(map(str, missing))} "
-            f"(create them with `seo-pki issue {identity.ca.parent} {identity.name} --role …`)"
+            f"(create them with `seo-pki issue {identity.ca.parent.parent} {identity.name} --role …`)"
         )
+    try:  # the certificate's own role binding (SAN URI seod:ROLE:NAME), chain and validity
+        check_identity(identity, security.role)
+    except PkiError as exc:
+        raise ZenohConfigError(f"{path}: {exc}") from None
     tls = {
         "root_ca_certificate": str(identity.ca),
         "listen_certificate": str(identity.certificate),
@@ -149,11 +160,13 @@ def open_session(
     connect: Sequence[str] | None = None,
     security: Security | None = None,
     allow_plaintext: bool = False,
+    allow_shared_memory: bool = False,
 ) -> Any:
     """Open a `zenoh.Session` (see `load_zenoh_config`)."""
     config = load_zenoh_config(
-        path, listen=listen, connect=connect, security=security, allow_plaintext=allow_plaintext
-    )
+        path, listen=listen, connect=connect, security=security, allow_plaintext=allow_plaintext,
+        allow_shared_memory=allow_shared_memory,
+    )  # fmt: skip
     try:
         return zenoh.open(config)
     except zenoh.ZError as exc:
@@ -190,7 +203,7 @@ def node_security(config: Config, role: str, name: str, roster: Roster | None = 
         "plant": lambda: plant_acl(roster, name),
         "router": lambda: router_acl(roster),
     }[role]()
-    return Security(Identity.of(pki_dir(config), name), acl)
+    return Security(Identity.of(pki_dir(config), name), acl, role)
 
 
 class Sender:
