@@ -173,7 +173,7 @@ def _load_ca(d: Path, passphrase: bytes | None = None) -> tuple[x509.Certificate
     cert_path, key_path = d / f"{CA_NAME}.pem", d / CA_NAME / f"{CA_NAME}.key"
     if (d / f"{CA_NAME}.key").exists():
         raise PkiError(
-            f"{d}: the old layout (the CA key beside the node keys); issue a new PKI in a fresh directory"
+            f"{d}: the old layout (the CA key beside the node keys); issue a new PKI in a fresh directory (a development PKI: delete {d}, seo-run re-creates it)"
         )
     try:
         cert = x509.load_pem_x509_certificate(cert_path.read_bytes())
