@@ -18,7 +18,8 @@ run: $(STAMP)
 test: lint typecheck pytest
 
 lint: $(STAMP)
-	$(BIN)/ruff check seod drivers sim tools tests bench models
+	$(BIN)/ruff check seod drivers sim experiments tools tests bench models
+	$(BIN)/lint-imports
 
 typecheck: $(STAMP)
 	$(BIN)/mypy
@@ -37,9 +38,9 @@ luts: $(STAMP)
 # the `train` extra; ~10 min on 2 cores). The .onnx files and their cards are committed.
 models: $(STAMP)
 	$(BIN)/pip install --quiet --disable-pip-version-check 'torch==2.13.0'
-	$(BIN)/python -m seod.share.models.train_detectors
-	$(BIN)/python -m seod.share.models.train_policy
-	$(BIN)/python -m seod.share.models.model_cards
+	$(BIN)/python -m models.training.train_detectors
+	$(BIN)/python -m models.training.train_policy
+	$(BIN)/python -m models.training.model_cards
 
 # The replay reference (tests/data): a short recorded drive and seod's decisions on it. Re-run after
 # changing the models, the table or the loop on purpose, and review the diff of the decisions.

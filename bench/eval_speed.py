@@ -20,7 +20,8 @@ import resource
 import time
 from pathlib import Path
 
-from seod import evaluation as ev
+from seod_experiments import evaluation as ev
+
 from seod import strict_json
 from seod.config import load_config
 

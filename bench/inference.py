@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from seod.share.models.dataset import generate
+from seod_experiments.dataset import generate
 
 from seod import resources
 from seod.config import load_config

@@ -24,9 +24,9 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
+from seod_experiments import evaluation as ev
+from seod_experiments.closed_loop import simulate
 
-from seod import evaluation as ev
-from seod.closed_loop import simulate
 from seod.config import DEFAULT_CONFIG, SafetyConfig, load_config
 from seod.drivers import GroundTruth
 from seod.safety.expiration import (

@@ -16,11 +16,12 @@ from pathlib import Path
 import numpy as np
 
 from seod import resources
+from seod.adapters.telemetry import RerunTelemetry
 from seod.clock import VirtualClock
 from seod.config import load_config
 from seod.daemon import Seod
+from seod.records import NullTelemetry, Telemetry
 from seod.runtime import build_drivers, build_loop
-from seod.telemetry import NullTelemetry, RerunTelemetry, Telemetry
 
 TICKS = 450  # one 100 m drive at ~11 m/s
 

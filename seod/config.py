@@ -391,7 +391,7 @@ class DriverRef:
 
 @dataclass(frozen=True)
 class TelemetryConfig:
-    """Rerun recording of the run (seod.telemetry)."""
+    """Rerun recording of the run (seod.adapters.telemetry)."""
 
     rrd: Path | None = field(default=None, metadata=meta(doc="default .rrd file; --rrd overrides"))
 

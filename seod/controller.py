@@ -5,7 +5,7 @@ Two implementations behind one interface (`Controller.act(theta) -> Command`), p
 
 - `ClassicalController`: lane keeping plus obstacle avoidance on a lateral occupancy profile.
 - `NeuralController`: an MLP in ONNX (models/policy.onnx, behaviour-cloned from the classical one by
-  models/train_policy.py) on the same features, run by `seod.inference.OnnxRunner`.
+  models/training/train_policy.py) on the same features, run by `seod.inference.OnnxRunner`.
 
 Both see the world only through Θ. Every detector output is used with its age: its obstacle points
 and the camera's lane estimate are moved by the ego motion since the frame's capture (`Timed.motion`,

@@ -1,7 +1,7 @@
 """seod, the real-time daemon: SEO.md §5 every τ against the configured drivers.
 
 A small class in the style of openpilot's car daemon: `state_update()` reads the drivers (radar,
-camera, LiDAR, ground truth), then the tick itself is `seod.closed_loop.run_tick` — the one sequence
+camera, LiDAR, ground truth), then the tick itself is `seod.tick.run_tick` — the one sequence
 every closed loop runs (state update of the loop, π and Ψ with the command sent to the actuators, the
 window logic for Λ') — and `publish()` logs the tick and pets the watchdog; `step()` calls them in that
 order. Its drivers, telemetry, notifier and clock are constructor arguments, so tests inject real
@@ -20,7 +20,6 @@ from typing import Any
 
 from seod import strict_json
 from seod.clock import Clock, Ratekeeper
-from seod.closed_loop import run_tick
 from seod.drivers import (
     ActuatorSink,
     CameraFrame,
@@ -32,9 +31,10 @@ from seod.drivers import (
 )
 from seod.loop import SeoLoop
 from seod.realtime import Realtime
+from seod.records import NullTelemetry, RoadGeometry, Scene, Telemetry, TickRecord
 from seod.runtime import Drivers
 from seod.service import ServiceNotifier, SignalFlags
-from seod.telemetry import NullTelemetry, RoadGeometry, Scene, Telemetry, TickRecord
+from seod.tick import run_tick
 
 log = logging.getLogger(__name__)
 

@@ -28,10 +28,10 @@ from seod.config import Config
 from seod.drivers import ActuatorCommand, Frame, RadarScan
 from seod.energy import EnergyLedger
 from seod.inference import InferenceError
+from seod.records import TickRecord
 from seod.safety.memory import ObstacleMemory
 from seod.safety.road import RoadView
 from seod.scheduler import Decision, Scheduler, TickPlan
-from seod.telemetry import TickRecord
 
 log = logging.getLogger(__name__)
 

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from seod.clock import Clock
-from seod.config import Config, ConfigError, SafetyConfig
+from seod.config import Config, SafetyConfig
 from seod.controller import make_controller
 from seod.detectors import OnnxDetector
 from seod.drivers import (
@@ -24,12 +24,12 @@ from seod.drivers import (
 )
 from seod.energy import EnergyLedger, WifiRadio
 from seod.loop import Obstacles, OffloadPort, SeoLoop, Shielded
+from seod.records import RoadGeometry
 from seod.safety.expiration import true_delta_max
 from seod.safety.filter import SafetyFilter
 from seod.safety.model import beta_from_steering, cbf_condition, steering_from_beta
 from seod.safety.road import RoadView, keeps_road
 from seod.safety.table import ExpirationTable, default_table
-from seod.telemetry import RoadGeometry
 
 log = logging.getLogger(__name__)
 
@@ -224,25 +224,12 @@ def build_drivers(config: Config, clock: Clock, shared: dict[str, Any] | None = 
             raise TypeError(f"driver for {name} is not a sensor source: {type(driver).__name__}")
     if not isinstance(actuator, ActuatorSink):
         raise TypeError(f"actuator driver {config.actuator.driver!r} is not an actuator sink")
-    return Drivers(radar, sources, actuator, truth, context, road=road_geometry(config, truth))
+    return Drivers(radar, sources, actuator, truth, context, road=road_geometry(truth))
 
 
-def road_geometry(config: Config, truth: SensorSource | None) -> RoadGeometry | None:
+def road_geometry(truth: SensorSource | None) -> RoadGeometry | None:
     """The road the ground truth comes from: the truth driver's own (`road` attribute: the in-process
-    simulator, a recording), else the config's scenario (a separate plant runs it); None without a
-    ground truth (a real vehicle: no road is drawn)."""
-    if truth is None:
-        return None
+    simulator, a recording); None without one (a real vehicle: no road is drawn; a separate plant's
+    road comes from its scenario, `seod_sim.drivers.scenario_road`, which the daemon's start-up adds)."""
     road = getattr(truth, "road", None)
-    if isinstance(road, RoadGeometry):
-        return road
-    if config.scenario is None:
-        return None
-    from seod_sim.scenario import load_scenario  # the simulated world: only where there is one
-
-    try:
-        geometry: RoadGeometry = load_scenario(config.scenario).road_geometry()
-    except (ConfigError, OSError) as exc:  # only the drawing needs it: the plant reports its own error
-        log.warning("no road in the telemetry scene: %s", exc)
-        return None
-    return geometry
+    return road if isinstance(road, RoadGeometry) else None

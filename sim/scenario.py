@@ -28,7 +28,7 @@ from pathlib import Path
 
 from seod import resources
 from seod.config import ConfigError, build, in_range, load_yaml, meta, non_negative, positive
-from seod.telemetry import RoadGeometry
+from seod.records import RoadGeometry
 
 SCENARIO_DIR = resources.scenario_dir()
 

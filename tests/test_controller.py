@@ -117,7 +117,7 @@ def test_radar_objects_are_avoided_when_configured() -> None:
 
 
 def random_features(n: int, seed: int, config: ControllerConfig) -> np.ndarray:
-    from seod.share.models.policy_data import (
+    from seod_experiments.policy_data import (
         synthetic_features,  # torch-free: training is not a test dependency
     )
 

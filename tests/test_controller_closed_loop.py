@@ -1,4 +1,4 @@
-"""Closed loop on the simulator (seod.closed_loop): the committed detectors feed Θ, π drives, Ψ filters.
+"""Closed loop on the simulator (seod_experiments.closed_loop): the committed detectors feed Θ, π drives, Ψ filters.
 
 The §9 scenarios (0, 2 and 4 obstacles) on fixed seeds must be driven to the finish line without a
 collision and without leaving the road — with Ψ active and the detectors at full rate, and with Ψ
@@ -12,8 +12,8 @@ import dataclasses
 from typing import Literal
 
 import pytest
+from seod_experiments.closed_loop import DriveResult, simulate
 
-from seod.closed_loop import DriveResult, simulate
 from seod.config import Config, load_config
 from seod.detectors import OnnxDetector
 from seod.runtime import build_detectors

@@ -10,12 +10,12 @@ import pytest
 from seod_drivers.can_codec import CanCodec, RadarScanEncoder
 
 from seod import resources
+from seod.adapters.telemetry import RerunTelemetry, entity_paths, read_scalars
 from seod.clock import VirtualClock
 from seod.config import CanConfig, DriverRef, load_config
 from seod.daemon import Seod
 from seod.drivers import RadarObject, RadarScan
 from seod.runtime import build_drivers, build_loop
-from seod.telemetry import RerunTelemetry, entity_paths, read_scalars
 
 INPROCESS = resources.shipped_config("inprocess.yaml")
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from seod_experiments.decisions import DecisionLogWriter, compare, read_decisions
 
-from seod.decisions import DecisionLogWriter, compare, read_decisions
-from seod.telemetry import TickRecord
+from seod.records import TickRecord
 
 
 def records(gate_at: int = -1) -> list[TickRecord]:

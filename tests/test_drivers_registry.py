@@ -236,8 +236,8 @@ def test_radar_payload_keeps_objects() -> None:
 
 def test_a_daemon_style_loop_through_the_sim_drivers_reaches_the_end() -> None:
     """Algorithm-1-shaped loop on a VirtualClock: read frames, decide, send, advance τ."""
-    from seod_drivers.sim_drivers import SimWorld
     from seod_sim.autopilot import GroundTruthPolicy
+    from seod_sim.drivers import SimWorld
 
     ctx = context(scenario="straight_4", seed=8, autopilot=False)
     radar = create_driver("sim_radar", ctx)

@@ -9,9 +9,9 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from seod_experiments import evaluation as ev
 from seod_tools import eval as eval_cli
 
-from seod import evaluation as ev
 from seod.config import DEFAULT_CONFIG, load_config
 
 SUBSET = ["--runs", "1", "--obstacles", "2", "--tau-ms", "20", "--controls", "filtered", "--seed", "3"]

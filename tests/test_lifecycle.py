@@ -16,7 +16,7 @@ import pytest
 from seod_drivers.recording import RecordingReader
 from seod_tools.daemon import CLOSE_TIMEOUT_S, prepare_run_dir
 
-from seod.telemetry import entity_paths
+from seod.adapters.telemetry import entity_paths
 
 pytestmark = pytest.mark.integration
 

@@ -8,11 +8,11 @@ import numpy as np
 import onnx
 import pytest
 from onnx import TensorProto, helper, numpy_helper
+from seod_experiments.closed_loop import LazyFrames
 from seod_sim.scenario import load_scenario
 from seod_sim.world import Simulator
 
 from seod.clock import VirtualClock
-from seod.closed_loop import LazyFrames
 from seod.config import load_config
 from seod.detectors import OnnxDetector
 from seod.energy import EnergyLedger

@@ -5,11 +5,11 @@ from __future__ import annotations
 
 from typing import Any
 
+from seod_experiments.closed_loop import LazyFrames, simulate
 from seod_sim.scenario import load_scenario
 from seod_sim.world import Simulator
 
 from seod.clock import VirtualClock
-from seod.closed_loop import LazyFrames, simulate
 from seod.config import load_config
 from seod.runtime import build_detectors, build_loop
 

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import onnx
 import pytest
-from seod.share.models.dataset import CAMERA_SECTORS, LIDAR_SECTORS, Samples, generate, metrics, sector_labels
+from seod_experiments.dataset import CAMERA_SECTORS, LIDAR_SECTORS, Samples, generate, metrics, sector_labels
 
 from seod import resources
 from seod.detectors import OnnxDetector
@@ -109,7 +109,7 @@ def test_models_are_small_opset_17_files() -> None:
 
 def test_runtime_modules_do_not_import_torch(tmp_path: Path) -> None:
     code = (
-        "import sys, seod.aggregate, seod.controller, seod.detectors, seod_sim.world, seod.closed_loop, seod.evaluation;"
+        "import sys, seod.aggregate, seod.controller, seod.detectors, seod_sim.world, seod_experiments.closed_loop, seod_experiments.evaluation;"
         "from seod.config import load_config; from seod.controller import make_controller;"
         "make_controller(load_config().controller);"
         "sys.exit('torch' in sys.modules)"

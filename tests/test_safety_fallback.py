@@ -12,12 +12,12 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from seod_experiments.closed_loop import simulate
 from seod_sim.scenario import load_scenario
 from seod_sim.world import place_obstacles
 
 from seod import strict_json
 from seod.aggregate import Aggregate
-from seod.closed_loop import simulate
 from seod.config import ConfigError, SafetyConfig, load_config
 from seod.drivers import RadarObject, RadarScan
 from seod.runtime import TableSafety, build_detectors

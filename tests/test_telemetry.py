@@ -9,22 +9,20 @@ import numpy as np
 import pytest
 
 from seod import resources
-from seod.clock import VirtualClock
-from seod.config import load_config
-from seod.runtime import build_drivers
-from seod.scheduler import Decision
-from seod.telemetry import (
+from seod.adapters.telemetry import (
     DECISION_CODES,
     RerunTelemetry,
-    RoadGeometry,
-    Scene,
-    TickRecord,
     annotation_labels,
     blueprint_views,
     entity_paths,
     read_components,
     read_scalars,
 )
+from seod.clock import VirtualClock
+from seod.config import load_config
+from seod.records import RoadGeometry, Scene, TickRecord
+from seod.runtime import build_drivers
+from seod.scheduler import Decision
 
 ROAD = RoadGeometry(length_m=100.0, width_m=10.5, lanes=3, vehicle_length_m=4.6, vehicle_width_m=1.8)
 
@@ -169,9 +167,8 @@ pipelines:
 
 
 def test_an_unreadable_scenario_only_costs_the_road_drawing(tmp_path: Path) -> None:
-    from seod.runtime import road_geometry
+    from seod_sim.drivers import scenario_road
 
     config = load_config(resources.default_config())
     config = config.replace(scenario=tmp_path / "absent.yaml")
-    truth = object()  # a ground-truth driver without a road of its own (a separate plant)
-    assert road_geometry(config, truth) is None  # type: ignore[arg-type]
+    assert scenario_road(config) is None  # a ground-truth driver without a road (a separate plant)

@@ -152,7 +152,8 @@ def _run(
     summary_path: Path | None,
     this_run: str,
 ) -> int:
-    from seod.telemetry import NullTelemetry, RerunTelemetry, Telemetry
+    from seod.adapters.telemetry import RerunTelemetry
+    from seod.records import NullTelemetry, Telemetry
 
     if rrd:
         # Rerun converts line strips (the road, the scene) through numpy.ma, which numpy imports lazily:
@@ -211,6 +212,10 @@ def _run(
             drivers = build_drivers(config, clock)
         except DriverError as exc:
             _startup_failed(telemetry, closers, exc)
+        if drivers.road is None and drivers.ground_truth is not None:
+            from seod_sim.drivers import scenario_road  # a simulated world run by a separate plant
+
+            drivers.road = scenario_road(config)
         step("starting the loop")
         daemon = Seod.from_drivers(loop, drivers, clock, telemetry=telemetry, notifier=ServiceNotifier())
     except StartupInterrupted as stop:

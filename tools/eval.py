@@ -15,12 +15,12 @@ import sys
 import time
 from pathlib import Path
 
+from seod_experiments import evaluation as ev
+from seod_experiments.closed_loop import OUTCOMES
 from seod_tools import cli
 from tqdm import tqdm
 
-from seod import evaluation as ev
 from seod import strict_json
-from seod.closed_loop import OUTCOMES
 from seod.config import DEFAULT_CONFIG, Config, load_config
 
 CELL_OVERRIDES = (

@@ -2,7 +2,7 @@
 
     seo-replay DIR [--config F] [--out decisions.jsonl] [--force] [--ref reference.jsonl]
 
-The replay itself is `seod.replay`. The decision log goes to --out (default: decisions.jsonl in the
+The replay itself is `seod_experiments.replay`. The decision log goes to --out (default: decisions.jsonl in the
 current directory, never into the recording) and never over an existing file without --force. With
 --ref the log is compared with a reference, ignoring timing fields (like openpilot's process replay):
 any difference is printed and the exit code is 1. A damaged recording replays up to the damage, says
@@ -15,10 +15,9 @@ import argparse
 import sys
 from pathlib import Path
 
+from seod_experiments.decisions import compare, read_decisions
+from seod_experiments.replay import replay
 from seod_tools import cli
-
-from seod.decisions import compare, read_decisions
-from seod.replay import replay
 
 
 def parser() -> argparse.ArgumentParser:

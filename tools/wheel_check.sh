@@ -19,4 +19,6 @@ printf 'r,xi,beta,v\n10,3.0,0.0,10\n' > q.csv
 "$B/seod" --config "$("$B/python" -c 'import seod.resources as r; print(r.shipped_config("inprocess.yaml"))')" \
     --no-offload --duration-s 1 --summary-json summary.json > /dev/null
 test -s summary.json
+# The training code (models/training/, torch) is not in the wheel: only the models' data ships.
+"$B/python" -c 'import importlib.util as u, sys; sys.exit(any(u.find_spec(m) for m in ("seod.share.models.training", "seod.share.models.train_policy")))'
 echo "wheel-check: ok"

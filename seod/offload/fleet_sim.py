@@ -79,7 +79,7 @@ def offload_config(config: Config) -> Config:
 def record_drive(config: Config, seed: int, max_s: float = 30.0) -> DriveTrace:
     """One drive exactly as a fleet vehicle drives it — the daemon (`Seod`) over the config's in-process
     simulator drivers with their seed, gating — on a virtual clock, with Δmax probed every tick."""
-    from seod_drivers.sim_drivers import WORLD_KEY
+    from seod_sim.drivers import WORLD_KEY
 
     from seod.daemon import Seod
     from seod.runtime import build_drivers, build_loop

@@ -3,11 +3,11 @@
 Data: seeded random situations in the lane frame — 0 to 4 obstacles ahead or just behind, anywhere
 across the usable width, the ego anywhere across it at a heading of up to ±0.35 rad and 6–16 m/s —
 turned into the controller's features by seod.controller.occupancy_profile and labelled with
-seod.controller.classical_command (models/policy_data.py); then one DAgger round: the states the
-exported policy visits in closed loop (seod.closed_loop) on the §9 scenarios (with the detectors and Ψ, half the runs
+seod.controller.classical_command (experiments/policy_data.py); then one DAgger round: the states the
+exported policy visits in closed loop (seod_experiments.closed_loop) on the §9 scenarios (with the detectors and Ψ, half the runs
 with steering perturbations), labelled by the classical law, are added and the policy fine-tuned.
 
-    .venv/bin/python -m seod.share.models.train_policy [--samples N] [--epochs E] [--out models/policy.onnx]
+    .venv/bin/python -m models.training.train_policy [--samples N] [--epochs E] [--out models/policy.onnx]
 """
 
 from __future__ import annotations
@@ -22,10 +22,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from seod_experiments.closed_loop import simulate
+from seod_experiments.policy_data import labels, synthetic_features
 from torch import nn
 
 from seod.aggregate import Theta
-from seod.closed_loop import simulate
 from seod.config import DEFAULT_CONFIG, Config, ControllerConfig, load_config
 from seod.controller import EXTRA_FEATURES, feature_count, features
 from seod.drivers import ActuatorCommand
@@ -33,7 +34,6 @@ from seod.loop import ControllerPort
 from seod.runtime import build_detectors
 
 from .common import MODELS_DIR, export, seed_all, train
-from .policy_data import labels, synthetic_features
 
 HIDDEN = 96
 
@@ -102,7 +102,7 @@ class Perturbed:
 def dagger_states(
     policy_path: Path, detector_dir: Path, base: Config, runs: int, seed: int
 ) -> np.ndarray:
-    """Features of the states the policy visits in closed loop (seod.closed_loop: Ψ on, the detectors
+    """Features of the states the policy visits in closed loop (seod_experiments.closed_loop: Ψ on, the detectors
     in `detector_dir` at full rate), with seeded steering perturbations so that it also sees how to
     recover."""
     config = base.replace(

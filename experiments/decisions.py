@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from seod import strict_json
-from seod.telemetry import TickRecord
+from seod.records import TickRecord
 
 FORMAT = "seod-decisions/1"
 

@@ -1,10 +1,8 @@
 """The one closed loop: Algorithm 1 (`SeoLoop`) driving a world, tick by tick.
 
-`run_tick` is the single sequence every caller runs — state_update, controls_update, send the command,
-optimize_update — used by the daemon (`Seod.step`, real drivers, real or virtual clock) and by every
-simulated drive here (evaluation, DAgger training, tests). `ClosedLoop` steps a `World` (the simulator,
-`seod_sim.world.Simulator`, or anything with the same small interface) in lock-step with a
-`VirtualClock`: the loop's command is held for one τ, the clock advances by τ, the radar scans and the
+Every tick is `seod.tick.run_tick`, the sequence the daemon runs too. `ClosedLoop` steps a `World`
+(the simulator, `seod_sim.world.Simulator`, or anything with the same small interface) in lock-step
+with a `VirtualClock`: the loop's command is held for one τ, the clock advances by τ, the radar scans and the
 frames the models ask for come from the world. Camera and LiDAR frames are rendered lazily, only when a
 model actually needs its sample (`LazyFrames`; a gated sample is never looked at), which changes no
 decision and saves most of the rendering.
@@ -31,27 +29,14 @@ from seod.config import Config
 from seod.drivers import ActuatorCommand, Frame, GroundTruth, RadarScan
 from seod.energy import EnergyLedger
 from seod.loop import ControllerPort, SeoLoop
+from seod.records import TickRecord
 from seod.safety.model import barrier
 from seod.safety.table import ExpirationTable
 from seod.scheduler import TickPlan
-from seod.telemetry import TickRecord
+from seod.tick import run_tick
 
 Outcome = Literal["finished", "stopped", "collided", "off_road", "timed_out"]
 OUTCOMES: tuple[Outcome, ...] = ("finished", "stopped", "collided", "off_road", "timed_out")
-
-
-def run_tick(
-    loop: SeoLoop,
-    radar: RadarScan | None,
-    frames: Mapping[str, Frame],
-    send: Callable[[ActuatorCommand], None],
-    *,
-    critical_fault: bool = False,
-) -> tuple[TickPlan, TickRecord]:
-    """One iteration of Algorithm 1: x ← radar; u' ← Ψ(π(Θ)) sent at once; then the window logic."""
-    loop.state_update(radar, frames, critical_fault=critical_fault)
-    send(loop.controls_update())
-    return loop.optimize_update()
 
 
 # --- the world ---------------------------------------------------------------------------------------

@@ -37,13 +37,14 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 import rerun as rr
 import rerun.blueprint as rrb
 
+from seod.records import RoadGeometry, Scene, TickRecord
 from seod.scheduler import Decision
 
 # Stable codes: never renumber one; a new decision gets the next free code (and a test fails until it has one).
@@ -85,64 +86,6 @@ def decision_annotations() -> rr.AnnotationContext:
             for name, code in DECISION_CODES.items()
         ]
     )
-
-
-@dataclass(frozen=True)
-class RoadGeometry:
-    """The road and the ego body, for drawing the scene true to size (from the scenario)."""
-
-    length_m: float
-    width_m: float
-    lanes: int = 1
-    vehicle_length_m: float = 4.6
-    vehicle_width_m: float = 1.8
-
-
-@dataclass
-class TickRecord:
-    """What one tick did: the loop's output for telemetry and decision logs."""
-
-    tick: int
-    time_s: float
-    window: int
-    window_tick: int
-    delta_max_ticks: int
-    new_window: bool
-    stale: bool
-    decisions: dict[str, str]
-    delta_max_s: float | None = None  # set on ticks where a window started
-    steering_desired_rad: float = 0.0
-    steering_rad: float = 0.0
-    throttle: float = 0.0
-    brake: float = 0.0
-    intervened: bool = False
-    barrier_h: list[float] = field(default_factory=list)
-    energy_seo_j: dict[str, float] = field(default_factory=dict)  # cumulative
-    energy_baseline_j: dict[str, float] = field(default_factory=dict)  # cumulative
-    inference_ms: dict[str, float] = field(default_factory=dict)
-    offload_ms: dict[str, float] = field(default_factory=dict)
-    tick_ms: float = 0.0
-    lag_ms: float = 0.0
-
-    # Fields that depend on wall time: a replay comparison ignores them (like openpilot's process replay).
-    TIMING_FIELDS = ("tick_ms", "lag_ms", "inference_ms", "offload_ms", "time_s")
-
-    def as_dict(self, *, timing: bool = True) -> dict[str, Any]:
-        data = {k: v for k, v in self.__dict__.items()}
-        if not timing:
-            for key in self.TIMING_FIELDS:
-                data.pop(key, None)
-        return data
-
-
-@dataclass(frozen=True)
-class Scene:
-    """The world for drawing: ego pose, obstacles (x, y, radius) and, when known, the road."""
-
-    ego_xy: tuple[float, float]
-    ego_yaw: float
-    obstacles: Sequence[tuple[float, float, float]]
-    road: RoadGeometry | None = None
 
 
 def blueprint(models: Sequence[str] = ()) -> rrb.Blueprint:
@@ -188,29 +131,6 @@ def _series_name(path: str) -> str:
     if parts[0] == "safety" and parts[1] == "h":
         return f"h obstacle {parts[2]}"
     return "/".join(parts[1:]) or path
-
-
-class Telemetry(Protocol):
-    def log_tick(
-        self, record: TickRecord, scene: Scene | None = None, image: npt.NDArray[np.uint8] | None = None
-    ) -> None: ...
-
-    def event(self, tick: int, text: str, level: str = "WARN") -> None: ...
-
-    def close(self) -> None: ...
-
-
-class NullTelemetry:
-    def log_tick(
-        self, record: TickRecord, scene: Scene | None = None, image: npt.NDArray[np.uint8] | None = None
-    ) -> None:
-        pass
-
-    def event(self, tick: int, text: str, level: str = "WARN") -> None:
-        pass
-
-    def close(self) -> None:
-        pass
 
 
 @dataclass

@@ -1,6 +1,6 @@
 """Train the camera and LiDAR detectors on simulator frames and export them to ONNX (opset 17).
 
-    .venv/bin/python -m models.train_detectors [--train N] [--epochs E] [--only camera|lidar] [--out-dir D]
+    .venv/bin/python -m models.training.train_detectors [--train N] [--epochs E] [--only camera|lidar] [--out-dir D]
 
 Writes models/<name>.onnx, models/<name>.json (held-out metrics, read back by the tests) and the
 model card models/<name>.md. Seeded: the same arguments give the same data and the same training.
@@ -16,10 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from torch import nn
-
-from .common import MODELS_DIR, export, seed_all, train
-from .dataset import (
+from seod_experiments.dataset import (
     CAMERA_SECTORS,
     LIDAR_SECTORS,
     Samples,
@@ -28,6 +25,9 @@ from .dataset import (
     metrics,
     sector_labels,
 )
+from torch import nn
+
+from .common import MODELS_DIR, export, seed_all, train
 from .detectors import CameraDetector, LidarDetector
 
 HELD_OUT_SEED = 1_000_003

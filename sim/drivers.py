@@ -10,11 +10,14 @@ daemon without an actuator pipeline still gets a moving vehicle.
 Options (the first driver created in a process sets up the world): ``scenario`` (path or name;
 default: config `scenario:`, else straight_0), ``seed``, ``dt_ms`` (default: τ), ``autopilot``
 (default true).
+
+`scenario_road` is the road of a world run elsewhere (a separate plant), for drawing the scene.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
 from collections import deque
 from collections.abc import Callable
@@ -25,8 +28,11 @@ from seod_sim.scenario import load_scenario
 from seod_sim.world import SENSORS, Simulator
 
 from seod.clock import Clock
+from seod.config import Config, ConfigError
 from seod.drivers import ActuatorCommand, DriverContext, DriverStatus, Frame
-from seod.telemetry import RoadGeometry
+from seod.records import RoadGeometry
+
+log = logging.getLogger(__name__)
 
 WORLD_KEY = "sim_world"
 STREAMS = (*SENSORS, "truth")
@@ -147,3 +153,15 @@ create_truth = _source("truth")
 
 def create_actuator(context: DriverContext) -> SimActuator:
     return SimActuator(world(context))
+
+
+def scenario_road(config: Config) -> RoadGeometry | None:
+    """The road of the config's scenario, which a separate plant runs; None without one or when it
+    cannot be read (only the drawing needs it: the plant reports its own error)."""
+    if config.scenario is None:
+        return None
+    try:
+        return load_scenario(config.scenario).road_geometry()
+    except (ConfigError, OSError) as exc:
+        log.warning("no road in the telemetry scene: %s", exc)
+        return None

@@ -10,7 +10,7 @@ import numpy as np
 import torch
 from torch import nn
 
-MODELS_DIR = Path(__file__).resolve().parent
+MODELS_DIR = Path(__file__).resolve().parent.parent  # models/: the .onnx files and their cards
 OPSET = 17
 
 

@@ -2,8 +2,8 @@
 
 The recorded radar (decoded from can.log) and camera/LiDAR frames (sensors.mcap) feed the daemon's
 own loop — the `Seod` class with replay drivers and a VirtualClock, so every tick runs
-`seod.closed_loop.run_tick` like the daemon does — and every tick's decisions are written to a
-decision log (`seod.decisions`). Offloading runs on the virtual edge (seeded channel model), so a
+`seod.tick.run_tick` like the daemon does — and every tick's decisions are written to a
+decision log (`seod_experiments.decisions`). Offloading runs on the virtual edge (seeded channel model), so a
 replay is deterministic. The actuator sink keeps seod's commands and drives nothing.
 """
 
@@ -15,11 +15,11 @@ from pathlib import Path
 from typing import Any
 
 from seod_drivers.recording import RecordingReader
+from seod_experiments.decisions import DecisionLogTelemetry
 
 from seod.clock import VirtualClock
 from seod.config import Config, DriverRef, load_config
 from seod.daemon import Seod
-from seod.decisions import DecisionLogTelemetry
 from seod.detectors import OnnxDetector
 from seod.drivers import ActuatorCommand, DriverContext, DriverStatus, register
 from seod.energy import EnergyLedger

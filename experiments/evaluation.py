@@ -1,6 +1,6 @@
 """The experiment protocol of SEO.md §9 in virtual time, on the daemon's own loop code.
 
-One *run* = one 100 m drive of the simulator through `seod.closed_loop.ClosedLoop` (the real ONNX
+One *run* = one 100 m drive of the simulator through `seod_experiments.closed_loop.ClosedLoop` (the real ONNX
 detectors and controller, Ψ and the table T, and — for offloading — the virtual edge with the seeded
 Rayleigh channel) on a `VirtualClock`, with the configuration of its cell.
 
@@ -32,7 +32,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from seod.closed_loop import OUTCOMES, Outcome, simulate
+from seod_experiments.closed_loop import OUTCOMES, Outcome, simulate
+
 from seod.config import Config, Optimization, SafetyConfig, check_window
 from seod.detectors import OnnxDetector
 from seod.energy import EnergyLedger, ModelEnergy

@@ -1,6 +1,6 @@
 """The detector networks (torch: training only; the runtime runs their ONNX export).
 
-Both output, per angular sector of their layout (models/dataset.py: CAMERA_SECTORS, LIDAR_SECTORS):
+Both output, per angular sector of their layout (experiments/dataset.py: CAMERA_SECTORS, LIDAR_SECTORS):
 presence (probability), range_m (nearest obstacle centre, m) and bearing_rad; the camera also `lane`
 (offset from the road centre in m, heading relative to the road in rad).
 """
@@ -11,9 +11,8 @@ import math
 
 import numpy as np
 import torch
+from seod_experiments.dataset import SectorLayout
 from torch import nn
-
-from .dataset import SectorLayout
 
 LANE_SCALE = (4.0, 0.3)  # typical magnitudes of offset (m) and heading (rad): the lane head's units
 CROP_TOP = 16  # camera rows above this are sky for any pose on the road (horizon at row 20)
