@@ -14,6 +14,7 @@ worker is alive, and STOPPING=1.
 from __future__ import annotations
 
 import argparse
+import resource
 import dataclasses
 import logging
 import time
@@ -143,7 +144,19 @@ def main(argv: list[str] | None = None) -> int:
     return cli.run(parser(), serve, argv)
 
 
+def raise_file_limit() -> tuple[int, int]:
+    """Soft RLIMIT_NOFILE up to the hard limit (issue 23): Zenoh's TLS acceptor leaves churned
+    connections in CLOSE-WAIT, and at the usual soft limit of 1,024 a burst of connect+close from
+    anyone on the host locks every vehicle out for minutes. Returns the limits before."""
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    target = hard if hard != resource.RLIM_INFINITY else 1 << 20
+    if soft != resource.RLIM_INFINITY and soft < target:
+        resource.setrlimit(resource.RLIMIT_NOFILE, (target, hard))
+    return soft, hard
+
+
 def serve(args: argparse.Namespace) -> int:
+    raise_file_limit()
     try:
         config = load_config(args.config or DEFAULT_CONFIG)
         edge_id = check_name(args.id or config.offload.edge_id, "--id")
