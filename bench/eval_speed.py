@@ -20,7 +20,12 @@ import resource
 import time
 from pathlib import Path
 
-from seod_experiments import evaluation as ev
+from seod_experiments.closed_loop import OUTCOMES
+from seod_experiments.executors import default_workers, process_map, serial_map
+from seod_experiments.grid import EvaluationGrid
+from seod_experiments.plots import plot
+from seod_experiments.report import markdown_tables, results_document, summarise
+from seod_experiments.runs import RunJob, run_grid
 
 from seod import strict_json
 from seod.config import load_config
@@ -38,25 +43,25 @@ def main() -> dict[str, object]:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", type=Path, default=None, help="also write the protocol's results here")
     args = parser.parse_args()
-    workers = ev.default_workers()
+    workers = default_workers()
     base = load_config()
-    protocol = ev.Protocol(runs=RUNS)
+    protocol = EvaluationGrid(runs=RUNS)
     specs = protocol.specs()
     sample = specs[:: max(1, len(specs) // 24)][:24]
-    job = ev.RunJob(base)
+    job = RunJob(base)
     start, cpu0 = time.perf_counter(), cpu_s()
-    list(ev.serial_map(job, sample))
+    list(serial_map(job, sample))
     serial_wall = time.perf_counter() - start
     serial_rate = len(sample) / serial_wall
     serial_cpu = cpu_s() - cpu0
 
     start, cpu0 = time.perf_counter(), cpu_s()
-    results = ev.run_protocol(protocol, base, ev.process_map(workers) if workers > 1 else ev.serial_map)
+    results = run_grid(protocol, base, process_map(workers) if workers > 1 else serial_map)
     wall = time.perf_counter() - start
     cpu = cpu_s() - cpu0
     sim_s = sum(r.sim_s for r in results)
-    cells = ev.summarise(results)
-    outcomes = {o: sum(c.outcomes[o] for c in cells) for o in ev.OUTCOMES}
+    cells = summarise(results)
+    outcomes = {o: sum(c.outcomes[o] for c in cells) for o in OUTCOMES}
     filtered = [c for c in cells if c.control == "filtered"]
     result: dict[str, object] = {
         "wall_s": round(wall, 1),
@@ -85,10 +90,10 @@ def main() -> dict[str, object]:
     )
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
-        document = ev.results_document(protocol, base, cells, results)
+        document = results_document(protocol, base, cells, results)
         (args.out / "results.json").write_text(strict_json.dumps(document, indent=1, sort_keys=True) + "\n")
-        (args.out / "tables.md").write_text(ev.markdown_tables(cells, [p.name for p in base.optimizable]))
-        ev.plot(cells, args.out)
+        (args.out / "tables.md").write_text(markdown_tables(cells, [p.name for p in base.optimizable]))
+        plot(cells, args.out)
         print(f"wrote {args.out}/results.json, tables.md and plots")
     print(json.dumps(result))
     return result

@@ -24,8 +24,8 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
-from seod_experiments import evaluation as ev
 from seod_experiments.closed_loop import simulate
+from seod_experiments.grid import MAX_SIM_S, EvaluationGrid, RunSpec, variant
 
 from seod.config import DEFAULT_CONFIG, SafetyConfig, load_config
 from seod.drivers import GroundTruth
@@ -72,17 +72,17 @@ def _direct_chunk(args: tuple[np.ndarray, np.ndarray, np.ndarray, SafetyConfig])
     return np.where(np.isinf(s) & ~never_unsafe_np(r, xi, beta, cfg), far.horizon_m, s)
 
 
-def _drive_states(spec: ev.RunSpec) -> np.ndarray:
+def _drive_states(spec: RunSpec) -> np.ndarray:
     """(r, ξ, β, v) of every obstacle at every tick of one protocol drive, from the ground truth."""
     base = load_config(_CONFIG[0])
-    config = ev.variant(base, spec)
+    config = variant(base, spec)
     rows: list[tuple[float, float, float, float]] = []
 
     def observe(_loop: object, _plan: object, _record: object, truth: GroundTruth) -> None:
         beta = beta_from_steering(truth.steering_rad)
         rows.extend((o.r, o.xi, beta, truth.speed_mps) for o in truth.obstacles)
 
-    simulate(config, f"straight_{spec.obstacles}", spec.seed, observers=[observe], max_time_s=ev.MAX_SIM_S)
+    simulate(config, f"straight_{spec.obstacles}", spec.seed, observers=[observe], max_time_s=MAX_SIM_S)
     return np.array(rows, dtype=np.float64).reshape(-1, 4)
 
 
@@ -91,7 +91,7 @@ _CONFIG: list[Path] = [DEFAULT_CONFIG]
 
 def protocol_states(drives: int, config: Path) -> tuple[np.ndarray, ...]:
     _CONFIG[0] = config
-    protocol = ev.Protocol(methods=["gating"], expirations=["path"], runs=drives)
+    protocol = EvaluationGrid(methods=["gating"], expirations=["path"], runs=drives)
     with ProcessPoolExecutor(max_workers=2) as pool:
         parts = list(pool.map(_drive_states, protocol.specs()))
     rows = np.concatenate(parts) if parts else np.zeros((0, 4))
@@ -201,7 +201,7 @@ def main() -> int:
         "lipschitz": sweep(tables["lipschitz"], d_lip, driven, cfg),
     }
     print(
-        f"sweep over every state of {len(ev.Protocol(methods=['gating'], expirations=['path'], runs=args.drives).specs())} "
+        f"sweep over every state of {len(EvaluationGrid(methods=['gating'], expirations=['path'], runs=args.drives).specs())} "
         f"protocol drives: {dr.size:,} states ({time.monotonic() - start:.1f} s)"
     )
     report(drives)

@@ -24,7 +24,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from seod.config import Config
+from seod.config import Config, yaml_fields
 from seod.offload.edges import jain_index
 
 
@@ -35,7 +35,7 @@ class FleetError(ValueError):
 def config_document(value: Any) -> Any:
     """A loaded config as plain YAML data (every path absolute), for a derived file anywhere."""
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        return {f.name: config_document(getattr(value, f.name)) for f in dataclasses.fields(value) if f.init}
+        return {name: config_document(getattr(value, name)) for name in yaml_fields(type(value))}
     if isinstance(value, Path):  # a default relative to the working directory stays so, made explicit
         return str(value if value.is_absolute() else value.absolute())
     if isinstance(value, (list, tuple)):

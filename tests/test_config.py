@@ -113,3 +113,32 @@ def test_extends_outside_the_directory_is_an_error(tree: Path) -> None:
     variant = tree.parent / "variant.yaml"
     variant.write_text("extends: ../elsewhere/default.yaml\n")
     assert "extends: expected the name of a config file in the same directory" in error_of(variant)
+
+
+def test_the_derived_fields_are_not_keys_of_a_file(tree: Path) -> None:
+    mutate(tree, lambda d: d.update(source="elsewhere.yaml"))
+    message = error_of(tree)
+    assert message.startswith(f"{tree}: source: expected one of the keys vehicle, pipelines")
+    assert "platform_profile" not in message and message.endswith("got 'an unknown key'")
+
+
+def test_the_variants_change_only_what_they_name() -> None:
+    base = load_config()
+    camera, lidar = (base.pipeline(n) for n in ("camera", "lidar"))
+    slower = base.with_tau(25.0)
+    assert slower.runtime.tau_ms == 25.0 and slower.pipeline("lidar").period_ms == lidar.period_ms
+    assert slower.runtime.max_window == base.runtime.max_window
+    scaled = base.with_tau(25.0, scale_periods=True)
+    assert [scaled.period_ticks(p) for p in scaled.pipelines] == [base.period_ticks(p) for p in base.pipelines]
+    assert scaled.pipeline("lidar").period_ms == pytest.approx(lidar.period_ms * 1.25)
+    gated = base.with_optimization("gating")
+    assert {p.name: p.optimization for p in gated.pipelines} == {
+        p.name: "gating" if p.subset == "optimizable" else p.optimization for p in base.pipelines
+    }
+    seeded = base.with_driver_options({"seed": 7}, pipelines=["camera"])
+    assert seeded.pipeline("camera").driver_options == {**camera.driver_options, "seed": 7}
+    assert seeded.pipeline("lidar").driver_options == lidar.driver_options
+    assert base.pipeline("camera").driver_options == camera.driver_options, "the base is not changed"
+    for variant in (slower, scaled, gated, seeded):
+        assert variant.source == base.source and variant.platform_profile is base.platform_profile
+        assert variant.sensor_sheets is base.sensor_sheets

@@ -33,13 +33,8 @@ def setup(
     filtered: bool = True,
     kind: Literal["classical", "neural"] = "neural",
 ) -> Config:
-    base = load_config()
-    pipelines = [
-        dataclasses.replace(p, optimization=optimization) if p.subset == "optimizable" else p
-        for p in base.pipelines
-    ]
+    base = load_config().with_optimization(optimization)
     return base.replace(
-        pipelines=pipelines,
         safety=dataclasses.replace(base.safety, filtered=filtered),
         controller=dataclasses.replace(base.controller, kind=kind),
     )

@@ -9,7 +9,10 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from seod_experiments import evaluation as ev
+from seod_experiments.executors import dask_map
+from seod_experiments.grid import EvaluationGrid
+from seod_experiments.runs import run_grid
+from seod_experiments.sensor_gating import sensor_gating_table
 from seod_tools import eval as eval_cli
 
 from seod.config import DEFAULT_CONFIG, load_config
@@ -105,22 +108,22 @@ def test_a_cell_whose_table_cannot_load_is_refused_before_any_drive(
 
 def test_dask_backend_gives_the_local_results() -> None:
     distributed = pytest.importorskip("distributed")
-    protocol = ev.Protocol(
+    protocol = EvaluationGrid(
         taus_ms=[20.0], controls=["filtered"], obstacles=[0], methods=["gating"], expirations=["path"], runs=1
     )
     base = load_config()
-    local = ev.run_protocol(protocol, base)
+    local = run_grid(protocol, base)
     with distributed.LocalCluster(
         n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
     ) as cluster:
-        remote = ev.run_protocol(protocol, base, ev.dask_map(cluster.scheduler_address))
+        remote = run_grid(protocol, base, dask_map(cluster.scheduler_address))
     assert [r.as_dict() for r in remote] == [r.as_dict() for r in local]
 
 
 def test_sensor_gating_matches_the_hand_calculation() -> None:
     config = load_config()
     tau = config.runtime.tau_s
-    rows = {(r["sensor"], r["period_ticks"]): r for r in ev.sensor_gating_table(config, window=4)}
+    rows = {(r["sensor"], r["period_ticks"]): r for r in sensor_gating_table(config, window=4)}
     t_n, p_n = 0.016211, 7.0  # PX2 (SEO.md §6)
     sheets = {"camera": (1.9, 0.0), "radar": (21.6, 2.4), "lidar": (9.6, 2.4)}
     for (sensor, period), row in rows.items():

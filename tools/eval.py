@@ -10,13 +10,26 @@ seo-eval fleet [--vehicles 1 8 64 256] [--edges 1 4] [--json]   (seod_tools.eval
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 import time
 from pathlib import Path
 
-from seod_experiments import evaluation as ev
 from seod_experiments.closed_loop import OUTCOMES
+from seod_experiments.executors import Mapper, dask_map, default_workers, process_map, serial_map
+from seod_experiments.grid import (
+    CONTROLS,
+    EXPIRATIONS,
+    OBSTACLES,
+    TAUS_MS,
+    TECHNIQUES,
+    EvaluationGrid,
+    RunSpec,
+    variant,
+)
+from seod_experiments.plots import plot
+from seod_experiments.report import markdown_tables, results_document, summarise
+from seod_experiments.runs import check_variant, run_grid
+from seod_experiments.sensor_gating import sensor_gating_table
 from seod_tools import cli
 from tqdm import tqdm
 
@@ -56,26 +69,26 @@ def _protocol_parser() -> argparse.ArgumentParser:
         "--runs", type=cli.positive_int, default=25, help="drives per cell, seeds S … S+N−1 (default 25)"
     )
     p.add_argument(
-        "--obstacles", type=_non_negative_int, nargs="+", default=list(ev.OBSTACLES), help="obstacle counts"
+        "--obstacles", type=_non_negative_int, nargs="+", default=list(OBSTACLES), help="obstacle counts"
     )
     p.add_argument(
-        "--methods", nargs="+", choices=ev.METHODS, default=list(ev.METHODS), help="Λ' optimizations"
+        "--methods", nargs="+", choices=TECHNIQUES, default=list(TECHNIQUES), help="Λ' optimizations"
     )
     p.add_argument(
-        "--controls", nargs="+", choices=ev.CONTROLS, default=list(ev.CONTROLS), help="Ψ on (filtered) or off"
+        "--controls", nargs="+", choices=CONTROLS, default=list(CONTROLS), help="Ψ on (filtered) or off"
     )
     p.add_argument(
-        "--expiration", nargs="+", choices=ev.EXPIRATIONS, default=list(ev.EXPIRATIONS),
+        "--expiration", nargs="+", choices=EXPIRATIONS, default=list(EXPIRATIONS),
         help="Δmax methods compared side by side (default: all three)",
     )  # fmt: skip
     p.add_argument(
-        "--tau-ms", type=cli.positive_float, nargs="+", default=list(ev.TAUS_MS), help="tick periods τ (ms)"
+        "--tau-ms", type=cli.positive_float, nargs="+", default=list(TAUS_MS), help="tick periods τ (ms)"
     )
     p.add_argument("--seed", type=int, default=0, help="first seed; every cell runs the same seeds")
     p.add_argument(
         "--backend", choices=("process", "dask", "serial"), default="process", help="where drives run"
     )
-    p.add_argument("--workers", type=cli.positive_int, default=ev.default_workers(), help="worker processes")
+    p.add_argument("--workers", type=cli.positive_int, default=default_workers(), help="worker processes")
     p.add_argument("--scheduler", default=None, help="Dask scheduler address (with --backend dask)")
     return p
 
@@ -95,19 +108,19 @@ def _sensor_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _mapper(args: argparse.Namespace) -> ev.Mapper:
+def _mapper(args: argparse.Namespace) -> Mapper:
     if args.backend == "dask":
         if not args.scheduler:
             raise cli.UsageError("--backend dask needs --scheduler ADDR")
-        return ev.dask_map(args.scheduler)
+        return dask_map(args.scheduler)
     if args.backend == "process" and args.workers > 1:
-        return ev.process_map(args.workers)
-    return ev.serial_map
+        return process_map(args.workers)
+    return serial_map
 
 
 def run_protocol(args: argparse.Namespace) -> int:
     base = load_config(args.config)
-    protocol = ev.Protocol(
+    protocol = EvaluationGrid(
         taus_ms=args.tau_ms,
         controls=args.controls,
         obstacles=args.obstacles,
@@ -119,16 +132,16 @@ def run_protocol(args: argparse.Namespace) -> int:
     check_cells(base, protocol)
     start = time.perf_counter()
     with tqdm(total=len(protocol.specs()), desc="seo-eval", unit="run", file=sys.stderr) as bar:
-        results = ev.run_protocol(protocol, base, _mapper(args), bar.update)
+        results = run_grid(protocol, base, _mapper(args), bar.update)
     wall = time.perf_counter() - start
-    cells = ev.summarise(results)
+    cells = summarise(results)
     args.out.mkdir(parents=True, exist_ok=True)
-    document = ev.results_document(protocol, base, cells, results)
+    document = results_document(protocol, base, cells, results)
     (args.out / "results.json").write_text(strict_json.dumps(document, indent=1, sort_keys=True) + "\n")
     models = [p.name for p in base.optimizable]
-    tables = ev.markdown_tables(cells, models)
+    tables = markdown_tables(cells, models)
     (args.out / "tables.md").write_text(tables)
-    plots = ev.plot(cells, args.out)
+    plots = plot(cells, args.out)
     print(tables)
     counts = {o: sum(c.outcomes[o] for c in cells) for o in OUTCOMES}
     print(f"{len(results)} drives ({counts}), {wall:.1f} s wall")
@@ -136,30 +149,30 @@ def run_protocol(args: argparse.Namespace) -> int:
     return 0
 
 
-def check_cells(base: Config, protocol: ev.Protocol) -> None:
+def check_cells(base: Config, protocol: EvaluationGrid) -> None:
     """Fail before the first drive if a cell's variant of the config is not usable (e.g. its table)."""
     for cell in protocol.cells():
-        spec = ev.RunSpec(*cell, seed=protocol.seed)  # type: ignore[arg-type]
-        ev.check_variant(ev.variant(base, spec))
+        spec = RunSpec(*cell, seed=protocol.seed)  # type: ignore[arg-type]
+        check_variant(variant(base, spec))
 
 
 def run_sensor_gating(args: argparse.Namespace) -> int:
     config = load_config(args.config)
-    config = config.replace(runtime=dataclasses.replace(config.runtime, tau_ms=args.tau_ms))
+    config = config.with_tau(args.tau_ms)
     run_windows = None
     if args.runs:
-        protocol = ev.Protocol(
+        protocol = EvaluationGrid(
             taus_ms=[args.tau_ms],
             controls=["filtered"],
-            obstacles=list(ev.OBSTACLES),
+            obstacles=list(OBSTACLES),
             methods=["gating"],
             expirations=["path"],
             runs=args.runs,
             seed=args.seed,
         )
-        results = ev.run_protocol(protocol, load_config(args.config), ev.process_map(ev.default_workers()))
+        results = run_grid(protocol, load_config(args.config), process_map(default_workers()))
         run_windows = [d for r in results for d in r.window_delta_max]
-    rows = ev.sensor_gating_table(config, args.window, run_windows)
+    rows = sensor_gating_table(config, args.window, run_windows)
     if args.json:
         print(strict_json.dumps(rows))
     else:

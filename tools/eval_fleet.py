@@ -15,20 +15,18 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from seod_experiments.executors import Mapper, dask_map, default_workers, process_map
 from seod_tools import cli
 
 from seod.config import load_config
 from seod.offload import fleet_sim
 from seod.resources import portable_name
-
-Mapper = Callable[[Callable[[Any], Any], list[Any]], Iterable[Any]]
 
 
 def parser() -> argparse.ArgumentParser:
@@ -64,7 +62,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--workers",
         type=cli.positive_int,
-        default=max(1, min(len(os.sched_getaffinity(0)), 8)),
+        default=default_workers(),
         help="worker processes",
     )
     p.add_argument("--scheduler", default=None, help="Dask scheduler address (with --backend dask)")
@@ -73,48 +71,11 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
-def _process_map(workers: int) -> Mapper:
-    def mapper(fn: Callable[[Any], Any], items: list[Any]) -> Iterable[Any]:
-        import multiprocessing
-
-        with multiprocessing.get_context("fork").Pool(workers) as pool:
-            yield from pool.imap(fn, items, chunksize=1)
-
-    return mapper
-
-
-def _dask_map(workers: int, scheduler: str | None) -> Mapper:
-    def mapper(fn: Callable[[Any], Any], items: list[Any]) -> Iterable[Any]:
-        from distributed import Client, LocalCluster
-
-        if scheduler is not None:
-            client = Client(scheduler)  # type: ignore[no-untyped-call]
-            cluster = None
-        else:  # loopback only, no dashboard listener
-            cluster = LocalCluster(  # type: ignore[no-untyped-call]
-                n_workers=workers,
-                threads_per_worker=1,
-                host="127.0.0.1",
-                dashboard_address=None,
-                processes=True,
-            )
-            client = Client(cluster)  # type: ignore[no-untyped-call]
-        try:
-            futures = client.map(fn, items, pure=False)
-            yield from client.gather(futures)  # type: ignore[no-untyped-call]
-        finally:
-            client.close()  # type: ignore[no-untyped-call]
-            if cluster is not None:
-                cluster.close()
-
-    return mapper
-
-
 def _mapper(args: argparse.Namespace) -> Mapper | None:
     if args.backend == "dask":
-        return _dask_map(args.workers, args.scheduler)
+        return dask_map(args.scheduler, args.workers)
     if args.backend == "process" and args.workers > 1:
-        return _process_map(args.workers)
+        return process_map(args.workers)
     return None
 
 

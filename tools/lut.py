@@ -26,7 +26,7 @@ from tqdm import tqdm
 
 from seod import strict_json
 from seod.config import SafetyConfig, load_config
-from seod.safety.expiration import Method
+from seod.safety.expiration import BoundMethod
 from seod.safety.table import ExpirationTable, build_table, build_work, load_table
 
 FIELDS = ("r", "xi", "beta", "v")
@@ -66,7 +66,7 @@ def _safety(config: Path, method: str | None) -> SafetyConfig:
 
 def build(args: argparse.Namespace) -> int:
     cfg = _safety(args.config, args.method)
-    method: Method = cfg.method
+    method: BoundMethod = cfg.method
     out: Path = args.out
     if out.exists() and not args.force:
         raise cli.UsageError(f"{out} exists; pass --force to replace it")

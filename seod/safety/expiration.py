@@ -37,7 +37,7 @@ import numpy.typing as npt
 from seod.config import SafetyConfig
 from seod.safety.model import Array, barrier_np, r_min, r_min_np, wrap_angle
 
-Method = Literal["path", "lipschitz"]
+BoundMethod = Literal["path", "lipschitz"]  # how φ bounds Δmax (safety.method); not the evaluation's Technique
 
 DEFAULT_MIN_STEP_M = 0.002  # smallest certified step of the path walk (m)
 _LEVELS = 12  # candidate steps min_step·2^k, k < _LEVELS (up to ~8 m)
@@ -384,7 +384,7 @@ def path_arclength(r: float, xi: float, beta: float, cfg: SafetyConfig, *, min_s
     return beyond_horizon_arclength(r, xi, beta, cfg) if math.isinf(s) else s
 
 
-def phi(r: float, xi: float, beta: float, v: float, cfg: SafetyConfig, method: Method | None = None) -> float:
+def phi(r: float, xi: float, beta: float, v: float, cfg: SafetyConfig, method: BoundMethod | None = None) -> float:
     """φ(x, u) in seconds for one obstacle, computed directly (no table)."""
     method = method or cfg.method
     if method == "path":
@@ -402,7 +402,7 @@ def true_delta_max(
     beta: float,
     v: float,
     cfg: SafetyConfig,
-    method: Method | None = None,
+    method: BoundMethod | None = None,
 ) -> float:
     """The oracle: min over obstacles of φ computed directly. Bad input (NaN/inf/negative) → 0.0."""
     if not _valid([beta, v]) or v < 0.0:
@@ -416,7 +416,7 @@ def true_delta_max(
 
 
 def phi_np(
-    r: Array, xi: Array, beta: Array, v: Array, cfg: SafetyConfig, method: Method | None = None
+    r: Array, xi: Array, beta: Array, v: Array, cfg: SafetyConfig, method: BoundMethod | None = None
 ) -> Array:
     """Vectorised φ (seconds, one obstacle per element), computed directly; bad input → 0.0.
 

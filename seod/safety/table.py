@@ -39,7 +39,7 @@ import numpy as np
 
 from seod.config import SafetyConfig
 from seod.safety.expiration import (
-    Method,
+    BoundMethod,
     band_of,
     beyond_horizon_arclength,
     beyond_horizon_arclength_np,
@@ -93,7 +93,7 @@ class Grid:
         return Grid(d_min, g.offset_step_m, n_offset, g.xi_cells, g.beta_cells, beta_max(cfg), g.refine)
 
 
-def bound_parameters(cfg: SafetyConfig, method: Method) -> dict[str, Any]:
+def bound_parameters(cfg: SafetyConfig, method: BoundMethod) -> dict[str, Any]:
     return {
         "sigma": cfg.sigma,
         "r_bar_m": cfg.r_bar_m,
@@ -190,7 +190,7 @@ def _lipschitz_cells(cfg: SafetyConfig, grid: Grid, progress: Callable[[int], No
 
 def build_cells(
     cfg: SafetyConfig,
-    method: Method,
+    method: BoundMethod,
     *,
     workers: int = 1,
     progress: Callable[[int], None] | None = None,
@@ -204,7 +204,7 @@ def build_cells(
     return grid, cells
 
 
-def build_work(cfg: SafetyConfig, method: Method) -> int:
+def build_work(cfg: SafetyConfig, method: BoundMethod) -> int:
     """Units `build_cells` reports through `progress` in total (for a progress bar)."""
     grid = Grid.for_config(cfg)
     if method == "lipschitz":
@@ -227,7 +227,7 @@ def _digest(values: np.ndarray[Any, Any], meta_json: str) -> str:
     return h.hexdigest()
 
 
-def save_table(path: Path, cfg: SafetyConfig, method: Method, grid: Grid, cells: Array) -> Path:
+def save_table(path: Path, cfg: SafetyConfig, method: BoundMethod, grid: Grid, cells: Array) -> Path:
     """Write one `.npz`: float32 values (rounded down), parameters and grid as JSON, and their hash."""
     values = _round_down(cells)
     meta = {
@@ -256,7 +256,7 @@ def save_table(path: Path, cfg: SafetyConfig, method: Method, grid: Grid, cells:
 
 def build_table(
     cfg: SafetyConfig,
-    method: Method,
+    method: BoundMethod,
     out: Path,
     *,
     workers: int = 1,
@@ -271,7 +271,7 @@ def build_table(
 # --- load and probe ---------------------------------------------------------------------------------------
 
 
-def load_table(path: Path | str, cfg: SafetyConfig, method: Method | None = None) -> ExpirationTable:
+def load_table(path: Path | str, cfg: SafetyConfig, method: BoundMethod | None = None) -> ExpirationTable:
     """Read a table file, check its hash and that it was built for `cfg` (and `method`)."""
     path = Path(path)
     method = method or cfg.method
@@ -310,11 +310,11 @@ class ExpirationTable:
     """A loaded table T. `delta_max` is the per-tick probe: plain float arithmetic, O(1) per obstacle."""
 
     def __init__(
-        self, path: Path, cfg: SafetyConfig, method: Method, grid: Grid, values: Array, meta: dict[str, Any]
+        self, path: Path, cfg: SafetyConfig, method: BoundMethod, grid: Grid, values: Array, meta: dict[str, Any]
     ) -> None:
         self.path = path
         self.cfg = cfg
-        self.method: Method = method
+        self.method: BoundMethod = method
         self.grid = grid
         self.values = values
         self.meta = meta

@@ -1,0 +1,107 @@
+"""The experiment protocol of SEO.md §9 in virtual time, on the daemon's own loop code.
+
+The grid of the protocol: its cells, the drives of each and the config of a cell (`variant`).
+The drives run in `seod_experiments.runs`, are summarised in `seod_experiments.report` and drawn in
+`seod_experiments.plots`.
+
+One *run* = one 100 m drive of the simulator through `seod_experiments.closed_loop.ClosedLoop` (the real ONNX
+detectors and controller, Ψ and the table T, and — for offloading — the virtual edge with the seeded
+Rayleigh channel) on a `VirtualClock`, with the configuration of its cell.
+
+A *cell* = (τ, control, obstacle count, technique — the `method` of the results —, expiration). Every cell runs the same seeds
+(`seed`, `seed + 1`, … `seed + runs − 1`), so cells are paired, and every drive counts: a drive that
+collides, leaves the road or stops is reported with its outcome, never replaced by another seed.
+
+What a cell takes from the base config and what it overrides (`variant`):
+
+* overridden: τ (`runtime.tau_ms`); the optimizable pipelines' periods, scaled with τ (a pipeline at
+  p = k·τ in the config stays at k·τ: camera τ, LiDAR 2τ in the shipped config); Ω of the optimizable
+  pipelines (`gating` or `offload`); the filter (`safety.filtered`); the expiration (`safety.method`:
+  `lipschitz` or `path`, the shipped table of that method unless `safety.lut` names a table of the same
+  method; `oracle`: Δmax computed directly by the path method's certified walk, no table).
+* kept: everything else — `max_window`, `stale_after_ms`, the safety parameters, the platform profile
+  (energy), the sensor data sheets, the radio, the controller, the models, the offload settings.
+
+Mean δmax and its histogram are over windows (the δmax each window started with).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, Literal
+
+from seod.config import Config, Optimization
+
+Control = Literal["filtered", "unfiltered"]
+Technique = Literal["offloading", "gating"]  # how Λ' saves energy (`method` in the results)
+Expiration = Literal["lipschitz", "path", "oracle"]
+CONTROLS: tuple[Control, ...] = ("filtered", "unfiltered")
+TECHNIQUES: tuple[Technique, ...] = ("offloading", "gating")
+EXPIRATIONS: tuple[Expiration, ...] = ("lipschitz", "path", "oracle")
+OBSTACLES = (0, 2, 4)
+TAUS_MS = (20.0, 25.0)
+MAX_SIM_S = 30.0
+
+Cell = tuple[float, str, int, str, str]
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    tau_ms: float
+    control: Control
+    obstacles: int
+    method: Technique
+    expiration: Expiration
+    seed: int
+
+    @property
+    def cell(self) -> Cell:
+        return (self.tau_ms, self.control, self.obstacles, self.method, self.expiration)
+
+
+@dataclass(frozen=True)
+class EvaluationGrid:
+    """The cells of the protocol (SEO.md §9) and the seeds each runs; `as_dict()` is results.json's
+    `protocol`."""
+
+
+    taus_ms: Sequence[float] = TAUS_MS
+    controls: Sequence[Control] = CONTROLS
+    obstacles: Sequence[int] = OBSTACLES
+    methods: Sequence[Technique] = TECHNIQUES
+    expirations: Sequence[Expiration] = EXPIRATIONS
+    runs: int = 25
+    seed: int = 0
+
+    def cells(self) -> list[Cell]:
+        return [
+            (tau, control, n, method, expiration)
+            for tau in self.taus_ms
+            for control in self.controls
+            for n in self.obstacles
+            for method in self.methods
+            for expiration in self.expirations
+        ]
+
+    def specs(self) -> list[RunSpec]:
+        """Every drive: each cell on the same seeds."""
+        return [
+            RunSpec(c[0], c[1], c[2], c[3], c[4], s)  # type: ignore[arg-type]
+            for c in self.cells()
+            for s in range(self.seed, self.seed + self.runs)
+        ]
+
+    def as_dict(self) -> dict[str, Any]:
+        return {k: list(v) if isinstance(v, Sequence) else v for k, v in dataclasses.asdict(self).items()}
+
+
+def variant(base: Config, spec: RunSpec) -> Config:
+    """The config of one protocol cell (see the module doc for what is overridden)."""
+    optimization: Optimization = "offload" if spec.method == "offloading" else "gating"
+    cell = base.with_tau(spec.tau_ms, scale_periods=True).with_optimization(optimization)
+    method = "path" if spec.expiration == "oracle" else spec.expiration
+    lut = base.safety.lut if method == base.safety.method else None
+    safety = dataclasses.replace(base.safety, filtered=spec.control == "filtered", method=method, lut=lut)
+    return cell.replace(safety=safety)
