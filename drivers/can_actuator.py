@@ -14,7 +14,7 @@ from seod_drivers.can_bus import SharedBus, shared_bus
 from seod_drivers.can_codec import ActuatorCodec, CanCodec, ErrorCounts
 
 from seod.clock import Clock
-from seod.drivers import ActuatorCommand, DriverContext, DriverStatus
+from seod.drivers import ActuatorCommand, DriverContext, DriverKind, DriverSpec, DriverStatus, NoOptions
 
 log = logging.getLogger(__name__)
 
@@ -52,7 +52,10 @@ class CanActuatorSink:
             self._owner = None
 
 
-def create(context: DriverContext) -> CanActuatorSink:
+def create(context: DriverContext, _options: NoOptions) -> CanActuatorSink:
     cfg = context.config
     owner = shared_bus(context.shared, cfg.can)
     return CanActuatorSink(owner.acquire(), CanCodec(cfg.can.dbc), context.clock, owner)
+
+
+DRIVER = DriverSpec(DriverKind.CAN, NoOptions, create)

@@ -12,13 +12,15 @@ SEO.md §5), so ``stale_after_ms`` may only make the loop's own `runtime.stale_a
 from __future__ import annotations
 
 import logging
+from dataclasses import dataclass, field
 
 import can
 from seod_drivers.can_bus import SharedBus, drain, shared_bus
 from seod_drivers.can_codec import CanCodec, ErrorCounts, RadarScanDecoder
 
 from seod.clock import Clock
-from seod.drivers import DriverContext, DriverStatus, RadarScan
+from seod.config import meta
+from seod.drivers import DriverContext, DriverKind, DriverSpec, DriverStatus, RadarScan
 
 log = logging.getLogger(__name__)
 
@@ -74,9 +76,17 @@ class CanRadarSource:
             self._owner = None
 
 
-def create(context: DriverContext) -> CanRadarSource:
+@dataclass(frozen=True)
+class CanRadarOptions:
+    stale_after_ms: float | None = field(default=None, metadata=meta(doc="default: runtime.stale_after_ms"))
+
+
+def create(context: DriverContext, options: CanRadarOptions) -> CanRadarSource:
     cfg = context.config
     owner = shared_bus(context.shared, cfg.can)
-    stale_ms = float(context.options.get("stale_after_ms", cfg.runtime.stale_after_ms))
+    stale_ms = options.stale_after_ms if options.stale_after_ms is not None else cfg.runtime.stale_after_ms
     codec = CanCodec(cfg.can.dbc)
     return CanRadarSource(owner.acquire(), codec, context.clock, stale_ms / 1000.0, owner)
+
+
+DRIVER = DriverSpec(DriverKind.CAN, CanRadarOptions, create)

@@ -23,13 +23,15 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
 from seod_drivers.recording import Damage, RecordingReader
 
 from seod.clock import Clock
-from seod.drivers import DriverContext, DriverError, DriverStatus, Frame
+from seod.config import meta
+from seod.drivers import DriverContext, DriverError, DriverKind, DriverSpec, DriverStatus, Frame
 
 log = logging.getLogger(__name__)
 Pace = Literal["recorded", "asap"]
@@ -116,38 +118,35 @@ class ReplaySource:
         pass
 
 
-def _create(stream: str, context: DriverContext) -> ReplaySource:
-    opts = context.options
-    directory = opts.get("recording")
-    if not directory:
-        raise DriverError(f"replay_{stream}: driver option 'recording' (a recording directory) is required")
-    path = Path(directory)
-    if not path.is_absolute() and context.config.source.parent.exists():
-        path = (context.config.source.parent / path).resolve()
-    reader = context.resource(f"replay_reader:{path}", lambda: RecordingReader(path))
-    stale_ms = float(opts.get("stale_after_ms", context.config.runtime.stale_after_ms))
-    return ReplaySource(
-        path,
-        stream,
-        context.clock,
-        opts.get("pace", "recorded"),
-        opts.get("timestamps", "clock"),
-        stale_ms / 1000.0,
-        reader,
-    )
+@dataclass(frozen=True)
+class ReplayOptions:
+    """Options of the ``replay_*`` drivers."""
+
+    recording: str | None = field(default=None, metadata=meta(doc="the recording directory (required)"))
+    pace: Pace = "recorded"
+    timestamps: Stamps = "clock"
+    stale_after_ms: float | None = field(default=None, metadata=meta(doc="default: runtime.stale_after_ms"))
 
 
-def create_radar(context: DriverContext) -> ReplaySource:
-    return _create("radar", context)
+def _spec(stream: str) -> DriverSpec[ReplayOptions]:
+    def create(context: DriverContext, options: ReplayOptions) -> ReplaySource:
+        if not options.recording:
+            raise DriverError(
+                f"replay_{stream}: driver option 'recording' (a recording directory) is required"
+            )
+        path = Path(options.recording)
+        if not path.is_absolute() and context.config.source.parent.exists():
+            path = (context.config.source.parent / path).resolve()
+        reader = context.resource(f"replay_reader:{path}", lambda: RecordingReader(path))
+        stale_ms = (
+            options.stale_after_ms if options.stale_after_ms is not None else context.config.runtime.stale_after_ms
+        )
+        return ReplaySource(path, stream, context.clock, options.pace, options.timestamps, stale_ms / 1000.0, reader)
+
+    return DriverSpec(DriverKind.RECORDING, ReplayOptions, create)
 
 
-def create_camera(context: DriverContext) -> ReplaySource:
-    return _create("camera", context)
-
-
-def create_lidar(context: DriverContext) -> ReplaySource:
-    return _create("lidar", context)
-
-
-def create_truth(context: DriverContext) -> ReplaySource:
-    return _create("truth", context)
+RADAR = _spec("radar")
+CAMERA = _spec("camera")
+LIDAR = _spec("lidar")
+TRUTH = _spec("truth")

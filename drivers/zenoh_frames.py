@@ -23,6 +23,7 @@ import dataclasses
 import logging
 import threading
 from collections import deque
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -31,8 +32,8 @@ from seod_drivers.can_codec import ErrorCounts
 from seod_drivers.frame_codec import FrameFormatError, decode_frame, encode_frame
 
 from seod.clock import Clock
-from seod.config import ConfigError
-from seod.drivers import DriverContext, DriverError, DriverStatus, Frame
+from seod.config import ConfigError, meta, positive
+from seod.drivers import DriverContext, DriverError, DriverKind, DriverSpec, DriverStatus, Frame
 from seod.offload.session import FRAMES_ZENOH, PLANT_ZENOH, ZenohConfigError, node_security, open_session
 
 log = logging.getLogger(__name__)
@@ -175,10 +176,20 @@ class _OwnedSource(ZenohFrameSource):
             self.owner = None
 
 
-def _create(stream: str, context: DriverContext) -> ZenohFrameSource:
-    opts = context.options
-    path = Path(opts.get("zenoh_config", PEER_CONFIG))
-    connect = opts.get("connect")
+@dataclass(frozen=True)
+class ZenohFrameOptions:
+    """Options of the ``zenoh_*`` frame drivers."""
+
+    zenoh_config: str | None = field(default=None, metadata=meta(doc="the session's JSON5 file; default: PEER_CONFIG"))
+    connect: str | list[str] | None = field(default=None, metadata=meta(doc="endpoint(s) overriding the file's"))
+    key: str | None = field(default=None, metadata=meta(doc="default: from the vehicle and the key prefix"))
+    stale_after_ms: float | None = field(default=None, metadata=meta(doc="default: max(runtime's, 200)"))
+    max_queue_bytes: int = field(default=DEFAULT_QUEUE_BYTES, metadata=meta(check=positive))
+
+
+def _create(stream: str, context: DriverContext, options: ZenohFrameOptions) -> ZenohFrameSource:
+    path = Path(options.zenoh_config) if options.zenoh_config is not None else PEER_CONFIG
+    connect = options.connect
     connect_list = [connect] if isinstance(connect, str) else connect
     shared_key = f"zenoh_frames:{path}:{connect_list}"
     owner = context.shared.get(shared_key)
@@ -191,25 +202,24 @@ def _create(stream: str, context: DriverContext) -> ZenohFrameSource:
         context.shared[shared_key] = owner
     prefix = context.config.offload.key_prefix
     vehicle = context.config.vehicle
-    key = opts.get("key") or (
+    key = options.key or (
         truth_key(vehicle, prefix) if stream == "truth" else sensor_key(vehicle, stream, prefix)
     )
     default_stale = max(context.config.runtime.stale_after_ms, 200.0)
-    stale_s = float(opts.get("stale_after_ms", default_stale)) / 1000.0
-    max_bytes = int(opts.get("max_queue_bytes", DEFAULT_QUEUE_BYTES))
-    source = _OwnedSource(owner.session, key, context.clock, stale_s, max_bytes=max_bytes)
+    stale_ms = options.stale_after_ms if options.stale_after_ms is not None else default_stale
+    source = _OwnedSource(owner.session, key, context.clock, stale_ms / 1000.0, max_bytes=options.max_queue_bytes)
     owner.users += 1
     source.owner = owner
     return source
 
 
-def create_camera(context: DriverContext) -> ZenohFrameSource:
-    return _create("camera", context)
+def _spec(stream: str) -> DriverSpec[ZenohFrameOptions]:
+    def create(context: DriverContext, options: ZenohFrameOptions) -> ZenohFrameSource:
+        return _create(stream, context, options)
+
+    return DriverSpec(DriverKind.ZENOH, ZenohFrameOptions, create)
 
 
-def create_lidar(context: DriverContext) -> ZenohFrameSource:
-    return _create("lidar", context)
-
-
-def create_truth(context: DriverContext) -> ZenohFrameSource:
-    return _create("truth", context)
+CAMERA = _spec("camera")
+LIDAR = _spec("lidar")
+TRUTH = _spec("truth")

@@ -21,7 +21,15 @@ from seod.clock import VirtualClock
 from seod.config import Config, DriverRef, load_config
 from seod.daemon import Seod
 from seod.detectors import OnnxDetector
-from seod.drivers import ActuatorCommand, DriverContext, DriverStatus, register
+from seod.drivers import (
+    ActuatorCommand,
+    DriverContext,
+    DriverKind,
+    DriverSpec,
+    DriverStatus,
+    NoOptions,
+    register,
+)
 from seod.energy import EnergyLedger
 from seod.offload.virtual_edge import VirtualEdge
 from seod.runtime import build_drivers, build_loop
@@ -43,11 +51,11 @@ class CommandLog:
         pass
 
 
-def _command_log(_context: DriverContext) -> CommandLog:
+def _command_log(_context: DriverContext, _options: NoOptions) -> CommandLog:
     return CommandLog()
 
 
-register("replay_commands", _command_log)
+register("replay_commands", DriverSpec(DriverKind.MEMORY, NoOptions, _command_log))
 
 
 def replay_config(base: Config, recording: Path) -> Config:

@@ -8,7 +8,11 @@ third party's, and are found by name through the entry-point group ``seod.driver
     my_radar = "my_pkg.radar:create"      # create(context: DriverContext) -> SensorSource | ActuatorSink
 
 `create_driver(name, context)` looks the name up (explicit `register()` calls first, then entry
-points) and calls the factory. The config names drivers in ``pipelines[].driver``; the factory gets
+points) and calls the factory. A driver declares itself as a `DriverSpec`: its kind (what it talks
+to: the in-process simulator, CAN, Zenoh, a recording…), the dataclass of its options and its
+factory, which gets the options parsed and checked (`build`: an unknown or mistyped key is a
+ConfigError naming the file and the key). A plain callable still works (kind `other`, options as
+given). The config names drivers in ``pipelines[].driver``; the factory gets
 the whole config, the pipeline, the clock and a per-process resource table (`DriverContext.shared`),
 so several drivers can share one CAN bus or one in-process simulator.
 
@@ -19,11 +23,12 @@ monotonic), so the daemon compares them with `clock.now()` directly. Angles foll
 
 from __future__ import annotations
 
+import enum
 import importlib.metadata
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Protocol, TypeVar, runtime_checkable
+from typing import TYPE_CHECKING, Any, Generic, Protocol, TypeVar, runtime_checkable
 
 import numpy as np
 import numpy.typing as npt
@@ -235,6 +240,7 @@ class ActuatorSink(Protocol):
 
 Driver = SensorSource | ActuatorSink
 R = TypeVar("R")
+O = TypeVar("O")
 
 
 @dataclass
@@ -247,6 +253,7 @@ class DriverContext:
     pipeline: PipelineConfig | None = None
     options: dict[str, Any] = field(default_factory=dict)
     shared: dict[str, Any] = field(default_factory=dict)
+    options_key: str = "driver_options"  # where `options` sit in the config file, for errors
 
     def resource(self, key: str, make: Callable[[], R]) -> R:
         """The shared resource `key` (a bus, a simulator…), made on first use."""
@@ -256,10 +263,46 @@ class DriverContext:
         return value
 
     def for_pipeline(self, pipeline: PipelineConfig) -> DriverContext:
-        return DriverContext(self.config, self.clock, pipeline, dict(pipeline.driver_options), self.shared)
+        index = next((i for i, p in enumerate(self.config.pipelines) if p.name == pipeline.name), None)
+        key = f"pipelines[{index}].driver_options" if index is not None else "driver_options"
+        return DriverContext(self.config, self.clock, pipeline, dict(pipeline.driver_options), self.shared, key)
+
+    def parse_options(self, cls: type[O]) -> O:
+        """`options` as the dataclass `cls`; ConfigError (file, key, what was expected) if they don't fit."""
+        from seod.config.loader import build
+
+        return build(cls, self.options, file=self.config.source, key=self.options_key)
 
 
-DriverFactory = Callable[[DriverContext], Driver]
+class DriverKind(enum.Enum):
+    """What a driver talks to."""
+
+    SIMULATOR = "simulator"  # the in-process simulated world
+    CAN = "can"
+    ZENOH = "zenoh"
+    RECORDING = "recording"
+    MEMORY = "memory"  # nothing outside the process (e.g. a replay's command log)
+    OTHER = "other"  # a plain factory that declares nothing
+
+
+@dataclass(frozen=True)
+class NoOptions:
+    """The options of a driver that takes none."""
+
+
+@dataclass(frozen=True)
+class DriverSpec(Generic[O]):
+    """A driver as it declares itself: its kind, its options dataclass and its factory."""
+
+    kind: DriverKind
+    options: type[O]
+    create: Callable[[DriverContext, O], Driver]
+
+    def __call__(self, context: DriverContext) -> Driver:
+        return self.create(context, context.parse_options(self.options))
+
+
+DriverFactory = Callable[[DriverContext], Driver]  # a DriverSpec, or a plain callable
 
 
 class DriverError(RuntimeError):
@@ -298,3 +341,9 @@ def lookup(name: str) -> DriverFactory:
 def create_driver(name: str, context: DriverContext) -> Driver:
     """Create the driver registered as `name` for `context`."""
     return lookup(name)(context)
+
+
+def driver_kind(name: str) -> DriverKind:
+    """The kind the driver registered as `name` declares (`OTHER` for a plain factory)."""
+    factory = lookup(name)
+    return factory.kind if isinstance(factory, DriverSpec) else DriverKind.OTHER

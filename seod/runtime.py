@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from seod.clock import Clock
-from seod.config import Config, SafetyConfig
+from seod.config import Config, ConfigError, SafetyConfig
 from seod.controller import make_controller
 from seod.detectors import OnnxDetector
 from seod.drivers import (
@@ -191,7 +191,7 @@ class Drivers:
 def _create(name: str, role: str, context: DriverContext) -> Any:
     try:
         return create_driver(name, context)
-    except DriverError:
+    except (DriverError, ConfigError):  # a ConfigError names the file and the option's key itself
         raise
     except Exception as exc:  # a bus or session that cannot be opened: say which driver, for what
         raise DriverError(
@@ -210,13 +210,13 @@ def build_drivers(config: Config, clock: Clock, shared: dict[str, Any] | None = 
     radar = _create(critical[0].driver, critical[0].name, context.for_pipeline(critical[0]))
     sources = {p.name: _create(p.driver, p.name, context.for_pipeline(p)) for p in config.optimizable}
     actuator_context = DriverContext(
-        config, clock, None, dict(config.actuator.driver_options), context.shared
+        config, clock, None, dict(config.actuator.driver_options), context.shared, "actuator.driver_options"
     )
     actuator = _create(config.actuator.driver, "the actuators", actuator_context)
     truth = None
     if config.ground_truth is not None:
         truth_context = DriverContext(
-            config, clock, None, dict(config.ground_truth.driver_options), context.shared
+            config, clock, None, dict(config.ground_truth.driver_options), context.shared, "ground_truth.driver_options"
         )
         truth = _create(config.ground_truth.driver, "the ground truth", truth_context)
     for name, driver in [(critical[0].name, radar), *sources.items(), ("ground truth", truth)]:

@@ -7,9 +7,9 @@ as the daemon loop, on a MonotonicClock in real time). Frame timestamps are on t
 Until an actuator command arrives the built-in ground-truth policy drives (``autopilot``), so a
 daemon without an actuator pipeline still gets a moving vehicle.
 
-Options (the first driver created in a process sets up the world): ``scenario`` (path or name;
-default: config `scenario:`, else straight_0), ``seed``, ``dt_ms`` (default: τ), ``autopilot``
-(default true).
+Options (`SimOptions`; the first driver created in a process sets up the world): ``scenario`` (path
+or name; default: config `scenario:`, else straight_0), ``seed``, ``dt_ms`` (default: τ), ``autopilot``
+(default true), ``stale_after_ms``.
 
 `scenario_road` is the road of a world run elsewhere (a separate plant), for drawing the scene.
 """
@@ -20,7 +20,7 @@ import dataclasses
 import logging
 import math
 from collections import deque
-from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import Any
 
 from seod_sim.autopilot import GroundTruthPolicy
@@ -28,8 +28,8 @@ from seod_sim.scenario import load_scenario
 from seod_sim.world import SENSORS, Simulator
 
 from seod.clock import Clock
-from seod.config import Config, ConfigError
-from seod.drivers import ActuatorCommand, DriverContext, DriverStatus, Frame
+from seod.config import Config, ConfigError, meta, positive
+from seod.drivers import ActuatorCommand, DriverContext, DriverKind, DriverSpec, DriverStatus, Frame
 from seod.records import RoadGeometry
 
 log = logging.getLogger(__name__)
@@ -121,38 +121,47 @@ class SimActuator:
         pass
 
 
-def world(context: DriverContext) -> SimWorld:
+@dataclass(frozen=True)
+class SimOptions:
+    """Options of every ``sim_*`` driver; the first driver created in a process sets up the world."""
+
+    scenario: str | None = field(default=None, metadata=meta(doc="path or name; default: config scenario"))
+    seed: int | None = None
+    dt_ms: float | None = field(default=None, metadata=meta(check=positive, doc="simulator step; default τ"))
+    autopilot: bool = True
+    stale_after_ms: float | None = field(default=None, metadata=meta(doc="default: 2.5 periods, ≥ the loop's"))
+
+
+def world(context: DriverContext, options: SimOptions) -> SimWorld:
     def make() -> SimWorld:
-        opts = context.options
-        name = opts.get("scenario") or context.config.scenario or "straight_0"
-        scenario = load_scenario(name)
-        seed = opts.get("seed")
-        dt = float(opts.get("dt_ms", context.config.runtime.tau_ms)) / 1000.0
-        sim = Simulator(scenario, seed=None if seed is None else int(seed))
-        return SimWorld(sim, context.clock, dt, bool(opts.get("autopilot", True)))
+        scenario = load_scenario(options.scenario or context.config.scenario or "straight_0")
+        dt = (options.dt_ms if options.dt_ms is not None else context.config.runtime.tau_ms) / 1000.0
+        sim = Simulator(scenario, seed=options.seed)
+        return SimWorld(sim, context.clock, dt, options.autopilot)
 
     return context.resource(WORLD_KEY, make)
 
 
-def _source(stream: str) -> Callable[[DriverContext], SimSource]:
-    def create(context: DriverContext) -> SimSource:
-        w = world(context)
+def _source(stream: str) -> DriverSpec[SimOptions]:
+    def create(context: DriverContext, options: SimOptions) -> SimSource:
+        w = world(context, options)
         period = getattr(w.sim.scenario, stream).period_ms if stream in SENSORS else w.dt * 1000
         default_stale = max(context.config.runtime.stale_after_ms, 2.5 * period)
-        stale_ms = float(context.options.get("stale_after_ms", default_stale))
+        stale_ms = options.stale_after_ms if options.stale_after_ms is not None else default_stale
         return SimSource(w, stream, stale_ms / 1000.0 if math.isfinite(stale_ms) else math.inf)
 
-    return create
+    return DriverSpec(DriverKind.SIMULATOR, SimOptions, create)
 
 
-create_radar = _source("radar")
-create_camera = _source("camera")
-create_lidar = _source("lidar")
-create_truth = _source("truth")
+def _actuator(context: DriverContext, options: SimOptions) -> SimActuator:
+    return SimActuator(world(context, options))
 
 
-def create_actuator(context: DriverContext) -> SimActuator:
-    return SimActuator(world(context))
+RADAR = _source("radar")
+CAMERA = _source("camera")
+LIDAR = _source("lidar")
+TRUTH = _source("truth")
+ACTUATOR = DriverSpec(DriverKind.SIMULATOR, SimOptions, _actuator)
 
 
 def scenario_road(config: Config) -> RoadGeometry | None:

@@ -3,6 +3,7 @@ simulator drivers, and the frame codec used on Zenoh."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import struct
 import sys
@@ -17,15 +18,16 @@ from seod_drivers.frame_codec import HEADER, FrameFormatError, decode_frame, enc
 from seod_sim.scenario import load_scenario
 from seod_sim.world import Simulator
 
-from seod import drivers
+from seod import drivers, resources
 from seod.clock import VirtualClock
-from seod.config import load_config
+from seod.config import ConfigError, load_config
 from seod.drivers import (
     ActuatorCommand,
     ActuatorSink,
     CameraFrame,
     DriverContext,
     DriverError,
+    DriverKind,
     DriverStatus,
     GroundTruth,
     LidarFrame,
@@ -61,6 +63,46 @@ def test_our_drivers_are_registered_through_entry_points() -> None:
     assert set(drivers.available()) >= OURS
     for name in OURS:
         assert callable(drivers.lookup(name))
+
+
+def test_each_driver_declares_its_kind() -> None:
+    kinds = {name: drivers.driver_kind(name) for name in OURS}
+    expected = {"sim": DriverKind.SIMULATOR, "can": DriverKind.CAN, "zenoh": DriverKind.ZENOH}
+    expected["replay"] = DriverKind.RECORDING
+    assert kinds == {name: expected[name.split("_")[0]] for name in OURS}
+    drivers.register("test_plain", lambda ctx: EchoSource())  # a plain factory declares nothing
+    try:
+        assert drivers.driver_kind("test_plain") is DriverKind.OTHER
+    finally:
+        drivers._REGISTRY.pop("test_plain")
+
+
+@pytest.mark.parametrize(
+    ("driver", "option"), [("sim_radar", "sede"), ("replay_camera", "recordng"), ("zenoh_camera", "conect")]
+)
+def test_an_unknown_driver_option_is_a_config_error_naming_file_and_key(
+    tmp_path: Path, driver: str, option: str
+) -> None:
+    from seod.runtime import build_drivers
+
+    base = load_config(resources.shipped_config("inprocess.yaml"))
+    index = next(i for i, p in enumerate(base.pipelines) if p.subset == "optimizable")
+    pipelines = list(base.pipelines)
+    pipelines[index] = dataclasses.replace(pipelines[index], driver=driver, driver_options={option: 1})
+    with pytest.raises(ConfigError) as info:
+        build_drivers(base.replace(pipelines=pipelines), VirtualClock())
+    message = str(info.value)
+    assert message.startswith(f"{base.source}: pipelines[{index}].driver_options.{option}: expected one of the keys")
+    assert message.endswith("got 'an unknown key'")
+
+
+def test_a_mistyped_driver_option_is_a_config_error() -> None:
+    with pytest.raises(ConfigError, match=r"driver_options\.seed: expected an integer, got 'five'"):
+        create_driver("sim_radar", context(seed="five"))
+    with pytest.raises(ConfigError, match=r"actuator\.driver_options\.autopilot: expected true or false"):
+        config = load_config()
+        ctx = DriverContext(config, VirtualClock(), options={"autopilot": "yes"}, options_key="actuator.driver_options")
+        create_driver("sim_actuator", ctx)
 
 
 def test_unknown_driver_names_the_alternatives() -> None:
@@ -141,7 +183,8 @@ def test_a_third_party_package_adds_a_driver_without_touching_seod(tmp_path: Pat
 def test_sim_drivers_share_one_world_and_follow_the_clock() -> None:
     ctx = context(scenario="straight_2", seed=4)
     radar = create_driver("sim_radar", ctx)
-    camera = create_driver("sim_camera", ctx.for_pipeline(ctx.config.pipeline("camera")))
+    # The camera pipeline of the default config (its own options are the Zenoh driver's: not passed).
+    camera = create_driver("sim_camera", DriverContext(ctx.config, ctx.clock, ctx.config.pipeline("camera"), {}, ctx.shared))
     lidar = create_driver("sim_lidar", ctx)
     truth = create_driver("sim_truth", ctx)
     assert isinstance(radar, SensorSource) and isinstance(camera, SensorSource)

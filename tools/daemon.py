@@ -177,6 +177,7 @@ def _run(
     loop: Any = None
     try:
         from seod.clock import MonotonicClock
+        from seod.config import ConfigError
         from seod.daemon import Seod
         from seod.drivers import DriverError
         from seod.runtime import build_drivers, build_loop, zenoh_offload_factory
@@ -187,7 +188,6 @@ def _run(
         wants_offload = any(p.optimization == "offload" for p in config.optimizable)
         if wants_offload and not args.no_offload and config.offload.zenoh is not None:
             step("opening the Zenoh session")
-            from seod.config import ConfigError
             from seod.offload.session import ZenohConfigError, node_security, open_session
 
             try:
@@ -210,7 +210,7 @@ def _run(
         step("starting the drivers")
         try:
             drivers = build_drivers(config, clock)
-        except DriverError as exc:
+        except (DriverError, ConfigError) as exc:  # ConfigError: a driver option that does not fit
             _startup_failed(telemetry, closers, exc)
         if drivers.road is None and drivers.ground_truth is not None:
             from seod_sim.drivers import scenario_road  # a simulated world run by a separate plant
