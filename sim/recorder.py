@@ -24,7 +24,8 @@ from typing import Any, Literal
 
 import yaml
 from seod_drivers.can_codec import ActuatorCodec, CanCodec, RadarScanEncoder
-from seod_drivers.recording import CAN_LOG, META, SENSORS_MCAP, RecordingWriter, asdict_scenario
+from seod_drivers.recording import RecordingWriter
+from seod_drivers.recording_format import CAN_LOG, META, SENSORS_MCAP, asdict_scenario
 from seod_sim.autopilot import GroundTruthPolicy
 from seod_sim.scenario import Scenario
 from seod_sim.world import Simulator

@@ -142,3 +142,21 @@ def test_the_variants_change_only_what_they_name() -> None:
     for variant in (slower, scaled, gated, seeded):
         assert variant.source == base.source and variant.platform_profile is base.platform_profile
         assert variant.sensor_sheets is base.sensor_sheets
+
+
+def test_a_driver_reference_naming_another_driver_does_not_inherit_the_bases_options() -> None:
+    from seod import resources
+
+    inprocess = load_config(resources.shipped_config("inprocess.yaml"))
+    base = load_config()
+    assert base.ground_truth is not None and base.ground_truth.driver_options  # zenoh_truth's connect
+    assert inprocess.ground_truth is not None
+    assert (inprocess.ground_truth.driver, inprocess.ground_truth.driver_options) == ("sim_truth", {})
+
+
+def test_a_driver_reference_naming_the_same_driver_merges_its_options(tree: Path) -> None:
+    site = tree.parent / "site.yaml"
+    site.write_text("extends: default.yaml\nground_truth: {driver_options: {stale_after_ms: 500}}\n")
+    truth = load_config(site).ground_truth
+    assert truth is not None and truth.driver == "zenoh_truth"
+    assert truth.driver_options == {"connect": "tls/127.0.0.1:7450", "stale_after_ms": 500}

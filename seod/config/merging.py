@@ -1,5 +1,6 @@
 """`extends:` — a config file on top of another: mappings merged key by key, anything else (lists
-included) replaced by the extending file; the base's relative paths stay relative to the base."""
+included) replaced by the extending file, and a driver reference naming another driver replaced whole
+(with its own options only); the base's relative paths stay relative to the base."""
 
 from __future__ import annotations
 
@@ -19,7 +20,8 @@ def load_with_base(path: Path, depth: int = 0) -> Any:
     name beside `path`, else the shipped config of that name (so a site file anywhere can extend
     `default.yaml`).
 
-    Mappings merge key by key; anything else (lists included) is replaced by the extending file.
+    Mappings merge key by key; anything else (lists included) is replaced by the extending file, and so
+    is a driver reference (`actuator`, `ground_truth`) that names another driver.
     """
     data = load_yaml(path)
     if not isinstance(data, dict) or "extends" not in data:
@@ -62,5 +64,7 @@ def _anchor_paths(tp: Any, value: Any, directory: Path) -> Any:
 
 def _merge(base: Any, override: Any) -> Any:
     if isinstance(base, dict) and isinstance(override, dict):
+        if "driver" in override and override["driver"] != base.get("driver"):
+            return override  # another driver: the base's driver_options are not options of this one
         return {**base, **{k: _merge(base.get(k), v) for k, v in override.items()}}
     return override
