@@ -33,6 +33,7 @@ from seod_drivers.frame_codec import FrameFormatError, decode_frame, encode_fram
 from seod.clock import Clock
 from seod.config import ConfigError
 from seod.drivers import DriverContext, DriverError, DriverStatus, Frame
+from seod.keyspace import KeySpace
 from seod.offload.session import FRAMES_ZENOH, PLANT_ZENOH, ZenohConfigError, node_security, open_session
 
 log = logging.getLogger(__name__)
@@ -44,11 +45,11 @@ DEFAULT_QUEUE_BYTES = 4 * 1024 * 1024
 
 
 def sensor_key(vehicle: str, sensor: str, prefix: str = "seo") -> str:
-    return f"{prefix}/{vehicle}/sensor/{sensor}"
+    return KeySpace(prefix).sensor(vehicle, sensor)
 
 
 def truth_key(vehicle: str, prefix: str = "seo") -> str:
-    return f"{prefix}/{vehicle}/truth"
+    return KeySpace(prefix).truth(vehicle)
 
 
 class ZenohFrameSource:

@@ -26,6 +26,7 @@ from seod.aggregate import Aggregate, AggregateError, Lane, RadarState, Theta, k
 from seod.clock import Clock
 from seod.config import Config
 from seod.drivers import ActuatorCommand, Frame, RadarScan
+from seod.due_outputs import DueOutputs, window_deadline
 from seod.energy import EnergyLedger
 from seod.inference import InferenceError
 from seod.safety.memory import ObstacleMemory
@@ -144,16 +145,6 @@ class LoopCounters:
 _CONCLUDING = (Decision.COMPUTE, Decision.ACCEPT_OFFLOAD, Decision.FALLBACK)
 
 
-@dataclass
-class _Window:
-    """What the current window owes (SEO.md §5): each model's output by its deadline, tick δmax."""
-
-    deadline_s: float = math.inf
-    due: dict[str, int] = field(default_factory=dict)  # model → its fallback tick last_i
-    concluded: set[str] = field(default_factory=set)  # its due decision came (at last_i, or earlier if the window ended early)
-    delivered: set[str] = field(default_factory=set)
-
-
 class SeoLoop:
     """Algorithm 1 over injected ports; call `state_update`, `controls_update`, `optimize_update` in order."""
 
@@ -197,7 +188,7 @@ class SeoLoop:
         self._t0 = clock.now()
         self._was_stale = False
         self._offloaded: dict[str, tuple[float, float]] = {}  # name → (frame stamp, send time)
-        self._window = _Window()
+        self._window = DueOutputs()
         self._offload_models = {m.name for m in self.scheduler.models if m.optimization == "offload"}
 
     # -- phase 1 ------------------------------------------------------------------------------------
@@ -391,10 +382,8 @@ class SeoLoop:
         offload_ms: dict[str, float] = {}
         done: dict[str, Decision] = {}  # what actually happened (a bad edge reply becomes a fallback)
         for name, decision in plan.decisions.items():
-            if decision in _CONCLUDING and name in self._window.due and name not in self._window.concluded:
-                self._window.concluded.add(name)
-                if name in self._offload_models:
-                    self.counters.offload_opportunities += 1  # (a window cut short by the end is not one)
+            if decision in _CONCLUDING and self._window.conclude(name) and name in self._offload_models:
+                self.counters.offload_opportunities += 1  # (a window cut short by the end is not one)
             if decision is not Decision.IDLE:
                 decision = self._execute(name, decision, plan, now, inference_ms, offload_ms)
             self.ledger.record(name, decision)
@@ -483,18 +472,15 @@ class SeoLoop:
 
         The deadline is the promise in seconds, Δmax after it was sampled (SEO.md §5, wall-clock rule);
         with no finite Δmax (nothing in range), the window's own end, tick δmax."""
-        if not plan.stale:  # the fail-safe supersedes a window: every model then runs at full rate
-            self.counters.late_outputs += len(set(self._window.due) - self._window.delivered)
         due = {n: last for n, last in plan.last_ticks.items() if last is not None}
-        span = promise_s if math.isfinite(promise_s) else plan.delta_max * self.scheduler.tau_s
-        self._window = _Window(now + max(span, plan.delta_max * self.scheduler.tau_s), due)
+        deadline = window_deadline(now, promise_s, plan.delta_max, self.scheduler.tau_s)
+        self._window.open(due, deadline, superseded=plan.stale)  # (seod.due_outputs, shared with the fleet)
+        self.counters.late_outputs = self._window.late
 
     def _delivered(self, name: str, plan: TickPlan) -> None:
         """`name`'s output entered Θ; the one the window owes must be in by the window's deadline."""
-        if name in self._window.due and name not in self._window.delivered:
-            self._window.delivered.add(name)
-            if self.clock.now() > self._window.deadline_s:
-                self.counters.late_outputs += 1
+        self._window.deliver(name, self.clock.now())
+        self.counters.late_outputs = self._window.late
 
     def _bad_input(self, name: str, exc: Exception) -> None:
         self.counters.bad_inputs[name] += 1

@@ -30,6 +30,7 @@ from typing import Any
 
 from seod import resources
 from seod.config import ConfigError, load_yaml
+from seod.keyspace import KeySpace
 from seod.names import NAME_RULE, name_problem
 from seod.pki import Role
 
@@ -130,9 +131,9 @@ class _Acl:
 
 
 def edge_acl(roster: Roster, edge_id: str) -> dict[str, Any]:
-    p = roster.key_prefix
-    health, alive = f"{p}/edge/{edge_id}/health", f"{p}/edge/{edge_id}/alive"
-    served = [f"{p}/*/offload/**", health]  # `…/offload/<model>` and `…/offload/<model>/<edge>` (a fleet)
+    keys = KeySpace(roster.key_prefix)
+    health, alive = keys.health(edge_id), keys.alive(edge_id)
+    served = [keys.offload_any(), health]  # `…/offload/<model>` and `…/offload/<model>/<edge>` (a fleet)
     acl = _Acl()
     acl.allow("vehicle-queries", ["query"], ["ingress"], served, "vehicles", roster.vehicles)
     acl.allow("serve", ["declare_queryable"], ["egress"], served, "vehicles", roster.vehicles)
@@ -140,22 +141,24 @@ def edge_acl(roster: Roster, edge_id: str) -> dict[str, Any]:
               "vehicles", roster.vehicles)  # fmt: skip
     acl.allow("liveliness", ["liveliness_token"], ["egress"], [alive], "vehicles", roster.vehicles)
     for v in roster.vehicles:
-        acl.allow(f"reply-{v}", ["reply"], ["egress"], [f"{p}/{v}/offload/**", health], f"vehicle-{v}", [v])
+        acl.allow(f"reply-{v}", ["reply"], ["egress"], [keys.offload_of(v), health], f"vehicle-{v}", [v])
     _router_hop(acl, roster)
     return acl.build()
 
 
 def vehicle_acl(roster: Roster, vehicle: str) -> dict[str, Any]:
-    p = roster.key_prefix
-    offload, health, alive = f"{p}/{vehicle}/offload/**", f"{p}/edge/*/health", f"{p}/edge/*/alive"
-    frames = [f"{p}/{vehicle}/sensor/*", f"{p}/{vehicle}/truth"]
+    keys = KeySpace(roster.key_prefix)
+    offload, health, alive = keys.offload_of(vehicle), keys.health_any(), keys.alive_any()
+    frames = keys.frames_of(vehicle)
     servers = (*roster.edges, *roster.routers)
     publishers = (*roster.plants, *roster.routers)
     acl = _Acl()
     acl.allow("queries", ["query"], ["egress"], [offload, health], "servers", servers)
     # An edge declares one queryable for every vehicle (`<p>/*/offload/<model>`): let the declaration
     # in (it only tells where to route), but replies only on this vehicle's own keys.
-    acl.allow("edge-declares", ["declare_queryable"], ["ingress"], [f"{p}/*/offload/**", health], "servers", servers)
+    acl.allow(
+        "edge-declares", ["declare_queryable"], ["ingress"], [keys.offload_any(), health], "servers", servers
+    )
     acl.allow("edge-replies", ["reply"], ["ingress"], [offload, health], "servers", servers)
     acl.allow("edges-alive", ["liveliness_token"], ["ingress"], [alive], "servers", servers)
     acl.allow("watch-edges", ["declare_liveliness_subscriber", "liveliness_query"], ["egress"], [alive],
@@ -166,10 +169,10 @@ def vehicle_acl(roster: Roster, vehicle: str) -> dict[str, Any]:
 
 
 def plant_acl(roster: Roster, plant: str) -> dict[str, Any]:
-    p = roster.key_prefix
+    keys = KeySpace(roster.key_prefix)
     acl = _Acl()
     for v in roster.vehicles:
-        frames = [f"{p}/{v}/sensor/*", f"{p}/{v}/truth"]
+        frames = keys.frames_of(v)
         acl.allow(f"subscribe-{v}", ["declare_subscriber"], ["ingress"], frames, f"vehicle-{v}", [v])
         acl.allow(f"frames-{v}", ["put"], ["egress"], frames, f"vehicle-{v}", [v])
     _router_hop(acl, roster)
@@ -178,36 +181,39 @@ def plant_acl(roster: Roster, plant: str) -> dict[str, Any]:
 
 def _router_hop(acl: _Acl, roster: Roster) -> None:
     """Behind a router every peer is the router: it enforces the per-identity rules (router_acl)."""
-    p = roster.key_prefix
     if roster.routers:
         acl.allow("router", ["query", "reply", "declare_queryable", "declare_subscriber", "put", "liveliness_token",
                              "declare_liveliness_subscriber", "liveliness_query"],
-                  ["ingress", "egress"], [f"{p}/**"], "routers", roster.routers)  # fmt: skip
+                  ["ingress", "egress"], [KeySpace(roster.key_prefix).everything()], "routers",
+                  roster.routers)  # fmt: skip
 
 
 def router_acl(roster: Roster) -> dict[str, Any]:
     """A Zenoh router between vehicles, edges and plants: each identity keeps to its key space."""
-    p = roster.key_prefix
+    keys = KeySpace(roster.key_prefix)
     acl = _Acl()
-    edge_keys = [f"{p}/*/offload/**", f"{p}/edge/*/health"]
-    alive = [f"{p}/edge/*/alive"]
+    edge_keys = [keys.offload_any(), keys.health_any()]
+    alive = [keys.alive_any()]
     watch = ["declare_liveliness_subscriber", "liveliness_query"]
     acl.allow("edges-serve", ["declare_queryable", "reply"], ["ingress"], edge_keys, "edges", roster.edges)
     acl.allow("edges-alive", ["liveliness_token"], ["ingress"], alive, "edges", roster.edges)
     acl.allow("to-edges", ["query", "declare_queryable"], ["egress"], edge_keys, "edges", roster.edges)
     acl.allow("watch-to-edges", watch, ["egress"], alive, "edges", roster.edges)
     # Edges declare one queryable for all vehicles: the declaration reaches every vehicle (routing only).
-    acl.allow("declare-to-vehicles", ["declare_queryable"], ["egress"], edge_keys, "vehicles", roster.vehicles)
+    acl.allow(
+        "declare-to-vehicles", ["declare_queryable"], ["egress"], edge_keys, "vehicles", roster.vehicles
+    )
     acl.allow("alive-to-vehicles", ["liveliness_token"], ["egress"], alive, "vehicles", roster.vehicles)
     acl.allow("vehicles-watch", watch, ["ingress"], alive, "vehicles", roster.vehicles)
-    acl.allow("plants-publish", ["put"], ["ingress"], [f"{p}/*/sensor/*", f"{p}/*/truth"], "plants", roster.plants)
+    acl.allow("plants-publish", ["put"], ["ingress"], keys.frames_any(), "plants", roster.plants)
     for v in roster.vehicles:
-        own = [f"{p}/{v}/offload/**", f"{p}/edge/*/health"]
-        frames = [f"{p}/{v}/sensor/*", f"{p}/{v}/truth"]
+        own = [keys.offload_of(v), keys.health_any()]
+        frames = keys.frames_of(v)
         acl.allow(f"{v}-queries", ["query"], ["ingress"], own, f"vehicle-{v}", [v])
         acl.allow(f"{v}-replies", ["reply"], ["egress"], own, f"vehicle-{v}", [v])
         acl.allow(f"{v}-subscribe", ["declare_subscriber"], ["ingress"], frames, f"vehicle-{v}", [v])
         acl.allow(f"{v}-frames", ["put"], ["egress"], frames, f"vehicle-{v}", [v])
-    acl.allow("subs-to-plants", ["declare_subscriber"], ["egress"], [f"{p}/*/sensor/*", f"{p}/*/truth"],
-              "plants", roster.plants)  # fmt: skip
+    acl.allow(
+        "subs-to-plants", ["declare_subscriber"], ["egress"], keys.frames_any(), "plants", roster.plants
+    )
     return acl.build()

@@ -1,149 +1,71 @@
 """Many vehicles and several edges in virtual time: how many vehicles an edge carries (SEO.md §7).
 
 The real fleet (seo-fleet) runs a few vehicles on this machine; this model runs hundreds, on one
-virtual clock, with the same policies as the real processes:
+virtual clock, with the same code as the real processes where it decides:
 
-- each vehicle runs the real `Scheduler` (Algorithm 1) and `EnergyLedger`, and a client that decides
-  like `OffloadClient`: the same `EdgeBook` (δ̂ per edge, the soonest edge, gate while every edge is
-  full, health polls every `health_period_ms`), its own seeded Rayleigh uplink (T_tx = bits/φ held
-  back before the request leaves, E_tx charged for the bits actually sent), the request's budget =
-  time left to the fallback tick after the transmission;
-- each edge is the real `EdfQueue` (EDF across vehicles, would_miss at once, quota, fairness) over
-  one server whose service time is the platform's T_N for the model;
-- a network hop of `network_rtt_s / 2` each way.
+- each vehicle runs the real `Scheduler` (Algorithm 1), `EnergyLedger` and the vehicle's offload
+  policy (seod.offload.policy — the `OffloadClient`'s: δ̂ per edge in an `EdgeBook`, the soonest
+  edge, gate while every edge is full, back-off, fallback reasons, radio charges) over a modelled
+  link: its own seeded Rayleigh uplink (T_tx = bits/φ held back before the request leaves), the
+  request's budget = time left to the fallback tick when it leaves, the query's timeout at the
+  deadline + `late_grace_ms`, health polls every `health_period_ms`;
+- each edge is the real edge admission (seod.offload.admission: EDF across vehicles, would_miss at
+  once, quota, fairness, expiry) over one server whose service time is the platform's T_N;
+- a network hop of `network_rtt_s / 2` each way; late outputs are counted by seod.due_outputs, as
+  the loop counts them.
 
-Drives: trace-driven. A pool of drives, each exactly as a fleet vehicle drives it (the daemon over the
-config's in-process simulator drivers, gating, real detectors, Ψ and the table T, on a virtual clock),
-records Δmax at every tick; each vehicle replays one of them from its own random start, looping. Offloading and gating see the *same* Δmax sequence (`gain_gating`: the
-same vehicles' drives with gating), so the comparison is paired. The small effect of an output's
-age on the controller is not modelled: the drive does not depend on where its outputs came from.
+Drives: trace-driven (seod.offload.fleet_drives); each vehicle replays one from its own random start,
+looping. Offloading and gating see the *same* Δmax sequence (`gain_gating`: the same vehicles' drives
+with gating), so the comparison is paired. The small effect of an output's age on the controller is
+not modelled: the drive does not depend on where its outputs came from.
 
 Outputs per (vehicles, edges): acceptance (accepted offloads / offload opportunities — one per
 model and window where the model is not done at once), gain and gain_gating (fleet-wide
-1 − ΣE_SEO/ΣE_baseline), late_outputs (a window's output delivered after its deadline, or not at
-all), fairness (Jain's index over the vehicles' acceptance), the edges' utilisation and refusals.
+1 − ΣE_SEO/ΣE_baseline), late_outputs, fairness (Jain's index over the vehicles' accepted offloads),
+the edges' utilisation and refusals.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import heapq
 import itertools
-import math
 from collections import Counter
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from seod import resources
-from seod.clock import VirtualClock
 from seod.config import Config, load_config
+from seod.due_outputs import DueOutputs, window_deadline
 from seod.energy import EnergyLedger
-from seod.offload import codec
+from seod.offload.admission import EdgeAdmission, Refusal
 from seod.offload.channel import EmulatedChannel, transmit_time_s
-from seod.offload.edf import EdfLimits, EdfQueue, Job
-from seod.offload.edges import FULL_CODES, EdgeBook, jain_index
+from seod.offload.edf import Job
+from seod.offload.edges import EdgeBook, jain_index
+from seod.offload.fleet_drives import (
+    FLEET_CONFIG,
+    DriveTrace,
+    offload_config,
+    record_drive,
+    record_drives,
+    traces_for,
+)
+from seod.offload.policy import Request, RequestState, VehiclePolicy, book_charges
+from seod.offload.replies import LinkReply, deliver
+from seod.offload.virtual_edge import Responder, play_answers
 from seod.scheduler import Decision, Scheduler
 
+__all__ = [
+    "FLEET_CONFIG", "DriveTrace", "FleetResult", "FleetSpec", "SweepCell", "VirtualFleet", "offload_config",
+    "record_drive", "record_drives", "run_cell", "sweep", "traces_for",
+]  # fmt: skip
+
 ERROR_REPLY_BITS = 8 * 200  # a JSON error body and its header
-#: The fleet's vehicles drive the in-process simulator (as seo-fleet's daemons do).
-FLEET_CONFIG = resources.shipped_config("inprocess.yaml")
-
-
-# --- drives -------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class DriveTrace:
-    """Δmax (seconds) at every tick of one closed-loop drive, and the bits of one exchange per model."""
-
-    seed: int
-    tau_s: float
-    delta_max_s: tuple[float, ...]
-    request_bits: Mapping[str, int]
-    reply_bits: Mapping[str, int]
-
-
-def offload_config(config: Config) -> Config:
-    """Every optimizable pipeline offloads (the fleet's question); the rest of `config` as is."""
-    pipelines = [
-        dataclasses.replace(p, optimization="offload") if p.subset == "optimizable" else p
-        for p in config.pipelines
-    ]
-    return config.replace(pipelines=pipelines)
-
-
-def record_drive(config: Config, seed: int, max_s: float = 30.0) -> DriveTrace:
-    """One drive exactly as a fleet vehicle drives it — the daemon (`Seod`) over the config's in-process
-    simulator drivers with their seed, gating — on a virtual clock, with Δmax probed every tick."""
-    from seod_drivers.sim_drivers import WORLD_KEY
-
-    from seod.daemon import Seod
-    from seod.runtime import build_drivers, build_loop
-
-    def variant(p: Any) -> Any:
-        if p.subset == "optimizable":
-            p = dataclasses.replace(p, optimization="gating")
-        if p.driver.startswith("sim_"):
-            p = dataclasses.replace(p, driver_options={**p.driver_options, "seed": seed})
-        return p
-
-    not_sim = [p.name for p in config.pipelines if not p.driver.startswith("sim_")]
-    if not_sim:
-        raise ValueError(
-            f"{config.source}: a fleet's drives need the in-process simulator drivers (sim_*), "
-            f"not {', '.join(not_sim)}'s; e.g. {FLEET_CONFIG}"
-        )
-    gating = config.replace(pipelines=[variant(p) for p in config.pipelines])
-    tau = gating.runtime.tau_s
-    clock = VirtualClock()
-    loop = build_loop(gating, clock)
-    drivers = build_drivers(gating, clock)
-    if drivers.context is None or WORLD_KEY not in drivers.context.shared:
-        raise ValueError(f"{config.source}: the fleet's drives need the in-process simulator drivers (sim_*)")
-    world = drivers.context.shared[WORLD_KEY]
-    daemon = Seod.from_drivers(loop, drivers, clock)
-    names = [p.name for p in gating.optimizable]
-    trace: list[float] = []
-    bits: dict[str, int] = {}
-    reply_bits: dict[str, int] = {}
-    try:
-        while len(trace) * tau < max_s:
-            daemon.step()
-            trace.append(loop.delta_max_now())
-            if not bits and len(trace) * tau >= 1.0:  # one exchange per model, from a frame 1 s into the drive
-                for name in names:
-                    detector = loop.detectors[name]
-                    feeds = detector.prepare(world.sim.render(name))
-                    request = codec.encode(
-                        "request", feeds, vehicle=config.vehicle, model=name, window=0, seq=0,
-                        encoding=config.offload.encoding, level=config.offload.zlib_level, budget_ms=100.0,
-                    )  # fmt: skip
-                    reply = codec.encode(
-                        "reply", detector.infer(feeds), vehicle=config.vehicle, model=name, window=0, seq=0,
-                        server_ms=16.0, queue_ms=0.0, backlog_ms=0.0,
-                    )  # fmt: skip
-                    bits[name] = request.wire_bits
-                    reply_bits[name] = reply.wire_bits
-            stats = daemon.stats
-            if stats.finished or stats.collisions or stats.off_road:
-                break
-            clock.advance(tau)
-    finally:
-        daemon.close()
-    if not bits:
-        raise ValueError(f"drive {seed} ended before 1 s: no frame to size the requests with")
-    return DriveTrace(seed, tau, tuple(trace), bits, reply_bits)
-
-
-def record_drives(config: Config, seeds: Iterable[int]) -> list[DriveTrace]:
-    return [record_drive(config, s) for s in seeds]
-
-
-# --- the virtual fleet --------------------------------------------------------------------------------
+_CONCLUDING = (Decision.COMPUTE, Decision.ACCEPT_OFFLOAD, Decision.FALLBACK)
 
 
 @dataclass(frozen=True)
@@ -159,20 +81,6 @@ class FleetSpec:
 
 
 @dataclass
-class _Request:
-    vehicle: int
-    model: str
-    window: int
-    edge: int
-    deadline: float  # vehicle clock: start of tick last_i
-    sent_at: float
-    rate_bps: float
-    state: str = "sent"  # sent → accepted | failed
-    problem: str | None = None
-    concluded: bool = False
-
-
-@dataclass
 class _Vehicle:
     index: int
     trace: DriveTrace
@@ -181,22 +89,13 @@ class _Vehicle:
     ledger: EnergyLedger
     gating_scheduler: Scheduler
     gating_ledger: EnergyLedger
-    book: EdgeBook
+    policy: VehiclePolicy
     channel: EmulatedChannel
     next_poll: float
-    bits_hint: dict[str, float]
-    current: dict[str, _Request | None] = field(default_factory=dict)
-    chosen: dict[str, int | None] = field(default_factory=dict)
+    window: DueOutputs = field(default_factory=DueOutputs)
     opportunities: int = 0
     accepted: int = 0
-    sent: int = 0
-    late_outputs: int = 0
-    fallbacks: Counter[str] = field(default_factory=Counter)
-    window_start_s: float = 0.0
-    window_due: dict[str, int] = field(default_factory=dict)  # model → tick n of its output due
-    window_delivered: set[str] = field(default_factory=set)
-    delta_max: int = 0
-    edges_used: set[int] = field(default_factory=set)
+    open_queries: set[int] = field(default_factory=set)  # seqs whose query is still open
 
     def delta_max_at(self, tick: int) -> float:
         values = self.trace.delta_max_s
@@ -206,7 +105,7 @@ class _Vehicle:
 @dataclass
 class _Edge:
     index: int
-    queue: EdfQueue[_Request]
+    admission: EdgeAdmission[tuple[int, Request]]
     alive: bool = True
     refused: Counter[str] = field(default_factory=Counter)
 
@@ -241,7 +140,17 @@ class FleetResult:
 class VirtualFleet:
     """N vehicles, M edges, one virtual clock; `run()` returns a FleetResult."""
 
-    def __init__(self, config: Config, traces: Sequence[DriveTrace], spec: FleetSpec) -> None:
+    def __init__(
+        self,
+        config: Config,
+        traces: Sequence[DriveTrace],
+        spec: FleetSpec,
+        *,
+        responder: Responder | None = None,
+        record_decisions: bool = False,
+    ) -> None:
+        """`responder`: a scripted edge in place of the modelled ones (tests: tests/test_offload_contract.py);
+        `record_decisions`: keep every vehicle's decisions per tick in `decisions`."""
         if spec.vehicles < 1 or spec.edges < 1:
             raise ValueError("a fleet needs at least one vehicle and one edge")
         if not traces:
@@ -256,7 +165,7 @@ class VirtualFleet:
         self.service_s = {
             n: config.platform_profile.models[config.pipeline(n).power_entry].inference_s for n in names
         }
-        self.edges = [_Edge(i, EdfQueue(1, EdfLimits(reply_margin_s=0.001))) for i in range(spec.edges)]
+        self.edges = [_Edge(i, EdgeAdmission(1)) for i in range(spec.edges)]
         self.vehicles: list[_Vehicle] = []
         gating = config.replace(
             pipelines=[
@@ -275,253 +184,205 @@ class VirtualFleet:
             )
             for e in range(spec.edges):
                 book.add(str(e))
+            ledger = EnergyLedger.from_config(config)
+            first_bits = {n: trace.raw_bits.get(n, trace.request_bits[n]) for n in names}
+            policy = VehiclePolicy(
+                first_bits, tau_s=self.tau, config=cfg, book=book, emulated=True, radio=ledger.radio
+            )
             self.vehicles.append(
                 _Vehicle(
                     index=v,
                     trace=trace,
                     offset=0 if spec.aligned else int(rng.integers(len(trace.delta_max_s))),
                     scheduler=Scheduler.from_config(config),
-                    ledger=EnergyLedger.from_config(config),
+                    ledger=ledger,
                     gating_scheduler=Scheduler.from_config(gating),
                     gating_ledger=EnergyLedger.from_config(gating),
-                    book=book,
+                    policy=policy,
                     channel=channel,
                     next_poll=float(rng.uniform(0, cfg.health_period_ms / 1000.0)),
-                    bits_hint={n: float(trace.request_bits[n]) for n in names},
-                    current=dict.fromkeys(names),
-                    chosen=dict.fromkeys(names),
                 )
             )
-        self._events: list[tuple[float, int, str, Any]] = []
+        self.responder = responder
+        self.decisions: list[list[dict[str, str]]] | None = (
+            [[] for _ in self.vehicles] if record_decisions else None
+        )
+        self._events: list[tuple[float, int, Callable[[float], None]]] = []
         self._seq = itertools.count()
         self._kills = sorted((t, e) for e, t in spec.kill_edges)
 
     # --- events -------------------------------------------------------------------------------------
 
-    def _at(self, t: float, kind: str, data: Any) -> None:
-        heapq.heappush(self._events, (t, next(self._seq), kind, data))
+    def _at(self, t: float, event: Callable[[float], None]) -> None:
+        heapq.heappush(self._events, (t, next(self._seq), event))
 
     def _run_events(self, until: float) -> None:
         while self._kills and self._kills[0][0] <= until:
             t, e = self._kills.pop(0)
             self._kill(e, t)
         while self._events and self._events[0][0] <= until + 1e-12:
-            t, _, kind, data = heapq.heappop(self._events)
-            if kind == "arrive":
-                self._arrive(t, *data)
-            elif kind == "finish":
-                self._finish(t, *data)
-            elif kind == "reply":
-                self._reply(t, *data)
-            elif kind == "refused":
-                self._refused(t, *data)
-            elif kind == "lost":
-                self._lost(t, data)
+            t, _, event = heapq.heappop(self._events)
+            event(t)
 
-    def _arrive(self, t: float, request: _Request, budget_s: float) -> None:
-        edge = self.edges[request.edge]
+    # --- the edges ----------------------------------------------------------------------------------
+
+    def _arrive(self, t: float, vehicle: _Vehicle, request: Request, budget_s: float) -> None:
+        edge = self.edges[int(request.edge or 0)]
         if not edge.alive:
-            return  # nobody there: the vehicle learns it from liveliness
-        job = Job(
-            str(request.vehicle),
-            request.model,
-            t,
-            t + budget_s - edge.queue.limits.reply_margin_s,
-            self.service_s[request.model],
-            request,
-        )
-        admission = edge.queue.offer(job, t)
-        for old in admission.displaced:
-            edge.refused["would_miss"] += 1
-            self._at(
-                t + self.one_way, "refused", (old.item, "would_miss", admission.backlog_s, old.service_s)
-            )
-        if admission.admitted:
-            self._start(edge, t)
-            return
-        code = "overloaded" if admission.verdict == "quota" else admission.verdict
-        edge.refused[code] += 1
-        self._at(t + self.one_way, "refused", (request, code, admission.backlog_s, job.service_s))
+            return  # nobody there: the vehicle learns it from liveliness (or its query times out)
+        admitted, refusals = edge.admission.offer(
+            str(vehicle.index), request.name, t, budget_s * 1000.0, self.service_s[request.name],
+            (vehicle.index, request),
+        )  # fmt: skip
+        for refusal in refusals:
+            self._refuse(edge, refusal, t)
+        if admitted:
+            self._serve(edge, t)
 
-    def _start(self, edge: _Edge, t: float) -> None:
+    def _refuse(self, edge: _Edge, refusal: Refusal[tuple[int, Request]], t: float) -> None:
+        edge.refused[refusal.code] += 1
+        v, request = refusal.item
+        self._at(t + self.one_way, lambda at: self._refused(self.vehicles[v], request, refusal, at))
+
+    def _serve(self, edge: _Edge, t: float) -> None:
         while True:
-            job, expired = edge.queue.take(t)
-            for old in expired:
-                edge.refused["expired"] += 1
-                self._at(
-                    t + self.one_way,
-                    "refused",
-                    (old.item, "expired", edge.queue.backlog_s(t, old.vehicle), old.service_s),
-                )
+            job, expired = edge.admission.take(t)
+            for refusal in expired:
+                self._refuse(edge, refusal, t)
             if job is None:
                 return
-            self._at(t + job.service_s, "finish", (edge.index, job))
+            self._at(t + job.service_s, functools.partial(self._finish, edge, job))
 
-    def _finish(self, t: float, e: int, job: Job[_Request]) -> None:
-        edge = self.edges[e]
+    def _finish(self, edge: _Edge, job: Job[tuple[int, Request]], t: float) -> None:
         if not edge.alive:
             return
-        edge.queue.done(job, t)
+        edge.admission.done(job, t)
         started = job.started if job.started is not None else t
+        v, request = job.item
+        server_ms, queue_ms = 1000 * (t - job.received), 1000 * (started - job.received)
+        backlog_ms = 1000 * edge.admission.backlog_s(t, job.vehicle)
         self._at(
             t + self.one_way,
-            "reply",
-            (job.item, t - job.received, started - job.received, edge.queue.backlog_s(t, job.vehicle)),
+            lambda at: self._replied(self.vehicles[v], request, server_ms, queue_ms, backlog_ms, at),
         )
-        self._start(edge, t)
-
-    def _reply(self, t: float, request: _Request, server_s: float, queue_s: float, backlog_s: float) -> None:
-        vehicle = self.vehicles[request.vehicle]
-        rx_bits = vehicle.trace.reply_bits[request.model]
-        vehicle.ledger.record_offload(request.model, 0.0, request.rate_bps, rx_bits, request.rate_bps)
-        in_time = request.state == "sent" and not request.concluded and t <= request.deadline
-        vehicle.book.observe_reply(
-            str(request.edge), request.model, bits=vehicle.bits_hint[request.model],
-            round_trip_s=t - request.sent_at, server_s=server_s, queue_s=queue_s, backlog_s=backlog_s,
-            now=t, accepted=in_time,
-        )  # fmt: skip
-        if in_time:
-            request.state = "accepted"
-            vehicle.edges_used.add(request.edge)
-        elif request.state == "sent":
-            request.problem = "late"
-
-    def _refused(self, t: float, request: _Request, code: str, backlog_s: float, service_s: float) -> None:
-        vehicle = self.vehicles[request.vehicle]
-        vehicle.ledger.record_offload(
-            request.model, 0.0, request.rate_bps, ERROR_REPLY_BITS, request.rate_bps
-        )
-        assert code in FULL_CODES
-        vehicle.book.observe_full(str(request.edge), backlog_s, t, request.model, service_s)
-        if request.state == "sent":
-            request.state = "failed"
-            request.problem = "edge_full"
+        self._serve(edge, t)
 
     def _kill(self, e: int, t: float) -> None:
         edge = self.edges[e]
         if not edge.alive:
             return
         edge.alive = False
-        edge.queue.drain()
-        self._at(t + self.spec.liveliness_delay_s, "lost", e)
+        edge.admission.queue.drain()
+        self._at(t + self.spec.liveliness_delay_s, lambda at: self._lost(e))
 
-    def _lost(self, t: float, e: int) -> None:
+    # --- the vehicles' side of the link ---------------------------------------------------------------
+
+    def _replied(
+        self,
+        vehicle: _Vehicle,
+        request: Request,
+        server_ms: float,
+        queue_ms: float,
+        backlog_ms: float,
+        t: float,
+    ) -> None:
+        reply = LinkReply(
+            vehicle.trace.reply_bits[request.name], outputs={}, server_ms=server_ms, queue_ms=queue_ms,
+            backlog_ms=backlog_ms,
+        )  # fmt: skip
+        self._answer(vehicle, request, reply, t)
+
+    def _refused(self, vehicle: _Vehicle, request: Request, refusal: Refusal[Any], t: float) -> None:
+        reply = LinkReply(
+            ERROR_REPLY_BITS, code=refusal.code, detail=refusal.detail, backlog_s=refusal.backlog_s,
+            service_s=refusal.service_s,
+        )  # fmt: skip
+        self._answer(vehicle, request, reply, t)
+
+    def _answer(self, vehicle: _Vehicle, request: Request, reply: LinkReply | None, t: float) -> None:
+        """The edge's one answer (None: the query's timeout) reaches the vehicle, if its query is open."""
+        if request.seq not in vehicle.open_queries:
+            return  # the query timed out: the reply reaches nobody
+        vehicle.open_queries.discard(request.seq)
+        deliver(vehicle.policy, request, t, reply)
+        vehicle.policy.on_done(request)
+
+    def _lost(self, e: int) -> None:
         for vehicle in self.vehicles:
-            vehicle.book.remove(str(e))
-            for request in vehicle.current.values():
-                if request is not None and request.edge == e and request.state == "sent":
-                    request.state = "failed"
-                    request.problem = "edge_lost"
-
-    # --- vehicles -----------------------------------------------------------------------------------
-
-    def _eta(self, vehicle: _Vehicle, t: float) -> Callable[[str], int | None]:
-        margin = self.config.offload.margin_ms / 1000.0
-
-        def eta(name: str) -> int | None:
-            choice = vehicle.book.choose(name, vehicle.bits_hint[name], t)
-            vehicle.chosen[name] = None if choice is None else int(choice.edge or 0)
-            if choice is None:
-                return None
-            return max(1, math.ceil((choice.eta_s + margin) / self.tau - 1e-9))
-
-        return eta
+            vehicle.policy.edge_lost(str(e))
 
     def _poll(self, vehicle: _Vehicle, t: float) -> None:
         if t < vehicle.next_poll:
             return
         vehicle.next_poll = t + self.config.offload.health_period_ms / 1000.0
+        book = vehicle.policy.book
         for edge in self.edges:
-            if edge.alive and str(edge.index) in vehicle.book.alive():
-                vehicle.book.observe_load(str(edge.index), edge.queue.backlog_s(t, str(vehicle.index)), t)
+            if edge.alive and str(edge.index) in book.alive():
+                book.observe_load(str(edge.index), edge.admission.backlog_s(t, str(vehicle.index)), t)
                 for model, service in self.service_s.items():
-                    vehicle.book.observe_service(str(edge.index), model, service)
+                    book.observe_service(str(edge.index), model, service)
 
     def _start_offload(self, vehicle: _Vehicle, name: str, window: int, deadline: float, t: float) -> None:
-        edge = vehicle.chosen.get(name)
+        request = vehicle.policy.start(name, window, deadline, t)
+        if request.state is not RequestState.QUEUED:
+            return
         rate = vehicle.channel.draw_rate_bps()
-        bits = vehicle.bits_hint[name]
+        bits = vehicle.trace.request_bits[name]
         hold = transmit_time_s(bits, rate)
-        vehicle.book.observe_rate(name, rate)
-        vehicle.ledger.record_offload(name, bits, rate)  # the radio sends whatever happens next
-        request = _Request(
-            vehicle.index, name, window, edge if edge is not None else -1, deadline, t + hold, rate
-        )
-        vehicle.current[name] = request
-        if edge is None:
-            request.state, request.problem = "failed", "no_edge"
+        raw = vehicle.trace.raw_bits.get(name, bits)
+        if vehicle.policy.transmit(request, wire_bits=bits, raw_bits=raw, rate_bps=rate, hold_s=hold, now=t):
+            self._at(t + hold, lambda at: self._send(vehicle, request, at))
+
+    def _send(self, vehicle: _Vehicle, request: Request, t: float) -> None:
+        left = vehicle.policy.send(request, t)
+        if left is None:
             return
-        if t + hold >= deadline:
-            request.state, request.problem = "failed", "channel_too_slow"
+        timeout = t + left + self.config.offload.late_grace_ms / 1000.0
+        if self.responder is not None:  # a scripted edge (tests): its answers, as the virtual edge plays them
+            play_answers(
+                vehicle.policy, request, self.responder(request), sent_at=t, timeout_at=timeout,
+                vehicle=self.config.vehicle, expect=None, at=self._at,
+            )  # fmt: skip
             return
-        vehicle.sent += 1
-        vehicle.book.observe_sent(str(edge))
-        self._at(t + hold + self.one_way, "arrive", (request, deadline - (t + hold)))
+        vehicle.open_queries.add(request.seq)
+        self._at(t + self.one_way, lambda at: self._arrive(at, vehicle, request, left))
+        self._at(timeout, lambda at: self._answer(vehicle, request, None, at))
 
     def _step_vehicle(self, vehicle: _Vehicle, tick: int, t: float) -> None:
         self._poll(vehicle, t)
         delta = vehicle.delta_max_at(tick)
-        ready = frozenset(
-            n
-            for n, r in vehicle.current.items()
-            if r is not None and r.state == "accepted" and not r.concluded
-        )
+        policy = vehicle.policy
         plan = vehicle.scheduler.step(
-            lambda: delta, offload_eta_ticks=self._eta(vehicle, t), offload_ready=ready
+            lambda: delta,
+            offload_eta_ticks=lambda name: policy.eta_ticks(name, t),
+            offload_ready=policy.ready(),
         )
         if plan.new_window:
-            self._close_window(vehicle)
-            vehicle.window_start_s = t
-            vehicle.delta_max = plan.delta_max
-            vehicle.window_due = {n: last for n, last in plan.last_ticks.items() if last is not None}
-            vehicle.window_delivered = set()
+            due = {n: last for n, last in plan.last_ticks.items() if last is not None}
+            vehicle.window.open(due, window_deadline(t, delta, plan.delta_max, self.tau))
         for name, decision in plan.decisions.items():
             vehicle.ledger.record(name, decision)
-            n = plan.window_tick
-            if decision is not Decision.IDLE and vehicle.window_due.get(name) == n:
-                vehicle.opportunities += 1  # counted at the due tick, as the loop does
+            if decision in _CONCLUDING and vehicle.window.conclude(name):
+                vehicle.opportunities += 1  # a due model's first concluding decision, as the loop counts
             if decision is Decision.OFFLOAD_START:
                 last = plan.last_ticks[name]
                 assert last is not None
-                self._start_offload(vehicle, name, plan.window, t + (last - n) * self.tau, t)
+                self._start_offload(vehicle, name, plan.window, t + (last - plan.window_tick) * self.tau, t)
             elif decision is Decision.ACCEPT_OFFLOAD:
-                request = vehicle.current[name]
-                assert request is not None and request.state == "accepted"
-                request.concluded = True
+                policy.accept(name)
                 vehicle.accepted += 1
-                self._deliver(vehicle, name, t)
-            elif decision is Decision.FALLBACK:
-                request = vehicle.current[name]
-                reason = "not_sent" if request is None else (request.problem or "timeout")
-                if request is not None:
-                    request.concluded = True
-                    if reason not in ("edge_full", "edge_lost", "no_edge", "late"):
-                        vehicle.book.observe_failure(
-                            str(request.edge), name, t, self.config.offload.retry_after_ms / 1000.0
-                        )
-                vehicle.fallbacks[reason] += 1
-                self._deliver(vehicle, name, t + self.service_s[name])
-            elif (
-                decision is Decision.COMPUTE
-                and name in vehicle.window_due
-                and plan.window_tick == vehicle.window_due[name]
-            ):
-                self._deliver(vehicle, name, t + self.service_s[name])
+                vehicle.window.deliver(name, t)
+            elif decision in (Decision.FALLBACK, Decision.COMPUTE):
+                if decision is Decision.FALLBACK:
+                    policy.fallback(name, t, lambda _request: True)
+                vehicle.window.deliver(name, t + self.service_s[name])  # the local run ends then
+        book_charges(vehicle.ledger, policy.take_charges())
+        if self.decisions is not None:
+            self.decisions[vehicle.index].append({n: d.value for n, d in plan.decisions.items()})
         # the same drive, gating
         gplan = vehicle.gating_scheduler.step(lambda: delta)
         for name, decision in gplan.decisions.items():
             vehicle.gating_ledger.record(name, decision)
-
-    def _deliver(self, vehicle: _Vehicle, name: str, at: float) -> None:
-        deadline = vehicle.window_start_s + vehicle.delta_max * self.tau
-        if at > deadline + 1e-9:
-            vehicle.late_outputs += 1
-        vehicle.window_delivered.add(name)
-
-    def _close_window(self, vehicle: _Vehicle) -> None:
-        """A window ended: every model that owed an output and delivered none is late."""
-        vehicle.late_outputs += len(set(vehicle.window_due) - vehicle.window_delivered)
-        vehicle.window_due = {}
 
     # --- run ----------------------------------------------------------------------------------------
 
@@ -544,11 +405,11 @@ class VirtualFleet:
         g_baseline = sum(v.gating_ledger.baseline_j for v in vs)
         g_seo = sum(v.gating_ledger.seo_j for v in vs)
         horizon = self.spec.duration_s
-        utilisation = [min(1.0, e.queue.stats.busy_s / horizon) for e in self.edges]
+        utilisation = [min(1.0, e.admission.queue.stats.busy_s / horizon) for e in self.edges]
         refusals = Counter[str]()
         for e in self.edges:
             refusals.update(e.refused)
-        sent = sum(v.sent for v in vs)
+        sent = sum(v.policy.stats.sent for v in vs)
         mean_util = sum(utilisation) / len(utilisation)
         saturated = mean_util >= 0.8 or refusals["would_miss"] + refusals["expired"] > 0.01 * max(1, sent)
         return FleetResult(
@@ -557,7 +418,7 @@ class VirtualFleet:
             acceptance=accepted / opportunities if opportunities else 0.0,
             gain=1.0 - seo / baseline if baseline > 0 else 0.0,
             gain_gating=1.0 - g_seo / g_baseline if g_baseline > 0 else 0.0,
-            late_outputs=sum(v.late_outputs for v in vs),
+            late_outputs=sum(v.window.late for v in vs),
             fairness=jain_index(v.accepted for v in vs),
             utilisation=mean_util,
             sent=sent,
@@ -574,16 +435,16 @@ class VirtualFleet:
                     "acceptance": v.accepted / v.opportunities if v.opportunities else 0.0,
                     "gain": v.ledger.gain,
                     "gain_gating": v.gating_ledger.gain,
-                    "late_outputs": v.late_outputs,
-                    "fallbacks": dict(v.fallbacks),
-                    "edges_used": sorted(v.edges_used),
+                    "late_outputs": v.window.late,
+                    "fallbacks": {str(k): n for k, n in v.policy.stats.fallbacks.items()},
+                    "edges_used": sorted(int(e) for e in v.policy.book.used),
                 }
                 for v in vs
             ],
             per_edge=[
                 {
                     "edge": e.index,
-                    "served": e.queue.stats.served,
+                    "served": e.admission.queue.stats.served,
                     "utilisation": u,
                     "would_miss": e.refused["would_miss"],
                     "expired": e.refused["expired"],
@@ -605,18 +466,6 @@ class SweepCell:
     seed: int
     config_path: str
     drives: int = 8
-
-
-_TRACES: dict[tuple[str, int, int], list[DriveTrace]] = {}
-
-
-def traces_for(config_path: str | Path, drives: int, seed: int) -> list[DriveTrace]:
-    """The pool of drives (cached per process: each worker of a sweep records it once)."""
-    key = (str(config_path), drives, seed)
-    if key not in _TRACES:
-        config = offload_config(load_config(config_path))
-        _TRACES[key] = record_drives(config, range(seed, seed + drives))
-    return _TRACES[key]
 
 
 def run_cell(cell: SweepCell, traces: Sequence[DriveTrace] | None = None) -> FleetResult:

@@ -21,12 +21,8 @@ model against the key, tensor names/dtypes/shapes against the model's inputs, ex
 `service_ms` (emulation, e.g. the platform's T_N) makes each service last at least that long, so an
 edge on this machine has the capacity of the accelerator it stands for.
 
-Identity (defence in depth behind the roster's access control, seod.roster): where Zenoh exposes who
-sent a query — the querier's session id in its source info, matched to a directly connected link's
-certificate CN — a request on another vehicle's key is refused "identity_mismatch" before any work,
-and one whose sender cannot be matched while every link is direct (no router) is refused
-"no_identity". Behind a router the router's access control is the check. Either way the ACL lets a
-reply go to vehicle V only on V's own keys, so the refusal itself reaches nobody else.
+Identity: seod.offload.edge_identity (a request on another vehicle's key is refused before any work).
+Admission: seod.offload.admission (the same rules as the virtual fleet's edges).
 
 Fault injection (tests only; off unless asked for): `delay_ms` holds each reply back, `mode` replies
 garbage, error replies, or valid outputs tagged with the wrong window.
@@ -43,91 +39,30 @@ import time
 from collections import Counter
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any
 
 import zenoh
 
+from seod import keyspace
 from seod.inference import InferenceError, OnnxRunner
+from seod.keyspace import KeySpace
 from seod.offload import codec
+from seod.offload.admission import EdgeAdmission, Refusal, ServerLimits
 from seod.offload.channel import MovingAverage
 from seod.offload.codec import CodecError, Header
-from seod.offload.edf import EdfLimits, EdfQueue, Job
+from seod.offload.edf import Job
+from seod.offload.edge_identity import asking_vehicle, check_identity
+from seod.offload.edge_replies import FaultInjection, FaultMode, send_error, send_outputs
+from seod.offload.ratelog import RateLimitedLog
 from seod.offload.session import direct_callback
+
+__all__ = ["EdgeServer", "FaultInjection", "FaultMode", "ServerLimits", "health_key", "offload_key"]
 
 log = logging.getLogger("seod.offload.server")
 
-FaultMode = Literal["none", "garbage", "error", "wrong-window"]
-
-
-@dataclass(frozen=True)
-class FaultInjection:
-    """Test-only faults; the defaults inject nothing."""
-
-    delay_ms: float = 0.0
-    mode: FaultMode = "none"
-
-    @property
-    def active(self) -> bool:
-        return self.delay_ms > 0 or self.mode != "none"
-
-
-@dataclass(frozen=True)
-class ServerLimits:
-    max_bytes: int = codec.DEFAULT_MAX_BYTES  # largest payload accepted
-    queue_size: int = 64  # queued requests, all vehicles and models; beyond it, "overloaded"
-    vehicle_quota: int = 8  # queued requests per vehicle; beyond it, "quota"
-    default_budget_ms: float = 1000.0  # a request without a budget (an older client)
-    reply_margin_ms: float = 1.0  # a reply must leave this long before the request's deadline
-
-
-class _RateLimitedLog:
-    """Log the first few occurrences of each code, then every 1000th (a fuzzer must not flood the log)."""
-
-    def __init__(self, first: int = 5, every: int = 1000) -> None:
-        self.first = first
-        self.every = every
-        self.seen: Counter[str] = Counter()
-
-    def warn(self, code: str, message: str, *, exc_info: bool = False) -> None:
-        self.seen[code] += 1
-        n = self.seen[code]
-        if n <= self.first or n % self.every == 0:
-            log.warning("%s (%s #%d)", message, code, n, exc_info=exc_info and n == 1)
-
-
-def health_key(prefix: str, edge_id: str) -> str:
-    return f"{prefix}/edge/{edge_id}/health"
-
-
-def offload_key(prefix: str, vehicle: str, model: str, edge: str | None = None) -> str:
-    """The request key; with `edge`, addressed to that edge only (a fleet)."""
-    key = f"{prefix}/{vehicle}/offload/{model}"
-    return key if edge is None else f"{key}/{edge}"
-
-
-def _parameter(query: Any, name: str) -> str | None:
-    """A selector parameter of `query` (`key?name=value`), None if absent or unreadable."""
-    try:
-        value = query.parameters.get(name)
-    except Exception:  # a zenoh version without parameters: no per-vehicle figure
-        return None
-    return str(value)[:128] if value else None
-
-
-def alive_key(prefix: str, edge_id: str) -> str:
-    """The edge's liveliness token."""
-    return f"{prefix}/edge/{edge_id}/alive"
-
-
-def edge_of_alive_key(prefix: str, key: str) -> str | None:
-    """The edge id in a liveliness key `<prefix>/edge/<id>/alive`, None for anything else."""
-    parts = key.split("/")
-    head = prefix.strip("/").split("/")
-    if len(parts) != len(head) + 3 or parts[: len(head)] != head:
-        return None
-    if parts[len(head)] != "edge" or parts[-1] != "alive" or not parts[-2]:
-        return None
-    return parts[-2]
+# The key builders, from the one key space (kept here for the code that imports them from the edge).
+_DEFAULT_LIMITS, _NO_FAULTS = ServerLimits(), FaultInjection()
+health_key, offload_key = keyspace.health_key, keyspace.offload_key
 
 
 @dataclass
@@ -149,8 +84,8 @@ class EdgeServer:
         edge_id: str = "edge0",
         key_prefix: str = "seo",
         workers: int = 1,
-        limits: ServerLimits = ServerLimits(),
-        faults: FaultInjection = FaultInjection(),
+        limits: ServerLimits = _DEFAULT_LIMITS,
+        faults: FaultInjection = _NO_FAULTS,
         service_ms: float = 0.0,
         clock: Any = time.monotonic,
         check_identity: bool = True,
@@ -165,20 +100,15 @@ class EdgeServer:
         self.models = dict(models)
         self.edge_id = edge_id
         self.prefix = key_prefix.strip("/")
+        self.key_space = KeySpace(self.prefix)
         self.workers = workers
         self.limits = limits
         self.faults = faults
         self.check_identity = check_identity
         self.service_s = service_ms / 1000.0
         self._clock = clock
-        self._queue: EdfQueue[_Work] = EdfQueue(
-            workers,
-            EdfLimits(
-                capacity=limits.queue_size,
-                vehicle_quota=limits.vehicle_quota,
-                reply_margin_s=limits.reply_margin_ms / 1000.0,
-            ),
-        )
+        self._admission: EdgeAdmission[_Work] = EdgeAdmission(workers, limits)
+        self._queue = self._admission.queue
         self._service_estimate = {m: MovingAverage(16, max(self.service_s, 0.002)) for m in self.models}
         self._threads: list[threading.Thread] = []
         self._declared: list[Any] = []
@@ -189,7 +119,7 @@ class EdgeServer:
         self._errors: Counter[str] = Counter()
         self._per_model: dict[str, Counter[str]] = {m: Counter() for m in self.models}
         self._server_ms_total: dict[str, float] = dict.fromkeys(self.models, 0.0)
-        self._log = _RateLimitedLog()
+        self._log = RateLimitedLog(log)
         self._started_at = clock()
         self._running = False
         if faults.active:
@@ -205,17 +135,17 @@ class EdgeServer:
             self._threads.append(t)
         for name, runner in self.models.items():
             # The callback parses a small header and queues (microseconds): Zenoh's thread runs it.
-            for key in (f"{self.prefix}/*/offload/{name}", f"{self.prefix}/*/offload/{name}/{self.edge_id}"):
+            for key in self.key_space.served(name, self.edge_id):
                 handler = direct_callback(self._enqueuer(name))
                 self._declared.append(self.session.declare_queryable(key, handler))
             log.info(
-                "serving %s on %s (%s)", name, f"{self.prefix}/*/offload/{name}[/{self.edge_id}]", runner
+                "serving %s on %s (%s)", name, " and ".join(self.key_space.served(name, self.edge_id)), runner
             )
         self._declared.append(
-            self.session.declare_queryable(health_key(self.prefix, self.edge_id), self._health)
+            self.session.declare_queryable(self.key_space.health(self.edge_id), self._health)
         )
         # Last: vehicles learn of this edge only once it serves.
-        self._token = self.session.liveliness().declare_token(alive_key(self.prefix, self.edge_id))
+        self._token = self.session.liveliness().declare_token(self.key_space.alive(self.edge_id))
 
     def stop(self) -> None:
         """Withdraw the token and the queryables; requests in service finish, queued ones get
@@ -248,7 +178,7 @@ class EdgeServer:
 
     @property
     def keys(self) -> list[str]:
-        return [f"{self.prefix}/*/offload/{m}" for m in self.models]
+        return [self.key_space.served(m, self.edge_id)[0] for m in self.models]
 
     # --- Zenoh callbacks (Zenoh's threads: parse the header, queue or refuse, return) -----------------
 
@@ -270,44 +200,15 @@ class EdgeServer:
                 self._log.warn("internal", f"{name}: internal error while queueing: {detail}", exc_info=True)
                 self._reply_error(query, name, None, "internal", detail, logged=True)
                 return
-            budget_s = (
-                header.budget_ms if header.budget_ms is not None else self.limits.default_budget_ms
-            ) / 1000.0
             with self._ready:
-                job = Job(
-                    header.vehicle,
-                    name,
-                    received,
-                    received + budget_s - self._queue.limits.reply_margin_s,
-                    self._service_estimate[name].value,
+                admitted, refusals = self._admission.offer(
+                    header.vehicle, name, received, header.budget_ms, self._service_estimate[name].value,
                     _Work(query, header),
-                )
-                admission = self._queue.offer(job, received)
-                if admission.admitted:
-                    self._ready.notify()
-            for old in admission.displaced:  # a vehicle served less took their place: they fall back now
-                self._reply_error(
-                    old.item.query, old.model, old.item.header, "would_miss",
-                    "displaced by a vehicle served less (fair share)",
-                    backlog_ms=admission.backlog_s * 1000.0, service_ms=old.service_s * 1000.0,
                 )  # fmt: skip
-            if admission.admitted:
-                return
-            verdict = admission.verdict
-            backlog_ms = admission.backlog_s * 1000.0
-            if verdict == "would_miss":
-                detail = (
-                    f"the queue needs {1000 * (admission.start_s + job.service_s):.1f} ms, "
-                    f"the budget is {1000 * budget_s:.1f} ms"
-                )
-            elif verdict == "quota":
-                detail = f"vehicle {header.vehicle} already has {self.limits.vehicle_quota} requests queued"
-            else:
-                detail = f"more than {self.limits.queue_size} queued"
-            code = "overloaded" if verdict == "quota" else verdict
-            self._reply_error(
-                query, name, header, code, detail, backlog_ms=backlog_ms, service_ms=job.service_s * 1000.0
-            )
+                if admitted:
+                    self._ready.notify()
+            for refusal in refusals:  # its own, or of those a vehicle served less displaced (fair share)
+                self._refuse(refusal)
 
         return on_query
 
@@ -323,7 +224,8 @@ class EdgeServer:
         if header.kind != "request":
             raise CodecError("bad_header", "expected a request")
         vehicle, model = self._key_parts(str(query.key_expr))
-        self._check_identity(query, vehicle)
+        if self.check_identity:
+            check_identity(self.session, query, vehicle)
         if header.model != model or header.model != name:
             raise CodecError("wrong_model", f"header names model {header.model!r}, the key {model!r}")
         if header.vehicle != vehicle:
@@ -333,7 +235,7 @@ class EdgeServer:
     def _health(self, query: Any) -> None:
         try:
             # `?vehicle=ID`: the load figure as that vehicle sees it (its fair share counts; a hint only)
-            vehicle = _parameter(query, "vehicle")
+            vehicle = asking_vehicle(query)
             query.reply(
                 query.key_expr,
                 json.dumps(self.counters(vehicle)).encode(),
@@ -352,18 +254,12 @@ class EdgeServer:
                 while True:
                     if not self._running:
                         return
-                    job, expired = self._queue.take(self._clock())
+                    job, expired = self._admission.take(self._clock())
                     if job is not None or expired:
                         break
                     self._ready.wait(0.5)
-            for old in expired:  # its deadline passed while queued: no edge time for a useless reply
-                self._reply_error(
-                    old.item.query,
-                    old.model,
-                    old.item.header,
-                    "expired",
-                    "its deadline passed while it was queued",
-                )
+            for refusal in expired:  # its deadline passed while queued: no edge time for a useless reply
+                self._refuse(refusal)
             if job is None:
                 continue
             try:
@@ -410,34 +306,11 @@ class EdgeServer:
         payload = query.payload.to_bytes()
         return codec.decode_payload(header, payload, max_bytes=self.limits.max_bytes)
 
-    def _check_identity(self, query: Any, vehicle: str) -> None:
-        """Refuse a query whose authenticated sender is not the key's vehicle (see the module doc)."""
-        if not self.check_identity:
-            return
-        try:
-            info = self.session.info
-            links = {str(link.zid): link.auth_identifier for link in info.links()}
-            routed = any(str(t.whatami).lower().endswith("router") for t in info.transports())
-            source = query.source_info
-            sender = str(source.source_id.zid) if source is not None else None
-        except (AttributeError, zenoh.ZError):  # an older Zenoh: nothing exposed, the ACL decides
-            return
-        if sender is not None and sender in links and links[sender] is not None:
-            if links[sender] != vehicle:
-                raise CodecError(
-                    "identity_mismatch",
-                    f"sender authenticated as {links[sender]!r} asked on vehicle {vehicle!r}'s key",
-                )
-        elif not routed:
-            raise CodecError("no_identity", "the sender is not an authenticated, directly connected vehicle")
-
     def _key_parts(self, key: str) -> tuple[str, str]:
-        rest = key[len(self.prefix) + 1 :].split("/")
-        if len(rest) == 4 and rest[3] == self.edge_id:
-            rest = rest[:3]
-        if len(rest) != 3 or rest[1] != "offload":
+        parsed = self.key_space.parse_offload(key, edge=self.edge_id)
+        if parsed is None:
             raise CodecError("bad_key", f"unexpected key {key}")
-        return rest[0], rest[2]
+        return parsed.vehicle, parsed.model
 
     # --- replies (each closes its query) ------------------------------------------------------------------
 
@@ -451,39 +324,24 @@ class EdgeServer:
         queue_ms: float = 0.0,
         backlog_ms: float = 0.0,
     ) -> None:
-        mode = self.faults.mode
         try:
-            if mode == "error":
-                self._send_error(query, header.tag, "injected", "fault injection: error replies")
-                self._count("injected_error", name)
-                return
-            if mode == "garbage":
-                junk = os.urandom(64)
-                query.reply(query.key_expr, junk, attachment=os.urandom(16), encoding=codec.ZENOH_ENCODING)
-                self._count("injected_garbage", name)
-                return
-            window = header.window + 1 if mode == "wrong-window" else header.window
-            message = codec.encode(
-                "reply",
-                outputs,
-                vehicle=header.vehicle,
-                model=header.model,
-                window=window,
-                seq=header.seq,
-                encoding=header.encoding,
-                server_ms=round(server_ms, 3),
-                queue_ms=round(queue_ms, 3),
-                backlog_ms=round(backlog_ms, 3),
-            )
-            query.reply(
-                query.key_expr, message.payload, attachment=message.attachment, encoding=codec.ZENOH_ENCODING
-            )
-            self._count("ok", name, server_ms=server_ms)
+            sent = send_outputs(
+                query, header, outputs, mode=self.faults.mode, server_ms=server_ms, queue_ms=queue_ms,
+                backlog_ms=backlog_ms,
+            )  # fmt: skip
+            self._count(sent, name, server_ms=server_ms if sent == "ok" else None)
         except Exception:
             log.debug("reply to %s failed (the vehicle left?)", name, exc_info=True)
             self._count("reply_failed", name)
         finally:
             query.drop()
+
+    def _refuse(self, refusal: Refusal[_Work]) -> None:
+        work = refusal.item
+        self._reply_error(
+            work.query, refusal.model, work.header, refusal.code, refusal.detail,
+            backlog_ms=refusal.backlog_s * 1000.0, service_ms=refusal.service_s * 1000.0,
+        )  # fmt: skip
 
     def _reply_error(
         self,
@@ -498,9 +356,12 @@ class EdgeServer:
         logged: bool = False,
     ) -> None:
         try:
-            if not logged and code not in ("would_miss", "expired"):  # the edge being full is load, not a fault
+            if not logged and code not in (
+                "would_miss",
+                "expired",
+            ):  # the edge being full is load, not a fault
                 self._log.warn(code, f"{name}: rejected request: {detail}")
-            self._send_error(query, header.tag if header else None, code, detail, backlog_ms, service_ms)
+            send_error(query, header.tag if header else None, code, detail, backlog_ms, service_ms)
             with self._lock:
                 self._errors[code] += 1
                 self._per_model[name]["errors"] += 1
@@ -509,24 +370,6 @@ class EdgeServer:
             self._count("reply_failed", name)
         finally:
             query.drop()
-
-    @staticmethod
-    def _send_error(
-        query: Any,
-        tag: tuple[str, str, int, int] | None,
-        code: str,
-        detail: str,
-        backlog_ms: float | None = None,
-        service_ms: float | None = None,
-    ) -> None:
-        body: dict[str, Any] = {"error": code, "detail": detail}
-        if backlog_ms is not None:  # a refusal for lack of room says how much room there is
-            body["backlog_ms"] = round(backlog_ms, 3)
-        if service_ms is not None:
-            body["service_ms"] = round(service_ms, 3)
-        if tag is not None:
-            body.update(vehicle=tag[0], model=tag[1], window=tag[2], seq=tag[3])
-        query.reply_err(json.dumps(body).encode(), encoding=zenoh.Encoding.APPLICATION_JSON)
 
     # --- counters -------------------------------------------------------------------------------------
 

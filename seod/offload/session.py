@@ -181,7 +181,9 @@ def node_security(config: Config, role: str, name: str, roster: Roster | None = 
     roster.require(name, role)
     if roster.key_prefix != config.offload.key_prefix:
         raise ConfigError(
-            roster.source, "key_prefix", f"the vehicle config's offload.key_prefix {config.offload.key_prefix!r}",
+            roster.source,
+            "key_prefix",
+            f"the vehicle config's offload.key_prefix {config.offload.key_prefix!r}",
             roster.key_prefix,
         )
     acl = {
