@@ -105,8 +105,9 @@ class KeySpace:
     # --- ACL patterns (seod.roster) --------------------------------------------------------------------
 
     def offload_of(self, vehicle: str) -> str:
-        """Every request key of `vehicle` (plain and addressed to any edge)."""
-        return f"{self.prefix}/{vehicle}/{OFFLOAD}/**"
+        """Every request key of `vehicle` (plain and addressed to any edge) — and not the bare
+        `<p>/<vehicle>/offload`, which `…/offload/**` would also admit."""
+        return f"{self.prefix}/{vehicle}/{OFFLOAD}/*/**"
 
     def offload_any(self) -> str:
         """Every vehicle's request keys (what an edge serves)."""

@@ -363,7 +363,7 @@ def test_roster_acls_name_each_vehicle_only_on_its_own_keys(test_pki: Any) -> No
     acl = edge_acl(test_pki.roster, "edge0")
     assert acl["default_permission"] == "deny" and acl["enabled"] is True
     replies = {r["id"]: r["key_exprs"] for r in acl["rules"] if r["messages"] == ["reply"]}
-    assert replies["reply-ego2"] == ["seo/ego2/offload/**", "seo/edge/edge0/health"]
+    assert replies["reply-ego2"] == ["seo/ego2/offload/*/**", "seo/edge/edge0/health"]
     vacl = vehicle_acl(test_pki.roster, "ego1")
     egress = [r for r in vacl["rules"] if r["flows"] == ["egress"] and "query" in r["messages"]]
     assert egress and all(k.startswith(("seo/ego1/", "seo/edge/")) for r in egress for k in r["key_exprs"])

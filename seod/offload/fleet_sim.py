@@ -312,7 +312,7 @@ class VirtualFleet:
             vehicle.policy.edge_lost(str(e))
 
     def _poll(self, vehicle: _Vehicle, t: float) -> None:
-        if t < vehicle.next_poll:
+        if t < vehicle.next_poll or self.responder is not None:  # (a scripted edge has no health key)
             return
         vehicle.next_poll = t + self.config.offload.health_period_ms / 1000.0
         book = vehicle.policy.book

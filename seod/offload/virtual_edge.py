@@ -156,6 +156,8 @@ class VirtualEdge:
         )  # fmt: skip
         rate = self.channel.draw_rate_bps()
         hold = transmit_time_s(message.wire_bits, rate)
+        # Its budget, as the client sends it: the time left to the fallback tick after the transmission.
+        message = codec.with_budget(message, max(0.0, (deadline_s - now - hold) * 1000.0))
         holding = self.policy.transmit(
             request, wire_bits=message.wire_bits, raw_bits=8 * message.raw_bytes, rate_bps=rate,
             hold_s=hold, now=now,
