@@ -29,7 +29,8 @@ from typing import Any
 
 from seod import resources
 from seod.config import load_config
-from seod.offload.fleet_sim import FleetSpec, VirtualFleet, offload_config, record_drives
+from seod.offload.fleet_drives import offload_config, record_drives
+from seod.offload.fleet_sim import FleetSpec, VirtualFleet
 
 CONFIG = resources.shipped_config("inprocess.yaml")
 
@@ -43,7 +44,9 @@ def real_fleet(n: int, m: int, duration_s: float, out: Path) -> dict[str, Any]:
     wall = time.perf_counter() - start
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if done.returncode != 0:
-        raise SystemExit(f"bench/fleet.py: seo-fleet {n}×{m} failed ({done.returncode}):\n{done.stderr[-2000:]}")
+        raise SystemExit(
+            f"bench/fleet.py: seo-fleet {n}×{m} failed ({done.returncode}):\n{done.stderr[-2000:]}"
+        )
     report = json.loads((out / "fleet.json").read_text())
     vehicles = report["vehicles"]
     cpu_s = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
@@ -60,7 +63,12 @@ def real_fleet(n: int, m: int, duration_s: float, out: Path) -> dict[str, Any]:
 
 def predicted(config: Any, traces: list[Any], n: int, m: int, duration_s: float) -> dict[str, Any]:
     r = VirtualFleet(config, traces, FleetSpec(n, m, duration_s=duration_s, aligned=True)).run()
-    return {"acceptance": r.acceptance, "gain": r.gain, "late_outputs": r.late_outputs, "utilisation": r.utilisation}
+    return {
+        "acceptance": r.acceptance,
+        "gain": r.gain,
+        "late_outputs": r.late_outputs,
+        "utilisation": r.utilisation,
+    }
 
 
 def row(n: int, m: int, real: dict[str, Any], pred: dict[str, Any]) -> dict[str, Any]:

@@ -10,14 +10,8 @@ import pytest
 from seod_tools import eval as eval_cli
 
 from seod.config import DEFAULT_CONFIG, load_config
-from seod.offload.fleet_sim import (
-    FLEET_CONFIG,
-    DriveTrace,
-    FleetSpec,
-    VirtualFleet,
-    offload_config,
-    traces_for,
-)
+from seod.offload.fleet_drives import FLEET_CONFIG, DriveTrace, offload_config, traces_for
+from seod.offload.fleet_sim import FleetSpec, VirtualFleet
 
 ROW_KEYS = {"vehicles", "edges", "acceptance", "gain", "gain_gating", "late_outputs", "fairness"}
 
@@ -100,7 +94,9 @@ def test_seo_eval_fleet_refuses_bad_sizes_in_one_line(capsys: pytest.CaptureFixt
     assert err.startswith("seo-eval fleet:") and "\n" not in err
 
 
-def test_seo_eval_fleet_refuses_a_config_without_the_simulator_in_one_line(capsys: pytest.CaptureFixture[str]) -> None:
+def test_seo_eval_fleet_refuses_a_config_without_the_simulator_in_one_line(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
     assert eval_cli.main(["fleet", "--config", str(DEFAULT_CONFIG), "--vehicles", "1", "--drives", "1"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("seo-eval fleet:") and "sim_" in err and "\n" not in err

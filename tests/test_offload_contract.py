@@ -36,7 +36,8 @@ from seod.energy import EnergyLedger, WifiRadio
 from seod.inference import OnnxRunner
 from seod.offload import codec
 from seod.offload.client import OffloadClient
-from seod.offload.fleet_sim import DriveTrace, FleetSpec, VirtualFleet
+from seod.offload.fleet_drives import DriveTrace
+from seod.offload.fleet_sim import FleetSpec, VirtualFleet
 from seod.offload.policy import Request, raw_bits
 from seod.offload.session import EDGE_ZENOH, VEHICLE_ZENOH, open_session
 from seod.offload.virtual_edge import Answer, VirtualEdge

@@ -25,7 +25,7 @@ from typing import Any
 from seod_tools import cli
 
 from seod.config import load_config
-from seod.offload import fleet_sim
+from seod.offload import fleet_sweep
 from seod.resources import portable_name
 
 Mapper = Callable[[Callable[[Any], Any], list[Any]], Iterable[Any]]
@@ -34,7 +34,7 @@ Mapper = Callable[[Callable[[Any], Any], list[Any]], Iterable[Any]]
 def parser() -> argparse.ArgumentParser:
     p = cli.parser("seo-eval fleet", "Capacity of a fleet of edges in virtual time (SEO.md §7).")
     cli.add_config(p)
-    p.set_defaults(config=fleet_sim.FLEET_CONFIG)  # the fleet's vehicles drive the in-process simulator
+    p.set_defaults(config=fleet_sweep.FLEET_CONFIG)  # the fleet's vehicles drive the in-process simulator
     p.add_argument(
         "--vehicles",
         type=cli.positive_int,
@@ -172,7 +172,7 @@ def run_fleet(args: argparse.Namespace) -> int:
     load_config(args.config)  # fail early, with the config's own error
     start = time.perf_counter()
     try:
-        results = fleet_sim.sweep(
+        results = fleet_sweep.sweep(
             args.vehicles,
             args.edges,
             duration_s=args.duration_s,

@@ -37,17 +37,11 @@ from seod.config import OffloadConfig
 from seod.energy import EnergyLedger, WifiRadio
 from seod.inference import TensorSpec
 from seod.keyspace import KeySpace
+from seod.offload.accounting import OffloadStats, book_charges
 from seod.offload.channel import Channel, EmulatedChannel, MeasuredChannel
 from seod.offload.discovery import LivelinessDiscovery
 from seod.offload.edges import EdgeBook
-from seod.offload.policy import (
-    OffloadError,
-    OffloadStats,
-    RequestState,
-    VehiclePolicy,
-    book_charges,
-    raw_bits,
-)
+from seod.offload.policy import OffloadError, RequestState, VehiclePolicy, raw_bits
 from seod.offload.ratelog import RateLimitedLog
 from seod.offload.transport import ZenohTransport
 

@@ -14,10 +14,9 @@ virtual clock, with the same code as the real processes where it decides:
 - a network hop of `network_rtt_s / 2` each way; late outputs are counted by seod.due_outputs, as
   the loop counts them.
 
-Drives: trace-driven (seod.offload.fleet_drives); each vehicle replays one from its own random start,
-looping. Offloading and gating see the *same* Δmax sequence (`gain_gating`: the same vehicles' drives
-with gating), so the comparison is paired. The small effect of an output's age on the controller is
-not modelled: the drive does not depend on where its outputs came from.
+Drives: trace-driven (seod.offload.fleet_drives), each vehicle replaying one from its own random
+start; offloading and gating (`gain_gating`) see the *same* Δmax sequence, a paired comparison. An
+output's age does not steer the drive here (it does a little in the real fleet).
 
 Outputs per (vehicles, edges): acceptance (accepted offloads / offload opportunities — one per
 model and window where the model is not done at once), gain and gain_gating (fleet-wide
@@ -32,37 +31,25 @@ import functools
 import heapq
 import itertools
 from collections import Counter
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from seod.config import Config, load_config
+from seod.config import Config
 from seod.due_outputs import DueOutputs, window_deadline
 from seod.energy import EnergyLedger
+from seod.offload.accounting import book_charges
 from seod.offload.admission import EdgeAdmission, Refusal
 from seod.offload.channel import EmulatedChannel, transmit_time_s
 from seod.offload.edf import Job
 from seod.offload.edges import EdgeBook, jain_index
-from seod.offload.fleet_drives import (
-    FLEET_CONFIG,
-    DriveTrace,
-    offload_config,
-    record_drive,
-    record_drives,
-    traces_for,
-)
-from seod.offload.policy import Request, RequestState, VehiclePolicy, book_charges
+from seod.offload.fleet_drives import DriveTrace, offload_config
+from seod.offload.policy import Request, RequestState, VehiclePolicy
 from seod.offload.replies import LinkReply, deliver
 from seod.offload.virtual_edge import Responder, play_answers
 from seod.scheduler import Decision, Scheduler
-
-__all__ = [
-    "FLEET_CONFIG", "DriveTrace", "FleetResult", "FleetSpec", "SweepCell", "VirtualFleet", "offload_config",
-    "record_drive", "record_drives", "run_cell", "sweep", "traces_for",
-]  # fmt: skip
 
 ERROR_REPLY_BITS = 8 * 200  # a JSON error body and its header
 _CONCLUDING = (Decision.COMPUTE, Decision.ACCEPT_OFFLOAD, Decision.FALLBACK)
@@ -453,44 +440,3 @@ class VirtualFleet:
                 for e, u in zip(self.edges, utilisation, strict=True)
             ],
         )
-
-
-# --- sweeps -------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class SweepCell:
-    vehicles: int
-    edges: int
-    duration_s: float
-    seed: int
-    config_path: str
-    drives: int = 8
-
-
-def run_cell(cell: SweepCell, traces: Sequence[DriveTrace] | None = None) -> FleetResult:
-    """One (vehicles, edges) cell; a module-level function, so process and Dask workers can run it."""
-    if traces is None:
-        traces = traces_for(cell.config_path, cell.drives, cell.seed)
-    config = load_config(cell.config_path)
-    spec = FleetSpec(cell.vehicles, cell.edges, duration_s=cell.duration_s, seed=cell.seed)
-    return VirtualFleet(config, traces, spec).run()
-
-
-Mapper = Callable[[Callable[[SweepCell], FleetResult], list[SweepCell]], Iterable[FleetResult]]
-
-
-def sweep(
-    vehicles: Sequence[int],
-    edges: Sequence[int],
-    *,
-    duration_s: float = 10.0,
-    seed: int = 0,
-    drives: int = 8,
-    config_path: str | Path = FLEET_CONFIG,
-    mapper: Mapper | None = None,
-) -> list[FleetResult]:
-    """One FleetResult per (vehicles, edges), vehicles-major. `mapper(fn, cells)` spreads the cells
-    (serial when None; a process or Dask map for large sweeps); each worker records the drives once."""
-    cells = [SweepCell(n, m, duration_s, seed, str(config_path), drives) for n in vehicles for m in edges]
-    return list(mapper(run_cell, cells) if mapper is not None else map(run_cell, cells))

@@ -27,9 +27,10 @@ from seod.clock import Clock
 from seod.config import Config
 from seod.energy import EnergyLedger
 from seod.offload import codec
+from seod.offload.accounting import book_charges
 from seod.offload.channel import EmulatedChannel, transmit_time_s
 from seod.offload.edges import EdgeBook
-from seod.offload.policy import Request, RequestState, VehiclePolicy, book_charges, raw_bits
+from seod.offload.policy import Request, RequestState, VehiclePolicy, raw_bits
 from seod.offload.replies import deliver, read_error, read_reply
 
 Tensors = dict[str, np.ndarray]
