@@ -781,17 +781,16 @@ class OffloadReply(Boundary):
         return name, False, attachment, payload
 
     def feed(self, x: tuple[str, bool, bytes | None, bytes]) -> str:
-        from seod.offload.client import _Request
+        from seod.offload.policy import Request, RequestState
 
         name, is_error, attachment, payload = x
-        sent, _ = self.seeds[name]
         now = self.client.clock.now()
-        request = _Request(name, 7, 7, now + 10.0, now, None, state="sent", sent_at=now, rate_bps=20e6)
+        request = Request(name, 7, 7, now + 10.0, now, state=RequestState.SENT, sent_at=now, rate_bps=20e6)
         sample = _Sample(payload, attachment)
-        self.client._on_reply(request, sent, _Reply(None, sample) if is_error else _Reply(sample, None))
-        if request.state == "accepted":
+        self.client._transport._on_reply(request, _Reply(None, sample) if is_error else _Reply(sample, None))
+        if request.state is RequestState.ACCEPTED:
             return "accepted"
-        return request.problem or "ignored"
+        return str(request.problem or "ignored")
 
     def close(self) -> None:
         self.client.close()
