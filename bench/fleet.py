@@ -1,5 +1,5 @@
 """The real fleet (seo-fleet: router, edges, seod daemons on mutual TLS) beside the virtual fleet's
-prediction for the same vehicles, drives and edges (seod.offload.fleet_sim, aligned drives).
+prediction for the same vehicles, drives and edges (seod_experiments.fleet_sim, aligned drives).
 
     .venv/bin/python bench/fleet.py [--duration-s 8] [--vehicles 1 2 4] [--edges 1 2] [--out DIR]
 
@@ -27,10 +27,11 @@ import time
 from pathlib import Path
 from typing import Any
 
+from seod_experiments.fleet_drives import offload_config, record_drives
+from seod_experiments.fleet_sim import FleetSpec, VirtualFleet
+
 from seod import resources
 from seod.config import load_config
-from seod.offload.fleet_drives import offload_config, record_drives
-from seod.offload.fleet_sim import FleetSpec, VirtualFleet
 
 CONFIG = resources.shipped_config("inprocess.yaml")
 

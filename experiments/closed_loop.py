@@ -265,15 +265,17 @@ def simulate(
     `controller` wraps π (e.g. steering perturbations, recording what π saw). Returns the drive's
     result and the loop (its ledger and counters).
     """
+    from seod_experiments.virtual_edge import VirtualEdge
     from seod_sim.scenario import Scenario, load_scenario
     from seod_sim.world import Simulator
 
-    from seod.offload.virtual_edge import VirtualEdge
     from seod.runtime import build_loop
 
     world_spec = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     radar_ms = config.critical[0].period_ms if config.critical else config.runtime.tau_ms
-    world_spec = dataclasses.replace(world_spec, radar=dataclasses.replace(world_spec.radar, period_ms=radar_ms))
+    world_spec = dataclasses.replace(
+        world_spec, radar=dataclasses.replace(world_spec.radar, period_ms=radar_ms)
+    )
     sim = Simulator(world_spec, seed=seed, sensors=("radar",))
     clock = VirtualClock()
 

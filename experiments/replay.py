@@ -16,6 +16,7 @@ from typing import Any
 
 from seod_drivers.recording import RecordingReader
 from seod_experiments.decisions import DecisionLogTelemetry
+from seod_experiments.virtual_edge import VirtualEdge
 
 from seod.clock import VirtualClock
 from seod.config import Config, DriverRef, load_config
@@ -23,7 +24,6 @@ from seod.daemon import Seod
 from seod.detectors import OnnxDetector
 from seod.drivers import ActuatorCommand, DriverContext, DriverStatus, register
 from seod.energy import EnergyLedger
-from seod.offload.virtual_edge import VirtualEdge
 from seod.runtime import build_drivers, build_loop
 
 

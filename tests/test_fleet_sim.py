@@ -1,4 +1,4 @@
-"""The virtual fleet (seod.offload.fleet_sim) and `seo-eval fleet`: deadlines, energy and fairness from
+"""The virtual fleet (seod_experiments.fleet_sim) and `seo-eval fleet`: deadlines, energy and fairness from
 one vehicle to saturation, on closed-loop drives of the simulator."""
 
 from __future__ import annotations
@@ -7,11 +7,11 @@ import json
 import math
 
 import pytest
+from seod_experiments.fleet_drives import FLEET_CONFIG, DriveTrace, offload_config, traces_for
+from seod_experiments.fleet_sim import FleetSpec, VirtualFleet
 from seod_tools import eval as eval_cli
 
 from seod.config import DEFAULT_CONFIG, load_config
-from seod.offload.fleet_drives import FLEET_CONFIG, DriveTrace, offload_config, traces_for
-from seod.offload.fleet_sim import FleetSpec, VirtualFleet
 
 ROW_KEYS = {"vehicles", "edges", "acceptance", "gain", "gain_gating", "late_outputs", "fairness"}
 

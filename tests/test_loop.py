@@ -9,6 +9,7 @@ import onnx
 import pytest
 from onnx import TensorProto, helper, numpy_helper
 from seod_experiments.closed_loop import LazyFrames
+from seod_experiments.virtual_edge import VirtualEdge
 from seod_sim.scenario import load_scenario
 from seod_sim.world import Simulator
 
@@ -16,7 +17,6 @@ from seod.clock import VirtualClock
 from seod.config import load_config
 from seod.detectors import OnnxDetector
 from seod.energy import EnergyLedger
-from seod.offload.virtual_edge import VirtualEdge
 from seod.runtime import build_detectors, build_loop
 from seod.scheduler import Decision
 

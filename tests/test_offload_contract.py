@@ -28,6 +28,9 @@ from typing import Any
 
 import numpy as np
 import pytest
+from seod_experiments.fleet_drives import DriveTrace
+from seod_experiments.fleet_sim import FleetSpec, VirtualFleet
+from seod_experiments.virtual_edge import Answer, VirtualEdge
 from test_inference_models import detector_model, smooth_image
 
 from seod.clock import Clock, MonotonicClock, VirtualClock
@@ -36,11 +39,8 @@ from seod.energy import EnergyLedger, WifiRadio
 from seod.inference import OnnxRunner
 from seod.offload import codec
 from seod.offload.client import OffloadClient
-from seod.offload.fleet_drives import DriveTrace
-from seod.offload.fleet_sim import FleetSpec, VirtualFleet
 from seod.offload.policy import Request, raw_bits
 from seod.offload.session import EDGE_ZENOH, VEHICLE_ZENOH, open_session
-from seod.offload.virtual_edge import Answer, VirtualEdge
 from seod.ports import free_port
 from seod.scheduler import Decision, Scheduler
 

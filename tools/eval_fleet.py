@@ -1,4 +1,4 @@
-"""seo-eval fleet: how many vehicles an edge carries — the virtual fleet of seod.offload.fleet_sim.
+"""seo-eval fleet: how many vehicles an edge carries — the virtual fleet of seod_experiments.fleet_sim.
 
 seo-eval fleet [--vehicles 1 8 64 256] [--edges 1 4] [--duration-s 10] [--drives 8] [--seed 0]
                [--backend serial|process|dask] [--workers N] [--scheduler tcp://127.0.0.1:8786]
@@ -22,10 +22,10 @@ from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
+from seod_experiments import fleet_sweep
 from seod_tools import cli
 
 from seod.config import load_config
-from seod.offload import fleet_sweep
 from seod.resources import portable_name
 
 Mapper = Callable[[Callable[[Any], Any], list[Any]], Iterable[Any]]

@@ -1,7 +1,7 @@
 """The edge's queue: earliest deadline first across vehicles, admission by deadline, per-vehicle fairness.
 
 Pure and clock-free (the caller passes `now`), so the real `seo-edge` (seod.offload.server, under its
-own lock) and the virtual fleet (seod.offload.fleet_sim, on a virtual clock) run the same policy:
+own lock) and the virtual fleet (seod_experiments.fleet_sim, on a virtual clock) run the same policy:
 
 - **Admission** (`offer`): a request carries its budget; its deadline at the edge is `received +
   budget − reply margin`. The queue simulates its servers (list scheduling of the jobs that EDF would

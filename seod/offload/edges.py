@@ -1,7 +1,7 @@
 """What a vehicle knows about its edges, and which one to ask (SEO.md §7, "many vehicles, several edges").
 
 Pure and clock-free (the caller passes `now`): the real `OffloadClient` (under its lock) and the
-virtual fleet (seod.offload.fleet_sim) share it.
+virtual fleet (seod_experiments.fleet_sim) share it.
 
 Per edge it keeps δ̂'s terms per model — the edge's service time ŝ and the network round trip r̂
 (moving averages of what its replies reported) — and the edge's advertised backlog b (from its health

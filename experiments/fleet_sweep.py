@@ -1,7 +1,7 @@
 """Sweeps of the virtual fleet (`seo-eval fleet`): one `VirtualFleet` run per (vehicles, edges) cell.
 
 `run_cell` is a module-level function so that process and Dask workers can run it; each worker
-records the pool of drives once (seod.offload.fleet_drives.traces_for).
+records the pool of drives once (seod_experiments.fleet_drives.traces_for).
 """
 
 from __future__ import annotations
@@ -10,11 +10,13 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from seod_experiments.fleet_drives import FLEET_CONFIG, DriveTrace, traces_for
+from seod_experiments.fleet_sim import FleetResult, FleetSpec, VirtualFleet
+
 from seod.config import load_config
-from seod.offload.fleet_drives import FLEET_CONFIG, DriveTrace, traces_for
-from seod.offload.fleet_sim import FleetResult, FleetSpec, VirtualFleet
 
 __all__ = ["FLEET_CONFIG", "Mapper", "SweepCell", "run_cell", "sweep"]
+
 
 @dataclass(frozen=True)
 class SweepCell:

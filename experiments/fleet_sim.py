@@ -14,7 +14,7 @@ virtual clock, with the same code as the real processes where it decides:
 - a network hop of `network_rtt_s / 2` each way; late outputs are counted by seod.due_outputs, as
   the loop counts them.
 
-Drives: trace-driven (seod.offload.fleet_drives), each vehicle replaying one from its own random
+Drives: trace-driven (seod_experiments.fleet_drives), each vehicle replaying one from its own random
 start; offloading and gating (`gain_gating`) see the *same* Δmax sequence, a paired comparison. An
 output's age does not steer the drive here (it does a little in the real fleet).
 
@@ -36,6 +36,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from seod_experiments.fleet_drives import DriveTrace, offload_config
+from seod_experiments.virtual_edge import Responder, play_answers
 
 from seod.config import Config
 from seod.due_outputs import DueOutputs, window_deadline
@@ -45,10 +47,8 @@ from seod.offload.admission import EdgeAdmission, Refusal
 from seod.offload.channel import EmulatedChannel, transmit_time_s
 from seod.offload.edf import Job
 from seod.offload.edges import EdgeBook, jain_index
-from seod.offload.fleet_drives import DriveTrace, offload_config
 from seod.offload.policy import Request, RequestState, VehiclePolicy
 from seod.offload.replies import LinkReply, deliver
-from seod.offload.virtual_edge import Responder, play_answers
 from seod.scheduler import Decision, Scheduler
 
 ERROR_REPLY_BITS = 8 * 200  # a JSON error body and its header

@@ -4,7 +4,7 @@ A pool of drives, each exactly as a fleet vehicle drives it (the daemon over the
 simulator drivers, gating, real detectors, Ψ and the table T, on a virtual clock), records Δmax at
 every tick and, from a frame 1 s into the drive, the bits of one request and one reply per model (as
 the client encodes them) and the raw input size (δ̂'s size before the first request). The virtual fleet
-(seod.offload.fleet_sim) replays them.
+(seod_experiments.fleet_sim) replays them.
 """
 
 from __future__ import annotations
