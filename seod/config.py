@@ -401,6 +401,11 @@ class OffloadConfig:
     """Offloading to seo-edge over Zenoh (SEO.md §7). Owned by seod.offload."""
 
     zenoh: Path | None = field(default=None, metadata=meta(doc="Zenoh JSON5 config of the vehicle session"))
+    connect: list[str] | None = field(
+        default=None,
+        metadata=meta(doc="the edge endpoints the vehicle dials (default: the Zenoh file's); beyond loopback "
+        "only those listed in security.remote_endpoints"),
+    )
     edge_zenoh: Path = field(
         default=resources.zenoh_dir() / "edge.json5", metadata=meta(doc="seo-edge's Zenoh config")
     )
@@ -443,6 +448,11 @@ class SecurityConfig:
     )
     roster: Path = field(
         default=resources.config_dir() / "fleet.yaml", metadata=meta(doc="fleet roster; $SEOD_ROSTER overrides")
+    )
+    remote_endpoints: list[str] = field(
+        default_factory=list,
+        metadata=meta(doc="opt-in: endpoints beyond loopback this node may dial or listen on, each "
+        "tls/IP:PORT (an edge beside the road); empty in every shipped config"),
     )
 
 
@@ -649,7 +659,29 @@ def _check_references(config: Config, path: Path) -> None:
 
 def _check_network(config: Config, path: Path) -> None:
     """Endpoints parsed at load (seod.endpoints): loopback IP literals only, nothing string-matched."""
-    from seod.endpoints import EndpointError, parse_hub_url, require_loopback
+    from seod.endpoints import (
+        EndpointError,
+        check_endpoint,
+        parse_hub_url,
+        parse_remote_endpoint,
+        require_loopback,
+    )
+
+    remote = config.security.remote_endpoints
+    for i, endpoint in enumerate(remote):
+        try:
+            parse_remote_endpoint(endpoint)
+        except EndpointError as exc:
+            raise ConfigError(
+                path, f"security.remote_endpoints[{i}]", "tls/IP:PORT, a unicast IP literal", str(exc)
+            ) from None
+    for i, endpoint in enumerate(config.offload.connect or []):
+        try:
+            check_endpoint(endpoint, remote)
+        except EndpointError as exc:
+            raise ConfigError(
+                path, f"offload.connect[{i}]", "a loopback endpoint or one of security.remote_endpoints", str(exc)
+            ) from None
 
     if config.can.interface == "remote":
         try:

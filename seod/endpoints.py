@@ -3,12 +3,18 @@
 Loopback means an IP literal in 127.0.0.0/8 or ::1. Host names are refused (`127.example.com`
 resolves wherever its owner wants, and even `localhost` is whatever /etc/hosts says), and so are
 `0` and `[::0]` (the wildcard address written another way: `tcp/0:7999` bound every interface).
+
+Beyond loopback only by explicit opt-in: a site config lists each remote endpoint it means under
+`security.remote_endpoints` (an edge beside the road, on another host). Such an entry must be mutual
+TLS (`tls/`), a unicast IP literal written in full (no host name, wildcard, multicast or broadcast);
+every shipped config leaves the list empty, so the shipped defaults stay loopback-only.
 """
 
 from __future__ import annotations
 
 import ipaddress
 import socket
+from collections.abc import Collection
 from dataclasses import dataclass
 from urllib.parse import urlsplit
 
@@ -78,6 +84,54 @@ def require_loopback(endpoint: str) -> Locator:
     if problem is not None:
         raise EndpointError(f"endpoint {endpoint!r}: {problem}; only loopback is allowed")
     return locator
+
+
+def remote_problem(host: str) -> str | None:
+    """None if `host` may be opted in as a remote endpoint (a unicast IP literal), else why not."""
+    try:
+        address = ipaddress.ip_address(host)
+    except ValueError:
+        return f"{host!r} is not an IP address written in full (host names are not accepted)"
+    if address.is_unspecified:
+        return f"{host!r} is the wildcard address (every interface)"
+    if address.is_multicast or (isinstance(address, ipaddress.IPv4Address) and host == "255.255.255.255"):
+        return f"{host!r} is not a unicast address"
+    if address.is_loopback:
+        return f"{host!r} is loopback: it needs no opt-in"
+    return None
+
+
+def parse_remote_endpoint(endpoint: str) -> Locator:
+    """An opt-in entry of `security.remote_endpoints`: `tls/192.0.2.10:7447` → Locator, else EndpointError."""
+    locator = parse_locator(endpoint)
+    if locator.protocol != "tls":
+        raise EndpointError(f"endpoint {endpoint!r}: a remote endpoint must be tls/ (mutual TLS)")
+    problem = remote_problem(locator.host)
+    if problem is not None:
+        raise EndpointError(f"endpoint {endpoint!r}: {problem}")
+    if locator.port == 0:
+        raise EndpointError(f"endpoint {endpoint!r}: a remote endpoint needs an explicit port")
+    return locator
+
+
+def check_endpoint(endpoint: str, remote: Collection[str] = ()) -> Locator:
+    """A loopback endpoint, or one of the opted-in `remote` endpoints (compared parsed, not as text)."""
+    locator = parse_locator(endpoint)
+    if loopback_problem(locator.host) is None:
+        return locator
+    allowed = {_normal(parse_remote_endpoint(e)) for e in remote}
+    if _normal(locator) in allowed:
+        return locator
+    problem = loopback_problem(locator.host)
+    hint = "; only loopback is allowed" if not remote else "; not one of security.remote_endpoints"
+    raise EndpointError(
+        f"endpoint {endpoint!r}: {problem}{hint} (a site config opts a remote endpoint in under "
+        "security.remote_endpoints)"
+    )
+
+
+def _normal(locator: Locator) -> tuple[str, str, int]:
+    return locator.protocol, str(ipaddress.ip_address(locator.host)), locator.port
 
 
 @dataclass(frozen=True)

@@ -23,7 +23,7 @@ import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import NoReturn
+from typing import Any, NoReturn
 
 from seod import __version__
 
@@ -49,8 +49,35 @@ class DamagedInput(Exception):
     """An input file is damaged; what could be read was processed: exit 3."""
 
 
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Every option's help ends with its default, unless the text already says it (`default: …`).
+
+    A default of None, False or an empty list means "not given", which the help text explains."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        text = action.help or ""
+        default = action.default
+        if (
+            not action.option_strings
+            or "default" in text
+            or "%(default)" in text
+            or default is None
+            or default is False
+            or default == []
+            or default is argparse.SUPPRESS
+            or isinstance(action, argparse._CountAction)
+        ):
+            return text
+        return f"{text} (default: %(default)s)"
+
+
 class Parser(argparse.ArgumentParser):
-    """argparse, but a usage error is one line (`PROG: error: WHAT (see PROG --help)`), exit 2."""
+    """argparse, but a usage error is one line (`PROG: error: WHAT (see PROG --help)`), exit 2; help
+    texts show each option's default (HelpFormatter), sub-commands' too."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("formatter_class", HelpFormatter)
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str) -> NoReturn:
         self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
@@ -62,7 +89,7 @@ def parser(prog: str, description: str, *, epilog: str | None = None) -> Parser:
         prog=prog,
         description=description,
         epilog=epilog,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     p.add_argument("--version", action="version", version=f"{prog} (seod) {__version__}")
     verbosity = p.add_mutually_exclusive_group()

@@ -191,7 +191,12 @@ def _run(
 
             try:
                 security = node_security(config, "vehicle", config.vehicle)
-                session = open_session(config.offload.zenoh, security=security)
+                session = open_session(
+                    config.offload.zenoh,
+                    connect=config.offload.connect,
+                    security=security,
+                    remote=config.security.remote_endpoints,
+                )
             except (ConfigError, ZenohConfigError) as exc:
                 _startup_failed(telemetry, closers, exc)
             closers.append(("the Zenoh session", session.close))

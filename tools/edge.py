@@ -114,6 +114,16 @@ def parser() -> argparse.ArgumentParser:
         action="store_true",
         help="benchmarks only: accept a tcp/ listen endpoint, no TLS, no access control, no identity check",
     )
+    p.add_argument(
+        "--health-probe-s",
+        type=cli.non_negative_float,
+        default=0.0,
+        help="every this many s open a fresh mutual-TLS session to the own listener; after "
+        "--health-probe-failures misses in a row stop petting the systemd watchdog (0: off)",
+    )
+    p.add_argument(
+        "--health-probe-failures", type=cli.positive_int, default=3, help="misses in a row that make it unhealthy"
+    )
     faults = p.add_argument_group("fault injection (tests only; off by default)")
     faults.add_argument(
         "--fault-delay-ms", type=cli.non_negative_float, default=0.0, help="hold every reply back this long"
@@ -160,6 +170,7 @@ def serve(args: argparse.Namespace) -> int:
             listen=args.zenoh_listen,
             security=security,
             allow_plaintext=args.allow_plaintext,
+            remote=config.security.remote_endpoints,
         )
     except (InferenceError, ZenohConfigError, ValueError) as exc:  # a model file, a Zenoh file, a name
         raise cli.UsageError(str(exc)) from None
@@ -178,8 +189,11 @@ def serve(args: argparse.Namespace) -> int:
         service_ms=args.service_ms,
         check_identity=not args.allow_plaintext,
     )
+    prober = None
     try:
         server.start()
+        if args.health_probe_s > 0:
+            prober = _health_probe(args, config, edge_id)
         notifier = ServiceNotifier()  # after the environment is final: it connects to $NOTIFY_SOCKET now
         ready = f"serving {', '.join(sorted(runners))} on {', '.join(server.keys)}"
         notifier.ready(ready)
@@ -195,7 +209,8 @@ def serve(args: argparse.Namespace) -> int:
                 logging.getLogger("seod.offload.server").info(
                     "SIGHUP: nothing to reload; restart to change models"
                 )
-            if server.healthy():  # a dead worker stops the pets: systemd restarts the service
+            # A dead worker, or a listener no fresh session reaches, stops the pets: systemd restarts it.
+            if server.healthy() and (prober is None or prober.healthy()):
                 counters = server.counters()
                 if notifier.watchdog(time.monotonic()):
                     notifier.status(
@@ -203,12 +218,32 @@ def serve(args: argparse.Namespace) -> int:
                     )
         notifier.stopping()
     finally:
+        if prober is not None:
+            prober.stop()
         server.stop()
         session.close()
         if args.summary_json is not None:
             write_summary(args.summary_json, server.counters())
     print(f"seo-edge: stopped; {server.counters()['received']} requests received", flush=True)
     return 0
+
+
+def _health_probe(args: argparse.Namespace, config: Config, edge_id: str) -> Any:
+    from seod_tools.service_probe import HealthProbe, listen_endpoints, probe, probe_target
+
+    if args.allow_plaintext:
+        raise cli.UsageError("--health-probe-s needs mutual TLS (not with --allow-plaintext)")
+    remote = config.security.remote_endpoints
+    try:
+        endpoint = probe_target(listen_endpoints(args.zenoh_config or config.offload.edge_zenoh, args.zenoh_listen, remote))
+    except ValueError as exc:
+        raise cli.UsageError(f"--health-probe-s: {exc}") from None
+    timeout_s = min(5.0, max(1.0, args.health_probe_s))
+
+    def run() -> Any:
+        return probe(config, role="edge", name=edge_id, endpoint=endpoint, timeout_s=timeout_s)
+
+    return HealthProbe(run, period_s=args.health_probe_s, failures=args.health_probe_failures).start()
 
 
 if __name__ == "__main__":

@@ -4,7 +4,8 @@ Whatever the JSON5 file says:
 
 - multicast scouting and gossip are off (peers are named explicitly, nothing is discovered);
 - every listen and connect endpoint is parsed (seod.endpoints) and must be loopback: `tcp/0:7999`,
-  `tcp/[::0]:7998` and host names are refused, not string-matched;
+  `tcp/[::0]:7998` and host names are refused, not string-matched — or one the caller's site config
+  opted in (`remote`, from `security.remote_endpoints`);
 - links are mutual TLS: `tls/` endpoints, with the node's certificate, key and the fleet CA
   (seod.pki) filled into `transport/link/tls`; a plain `tcp/` endpoint is refused unless the caller
   asks for plaintext explicitly (the benchmark's baseline);
@@ -28,7 +29,7 @@ import zenoh
 
 from seod import resources
 from seod.config import Config, ConfigError
-from seod.endpoints import EndpointError, require_loopback
+from seod.endpoints import EndpointError, check_endpoint
 from seod.pki import Identity
 from seod.roster import Roster, edge_acl, load_roster, plant_acl, router_acl, vehicle_acl
 
@@ -68,8 +69,10 @@ def load_zenoh_config(
     connect: Sequence[str] | None = None,
     security: Security | None = None,
     allow_plaintext: bool = False,
+    remote: Sequence[str] = (),
 ) -> Any:
-    """A checked `zenoh.Config` from `path` (see the module docstring)."""
+    """A checked `zenoh.Config` from `path` (see the module docstring); `remote`: the endpoints beyond
+    loopback a site config opted in (`security.remote_endpoints`)."""
     path = Path(path)
     try:
         config = zenoh.Config.from_json5(path.read_text(encoding="utf-8"))
@@ -87,7 +90,7 @@ def load_zenoh_config(
     for section in ("listen", "connect"):
         for endpoint in _endpoints(config, section):
             try:
-                protocols.add(require_loopback(endpoint).protocol)
+                protocols.add(check_endpoint(endpoint, remote).protocol)
             except EndpointError as exc:
                 raise ZenohConfigError(f"{path}: {section}/endpoints: {exc}") from None
     if "tcp" in protocols and not allow_plaintext:
@@ -149,10 +152,11 @@ def open_session(
     connect: Sequence[str] | None = None,
     security: Security | None = None,
     allow_plaintext: bool = False,
+    remote: Sequence[str] = (),
 ) -> Any:
     """Open a `zenoh.Session` (see `load_zenoh_config`)."""
     config = load_zenoh_config(
-        path, listen=listen, connect=connect, security=security, allow_plaintext=allow_plaintext
+        path, listen=listen, connect=connect, security=security, allow_plaintext=allow_plaintext, remote=remote
     )
     try:
         return zenoh.open(config)
