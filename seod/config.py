@@ -672,15 +672,18 @@ def _check_network(config: Config, path: Path) -> None:
         try:
             parse_remote_endpoint(endpoint)
         except EndpointError as exc:
+            why = str(exc).split(": ", 1)[-1]
             raise ConfigError(
-                path, f"security.remote_endpoints[{i}]", "tls/IP:PORT, a unicast IP literal", str(exc)
+                path, f"security.remote_endpoints[{i}]", f"tls/IP:PORT, a unicast IP literal ({why})", endpoint
             ) from None
     for i, endpoint in enumerate(config.offload.connect or []):
         try:
             check_endpoint(endpoint, remote)
         except EndpointError as exc:
+            why = str(exc).split(": ", 1)[-1].split(" (a site config")[0]
             raise ConfigError(
-                path, f"offload.connect[{i}]", "a loopback endpoint or one of security.remote_endpoints", str(exc)
+                path, f"offload.connect[{i}]", f"a loopback endpoint or one of security.remote_endpoints ({why})",
+                endpoint,
             ) from None
 
     if config.can.interface == "remote":
