@@ -55,7 +55,7 @@ def test_a_remote_edge_with_the_opt_in_reaches_the_vehicles_zenoh_config(tmp_pat
 def test_an_edge_may_listen_on_its_opted_in_roadside_address(test_pki: Any) -> None:
     zconfig = load_zenoh_config(EDGE_ZENOH, listen=[REMOTE], security=test_pki.edge(), remote=[REMOTE])
     assert json.loads(zconfig.get_json("listen/endpoints")) == [REMOTE]
-    with pytest.raises(ZenohConfigError, match="not one of security.remote_endpoints"):
+    with pytest.raises(ZenohConfigError, match=r"not one of security\.remote_endpoints"):
         load_zenoh_config(EDGE_ZENOH, listen=["tls/192.0.2.11:7447"], security=test_pki.edge(), remote=[REMOTE])
 
 
