@@ -52,7 +52,7 @@ replay-ref: $(STAMP)
 # Debian's chromium (apt-get install chromium) — see tools/viewer_screenshot.py.
 screenshot: $(STAMP)
 	mkdir -p out
-	$(BIN)/seod --config config/inprocess.yaml --no-offload --rrd out/screenshot.rrd --summary-json out/screenshot.json
+	$(BIN)/seod --config config/inprocess.yaml --no-offload --rrd out/screenshot.rrd --summary-json out/screenshot.json --force
 	$(BIN)/python -m seod_tools.viewer_screenshot out/screenshot.rrd --out docs/viewer.png
 
 # The product as a user gets it: build the wheel, install it into a fresh venv, run the commands from

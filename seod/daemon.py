@@ -11,6 +11,7 @@ in-process buses and replay/evaluation inject a virtual clock.
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections import deque
 from collections.abc import Iterable, Mapping
@@ -300,6 +301,10 @@ def now_id() -> str:
     return time.strftime("%Y%m%dT%H%M%S")
 
 
+def _pct(fraction: Any) -> str:
+    return f"{100.0 * fraction:.1f} %" if isinstance(fraction, (int, float)) and math.isfinite(fraction) else "—"
+
+
 def format_summary(summary: Mapping[str, Any]) -> str:
     """The summary as a small table for a terminal."""
     energy = summary["energy_j"]
@@ -309,15 +314,19 @@ def format_summary(summary: Mapping[str, Any]) -> str:
         f"jitter p99 {summary.get('tick_jitter_p99_ms', 0.0):.2f} ms, "
         f"stale critical ticks {summary['stale_critical_ticks']}, filter interventions {summary['filter_interventions']}",
         f"offloads {summary['offloads']} (accepted {summary['accepted_offloads']}, fallbacks {summary['fallbacks']}"
-        + (f": {summary['fallback_reasons']}" if summary.get("fallback_reasons") else "")
+        + (
+            ": " + ", ".join(f"{k} {v}" for k, v in summary["fallback_reasons"].items())
+            if summary.get("fallback_reasons")
+            else ""
+        )
         + f"), collisions {summary.get('collisions', 0)}",
         f"{'model':<10}{'baseline J':>12}{'SEO J':>10}{'gain':>8}",
     ]
     for name, account in energy["per_model"].items():
         lines.append(
-            f"{name:<10}{account['baseline']:>12.3f}{account['seo']:>10.3f}{gains['per_model'][name]:>8.1%}"
+            f"{name:<10}{account['baseline']:>12.3f}{account['seo']:>10.3f}{_pct(gains['per_model'][name]):>8}"
         )
     lines.append(
-        f"{'combined':<10}{energy['baseline']:>12.3f}{energy['seo']:>10.3f}{gains['combined']:>8.1%}"
+        f"{'combined':<10}{energy['baseline']:>12.3f}{energy['seo']:>10.3f}{_pct(gains['combined']):>8}"
     )
     return "\n".join(lines)

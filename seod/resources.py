@@ -43,6 +43,33 @@ def shipped_config(name: str) -> Path:
     return config_dir() / name
 
 
+SHIPPED = "shipped:"
+
+
+def shipped_configs() -> list[str]:
+    """The names `shipped:NAME` accepts for a vehicle config (`default.yaml`, `inprocess.yaml`, …)."""
+    root = config_dir()
+    names = [p.name for p in root.glob("*.yaml") if p.name not in ("fleet.yaml", "sensors.yaml")]
+    return sorted(names) + sorted(f"site/{p.name}" for p in (root / "site").glob("*.yaml"))
+
+
+def resolve_shipped(name: str) -> Path:
+    """`shipped:inprocess.yaml` (or `shipped:config/…`, `shipped:models/…`, what a recording's meta.yaml
+    writes) → the installed file; FileNotFoundError naming what exists."""
+    rest = name.removeprefix(SHIPPED)
+    root = config_dir()
+    for prefix, directory in (("config/", config_dir()), ("models/", models_dir())):
+        if rest.startswith(prefix):
+            rest, root = rest.removeprefix(prefix), directory
+    parts = Path(rest).parts
+    if not rest or Path(rest).is_absolute() or ".." in parts:
+        raise FileNotFoundError(f"{name}: expected shipped:NAME, NAME one of {', '.join(shipped_configs())}")
+    path = root / rest
+    if not path.is_file():
+        raise FileNotFoundError(f"{name}: no such shipped file (configs: {', '.join(shipped_configs())})")
+    return path
+
+
 def scenario_dir() -> Path:
     return config_dir() / "scenarios"
 

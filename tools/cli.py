@@ -21,7 +21,7 @@ import logging
 import math
 import os
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -68,7 +68,13 @@ class HelpFormatter(argparse.RawDescriptionHelpFormatter):
             or isinstance(action, argparse._CountAction)
         ):
             return text
-        return f"{text} (default: %(default)s)"
+        if isinstance(default, (list, tuple)):
+            shown = " ".join(f"{v:g}" if isinstance(v, float) else str(v) for v in default)
+        elif isinstance(default, float):
+            shown = f"{default:g}"
+        else:
+            shown = str(default)
+        return f"{text} (default: {shown.replace('%', '%%')})"
 
 
 class Parser(argparse.ArgumentParser):
@@ -149,6 +155,24 @@ def existing_file(text: str) -> Path:
     return path
 
 
+def config_file(text: str) -> Path:
+    """A user's config file, or a shipped one named `shipped:NAME` (`shipped:inprocess.yaml`)."""
+    from seod import resources
+
+    if text.startswith(resources.SHIPPED):
+        try:
+            return resources.resolve_shipped(text)
+        except FileNotFoundError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+    path = Path(text).expanduser()
+    if not path.is_file():
+        hint = ""
+        if text in resources.shipped_configs():
+            hint = f" (the shipped one is shipped:{text})"
+        raise argparse.ArgumentTypeError(f"{text}: no such file{hint}")
+    return path
+
+
 def existing_dir(text: str) -> Path:
     path = Path(text).expanduser()
     if not path.is_dir():
@@ -164,9 +188,10 @@ def add_config(p: argparse.ArgumentParser) -> None:
 
     p.add_argument(
         "--config",
-        type=existing_file,
+        type=config_file,
         default=DEFAULT_CONFIG,
-        help="vehicle config (YAML; default: the shipped default.yaml)",
+        help="vehicle config: a YAML file, or shipped:NAME for a shipped one (shipped:inprocess.yaml; "
+        "default: shipped:default.yaml)",
     )
 
 
@@ -192,13 +217,68 @@ def add_zenoh(p: argparse.ArgumentParser, default: Path) -> None:
         "--zenoh-listen",
         action="append",
         metavar="ENDPOINT",
-        help="listen here instead of the config's endpoints (repeatable), e.g. tcp/127.0.0.1:7450",
+        help="listen here instead of the config's endpoints (repeatable), e.g. tls/127.0.0.1:7450 "
+        "(default: the Zenoh config's endpoints)",
     )
+
+
+def add_force(p: argparse.ArgumentParser, what: str = "replace output files that exist") -> None:
+    p.add_argument("--force", action="store_true", help=what)
+
+
+def refuse_existing(path: Path | None, force: bool, flag: str) -> None:
+    """Outputs never overwrite: an existing `path` (a non-empty directory) is a usage error without --force."""
+    if path is None or force:
+        return
+    if path.is_dir() and any(path.iterdir()) or path.is_file():
+        raise UsageError(f"{flag} {path}: exists; pass --force to replace it")
+
+
+def require_extra(extra: str, modules: Sequence[str], why: str) -> None:
+    """Refuse before any work when an optional dependency group is not installed."""
+    import importlib.util
+
+    def absent(module: str) -> bool:
+        try:
+            return importlib.util.find_spec(module) is None
+        except (ImportError, ValueError):  # a broken install counts as missing
+            return True
+
+    missing = [m for m in modules if absent(m)]
+    if missing:
+        raise UsageError(
+            f"{why} needs {', '.join(missing)} (the {extra!r} extra): pip install 'seod[{extra}]'"
+        )
+
+
+def progress(**kwargs: Any) -> Any:
+    """A tqdm bar on stderr, drawn only on a terminal (a log file gets no \\r bars)."""
+    from tqdm import tqdm
+
+    return tqdm(file=sys.stderr, disable=not sys.stderr.isatty(), **kwargs)
+
+
+# --- human output: numbers formatted, never a Python repr ------------------------------------------------
+
+
+def percent(fraction: float | None, digits: int = 1) -> str:
+    """0.9326 → '93.3 %'; None → '—'."""
+    if fraction is None or not math.isfinite(fraction):
+        return "—"
+    return f"{100.0 * fraction:.{digits}f} %"
+
+
+def counts(mapping: Mapping[str, int]) -> str:
+    """{'not_sent': 2, 'late': 1} → 'not_sent 2, late 1' (none: '—')."""
+    return ", ".join(f"{k} {v}" for k, v in mapping.items()) or "—"
 
 
 def setup_logging(verbose: int = 0, quiet: int = 0) -> None:
     level = logging.DEBUG if verbose else {0: logging.INFO, 1: logging.WARNING}.get(quiet, logging.ERROR)
     logging.basicConfig(level=level, format=LOG_FORMAT, stream=sys.stderr, force=True)
+    # Libraries that log their life story at INFO (Dask's client and comm layer) speak only under -v.
+    for chatty in ("distributed", "dask"):
+        logging.getLogger(chatty).setLevel(logging.DEBUG if verbose else max(level, logging.WARNING))
 
 
 def fail(prog: str, message: str) -> None:

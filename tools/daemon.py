@@ -86,18 +86,22 @@ def parser() -> argparse.ArgumentParser:
     p = cli.parser("seod", __doc__.split("\n\n")[0])
     p.add_argument(
         "--config",
-        type=cli.existing_file,
+        type=cli.config_file,
         default=None,
-        help="vehicle config (YAML; default: the shipped one)",
+        help="vehicle config: a YAML file or shipped:NAME (default: shipped:default.yaml)",
     )
     cli.add_duration(p, "stop after this long (s; default: run until the plant ends the drive or SIGTERM)")
-    p.add_argument("--rrd", type=Path, default=None, help="write a Rerun recording here")
-    p.add_argument("--summary-json", type=Path, default=None, help="write the run summary here at exit")
+    p.add_argument(
+        "--rrd", type=Path, default=None, help="write a Rerun recording here (default: the config's telemetry.rrd, or none)"
+    )
+    p.add_argument(
+        "--summary-json", type=Path, default=None, help="write the run summary here at exit (default: none)"
+    )
     p.add_argument(
         "--runs-dir",
         type=Path,
         default=None,
-        help="one directory per run here (run.rrd, summary.json; `latest` links the newest)",
+        help="one directory per run here (run.rrd, summary.json; `latest` links the newest; default: none)",
     )
     p.add_argument(
         "--keep-runs",
@@ -105,6 +109,7 @@ def parser() -> argparse.ArgumentParser:
         default=20,
         help="with --runs-dir: keep the newest N runs (default 20)",
     )
+    cli.add_force(p, "replace an existing --rrd / --summary-json file")
     p.add_argument(
         "--no-offload", action="store_true", help="do not connect to seo-edge: offload models are gated"
     )
@@ -134,6 +139,8 @@ def _start(args: argparse.Namespace, flags: SignalFlags) -> int:
         raise cli.UsageError("--runs-dir names the recording and summary itself; drop --rrd/--summary-json")
     config = load_config(args.config or DEFAULT_CONFIG)
     rrd, summary_path = args.rrd or config.telemetry.rrd, args.summary_json
+    cli.refuse_existing(rrd, args.force, "--rrd")
+    cli.refuse_existing(summary_path, args.force, "--summary-json")
     this_run = run_id()
     if args.runs_dir is not None:
         try:

@@ -42,9 +42,9 @@ def parser() -> argparse.ArgumentParser:
     p = cli.parser("seo-edge", __doc__.split("\n\n")[0])
     p.add_argument(
         "--config",
-        type=cli.existing_file,
+        type=cli.config_file,
         default=None,
-        help="vehicle config whose offload pipelines to serve",
+        help="vehicle config whose offload pipelines to serve: a YAML file or shipped:NAME (default: shipped:default.yaml)",
     )
     p.add_argument(
         "--model",
@@ -52,7 +52,7 @@ def parser() -> argparse.ArgumentParser:
         action="append",
         default=[],
         metavar="NAME=PATH",
-        help="also serve this model",
+        help="also serve this model (repeatable; default: only the config's offload pipelines)",
     )
     p.add_argument(
         "--zenoh-config",
@@ -64,7 +64,7 @@ def parser() -> argparse.ArgumentParser:
         "--zenoh-listen",
         action="append",
         metavar="ENDPOINT",
-        help="listen here (repeatable), e.g. tls/127.0.0.1:7447",
+        help="listen here (repeatable), e.g. tls/127.0.0.1:7447 (default: the Zenoh config's endpoints)",
     )
     p.add_argument("--id", default=None, help="edge id: health key and certificate (default: the config's)")
     p.add_argument(
@@ -107,7 +107,7 @@ def parser() -> argparse.ArgumentParser:
         help="each service lasts at least this long: emulates the edge's accelerator (e.g. the platform's T_N)",
     )
     p.add_argument(
-        "--summary-json", type=Path, default=None, help="keep the counters here (rewritten every second, and at exit)"
+        "--summary-json", type=Path, default=None, help="keep the counters here (rewritten every second, and at exit; default: none)"
     )
     p.add_argument(
         "--allow-plaintext",

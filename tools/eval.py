@@ -16,7 +16,6 @@ import time
 from pathlib import Path
 
 from seod_tools import cli
-from tqdm import tqdm
 
 from seod import evaluation as ev
 from seod import strict_json
@@ -49,9 +48,10 @@ def _protocol_parser() -> argparse.ArgumentParser:
         epilog=CELL_OVERRIDES,
     )
     p.add_argument(
-        "--config", type=cli.existing_file, default=DEFAULT_CONFIG, help="base config of every cell"
+        "--config", type=cli.config_file, default=DEFAULT_CONFIG, help="base config of every cell"
     )
-    p.add_argument("--out", type=Path, required=True, help="output directory")
+    p.add_argument("--out", type=Path, required=True, help="output directory (refused if not empty, unless --force)")
+    cli.add_force(p, "write into a non-empty --out directory (replacing results.json, tables.md, the plots)")
     p.add_argument(
         "--runs", type=cli.positive_int, default=25, help="drives per cell, seeds S … S+N−1 (default 25)"
     )
@@ -76,7 +76,7 @@ def _protocol_parser() -> argparse.ArgumentParser:
         "--backend", choices=("process", "dask", "serial"), default="process", help="where drives run"
     )
     p.add_argument("--workers", type=cli.positive_int, default=ev.default_workers(), help="worker processes")
-    p.add_argument("--scheduler", default=None, help="Dask scheduler address (with --backend dask)")
+    p.add_argument("--scheduler", default=None, help="Dask scheduler address, needed with --backend dask (default: none)")
     return p
 
 
@@ -88,7 +88,7 @@ def _sensor_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--tau-ms", type=cli.positive_float, default=20.0, help="tick period τ (default 20)")
     p.add_argument(
-        "--runs", type=cli.positive_int, default=None, help="also average over this many filtered gating runs"
+        "--runs", type=cli.positive_int, default=None, help="also average over this many filtered gating runs (default: none, the fixed window only)"
     )
     p.add_argument("--seed", type=int, default=0, help="first seed of those runs")
     p.add_argument("--json", action="store_true", help="print strict JSON (default: a table)")
@@ -99,6 +99,9 @@ def _mapper(args: argparse.Namespace) -> ev.Mapper:
     if args.backend == "dask":
         if not args.scheduler:
             raise cli.UsageError("--backend dask needs --scheduler ADDR")
+        import distributed  # noqa: F401  (its logging config applies at import: quiet it after, unless -v)
+
+        cli.setup_logging(args.verbose, args.quiet)
         return ev.dask_map(args.scheduler)
     if args.backend == "process" and args.workers > 1:
         return ev.process_map(args.workers)
@@ -106,6 +109,10 @@ def _mapper(args: argparse.Namespace) -> ev.Mapper:
 
 
 def run_protocol(args: argparse.Namespace) -> int:
+    # Everything that can refuse the run does so before the first drive.
+    modules = ["matplotlib"] + (["distributed"] if args.backend == "dask" else [])
+    cli.require_extra("eval", modules, "seo-eval (plots, --backend dask)")
+    cli.refuse_existing(args.out, args.force, "--out")
     base = load_config(args.config)
     protocol = ev.Protocol(
         taus_ms=args.tau_ms,
@@ -118,7 +125,7 @@ def run_protocol(args: argparse.Namespace) -> int:
     )
     check_cells(base, protocol)
     start = time.perf_counter()
-    with tqdm(total=len(protocol.specs()), desc="seo-eval", unit="run", file=sys.stderr) as bar:
+    with cli.progress(total=len(protocol.specs()), desc="seo-eval", unit="run") as bar:
         results = ev.run_protocol(protocol, base, _mapper(args), bar.update)
     wall = time.perf_counter() - start
     cells = ev.summarise(results)
@@ -131,7 +138,7 @@ def run_protocol(args: argparse.Namespace) -> int:
     plots = ev.plot(cells, args.out)
     print(tables)
     counts = {o: sum(c.outcomes[o] for c in cells) for o in OUTCOMES}
-    print(f"{len(results)} drives ({counts}), {wall:.1f} s wall")
+    print(f"{len(results)} drives ({cli.counts(counts)}), {wall:.1f} s wall")
     print(f"wrote {args.out / 'results.json'}, {args.out / 'tables.md'}, " + ", ".join(str(p) for p in plots))
     return 0
 

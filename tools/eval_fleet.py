@@ -67,8 +67,8 @@ def parser() -> argparse.ArgumentParser:
         default=max(1, min(len(os.sched_getaffinity(0)), 8)),
         help="worker processes",
     )
-    p.add_argument("--scheduler", default=None, help="Dask scheduler address (with --backend dask)")
-    p.add_argument("--out", type=Path, default=None, help="also write fleet_sweep.json and a plot here")
+    p.add_argument("--scheduler", default=None, help="Dask scheduler address, needed with --backend dask (default: none)")
+    p.add_argument("--out", type=Path, default=None, help="also write fleet_sweep.json and a plot here (default: none, print only)")
     p.add_argument("--json", action="store_true", help="print the rows as JSON (default: a table)")
     return p
 

@@ -63,7 +63,7 @@ def parser() -> argparse.ArgumentParser:
     cli.add_config(p)
     p.set_defaults(config=DEFAULT_FLEET_CONFIG)  # the vehicles drive the in-process simulator
     p.add_argument(
-        "--kill-edge", action="append", default=[], metavar="ID@SECONDS", help="SIGKILL an edge then (repeatable)"
+        "--kill-edge", action="append", default=[], metavar="ID@SECONDS", help="SIGKILL an edge then (repeatable; default: none)"
     )
     p.add_argument("--seed", type=int, default=0, help="vehicle i drives scenario seed SEED + i (default 0)")
     p.add_argument(
@@ -188,7 +188,7 @@ def run_fleet(args: argparse.Namespace) -> int:
                 vehicle_procs[v] = group.start(
                     v,
                     [bin_path("seod"), "--config", str(config_file), "--duration-s", f"{args.duration_s:g}",
-                     "--summary-json", str(out / "vehicles" / f"{v}.json")],
+                     "--summary-json", str(out / "vehicles" / f"{v}.json"), "--force"],
                     env={"NOTIFY_SOCKET": notify, **secure},
                 )  # fmt: skip
             ready: set[str] = set()
@@ -255,13 +255,15 @@ def run_fleet(args: argparse.Namespace) -> int:
             print(f"{v['vehicle']:<8}  {v['error']}")
             continue
         print(f"{v['vehicle']:<8}{v['accepted_offloads']:>9}{v['offload_opportunities']:>8}"
-              f"{v['gain']['combined']:>8.1%}{v['late_outputs']:>6}  {', '.join(v['edges_used']) or '-'}")  # fmt: skip
+              f"{cli.percent(v['gain']['combined']):>8}{v['late_outputs']:>6}  {', '.join(v['edges_used']) or '-'}")  # fmt: skip
     for e in report["edges"]:
         note = f" (killed at {e['killed_at_s']} s)" if e.get("killed_at_s") is not None else ""
         print(f"{e['edge']:<8} served {e['served']}, would_miss {e['would_miss']}, overloaded {e['overloaded']}, "
-              f"utilisation {e['utilisation']:.1%}{note}")  # fmt: skip
-    print(f"aggregate: gain {agg['gain']}, acceptance {agg['acceptance']}, late_outputs {agg['late_outputs']}, "
-          f"fairness {agg['fairness']}")  # fmt: skip
+              f"utilisation {cli.percent(e['utilisation'])}{note}")  # fmt: skip
+    fairness = agg["fairness"]
+    print(f"aggregate: gain {cli.percent(agg['gain'])}, acceptance {cli.percent(agg['acceptance'])}, "
+          f"late outputs {agg['late_outputs']}, fairness "
+          f"{f'{fairness:.3f}' if isinstance(fairness, (int, float)) else '—'}")  # fmt: skip
     print(f"wrote {out / 'fleet.json'}")
     for problem in failed:
         print(f"seo-fleet: {problem}", file=sys.stderr)

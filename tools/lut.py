@@ -22,7 +22,6 @@ from pathlib import Path
 from typing import TextIO
 
 from seod_tools import cli
-from tqdm import tqdm
 
 from seod import strict_json
 from seod.config import SafetyConfig, load_config
@@ -30,6 +29,18 @@ from seod.safety.expiration import Method
 from seod.safety.table import ExpirationTable, build_table, build_work, load_table
 
 FIELDS = ("r", "xi", "beta", "v")
+QUERY_UNITS = """\
+input rows (CSV, header `r,xi,beta,v` optional; `#` starts a comment line):
+  r     distance from the vehicle's reference point to the obstacle, m (>= 0)
+  xi    relative angle ξ = atan2(y_v − y_o, x_v − x_o) − yaw, rad, wrapped to [−π, π]:
+        ξ = ±π heads straight at the obstacle, ξ = 0 heads away from it
+  beta  slip angle β = atan(l_r/(l_f+l_r)·tan δ_f), rad, within ±β_max of the table (the steering range)
+  v     speed, m/s (>= 0)
+output: one strict-JSON object per row, the inputs and `delta_max_s` — Δmax in seconds (a finite lower
+  bound beyond the table's horizon; "inf" only where the held path provably never comes near).
+example:
+  printf 'r,xi,beta,v\\n10,3.0,0.0,10\\n' | seo-lut query
+"""
 
 
 class InputError(cli.UsageError):
@@ -40,7 +51,12 @@ def parser() -> argparse.ArgumentParser:
     p = cli.parser("seo-lut", __doc__.split("\n\n")[0])
     sub = cli.subparsers(p)
     b = sub.add_parser("build", help="build a table from the configured safety parameters")
-    q = sub.add_parser("query", help="print Δmax for rows r,xi,beta,v")
+    q = sub.add_parser(
+        "query",
+        help="print Δmax for rows r,xi,beta,v",
+        description="Print the safety expiration time Δmax for each state row `r,xi,beta,v` (SEO.md §3–§4).",
+        epilog=QUERY_UNITS,
+    )
     for s in (b, q):
         cli.add_config(s)
         s.add_argument(
@@ -71,7 +87,7 @@ def build(args: argparse.Namespace) -> int:
     if out.exists() and not args.force:
         raise cli.UsageError(f"{out} exists; pass --force to replace it")
     start = time.monotonic()
-    with tqdm(total=build_work(cfg, method), unit="node", unit_scale=True, desc=f"T[{method}]") as bar:
+    with cli.progress(total=build_work(cfg, method), unit="node", unit_scale=True, desc=f"T[{method}]") as bar:
         table = build_table(cfg, method, out, workers=max(1, args.workers), progress=bar.update)
     print(
         f"wrote {out} ({out.stat().st_size / 1e6:.2f} MB, cells {table.values.shape}, "

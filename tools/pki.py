@@ -32,7 +32,7 @@ def parser() -> argparse.ArgumentParser:
     p_issue.add_argument("name", help="the node's name: certificate CN and file name")
     p_issue.add_argument("--role", choices=ROLES, required=True, help="what the node is")
     p_issue.add_argument("--days", type=cli.positive_int, default=365, help="validity (default 365)")
-    p_issue.add_argument("--san", action="append", default=[], help="extra DNS name or IP (repeatable)")
+    p_issue.add_argument("--san", action="append", default=[], help="extra DNS name or IP (repeatable; default: loopback names only)")
     p_dev = sub.add_parser("dev", help="a development PKI for every node of the roster (idempotent)")
     p_dev.add_argument("dir", type=Path, help="the PKI directory")
     p_dev.add_argument("--roster", type=cli.existing_file, default=DEFAULT_ROSTER, help="fleet roster (YAML)")

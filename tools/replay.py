@@ -30,7 +30,7 @@ def parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--force", action="store_true", help="replace --out if it exists")
     p.add_argument(
-        "--ref", type=cli.existing_file, default=None, help="reference decision log to compare with"
+        "--ref", type=cli.existing_file, default=None, help="reference decision log to compare with (default: none, no comparison)"
     )
     return p
 

@@ -84,7 +84,7 @@ def parser() -> argparse.ArgumentParser:
     )
     cli.add_duration(p, "safety net for the whole drive (s; default 40)")
     p.set_defaults(duration_s=40.0)
-    p.add_argument("--seed", type=int, default=None, help="scenario seed for the plant")
+    p.add_argument("--seed", type=int, default=None, help="scenario seed for the plant (default: the scenario's)")
     return p
 
 
@@ -129,7 +129,7 @@ def run_main_job(args: argparse.Namespace) -> int:
             notify.bind(notify_path)
             seod = group.start(
                 "seod",
-                [bin_path("seod"), *config_arg, "--rrd", str(rrd), "--summary-json", str(summary),
+                [bin_path("seod"), *config_arg, "--rrd", str(rrd), "--summary-json", str(summary), "--force",
                  "--duration-s", str(args.duration_s)],
                 env={"NOTIFY_SOCKET": notify_path, "WATCHDOG_USEC": "2000000"},
             )  # fmt: skip

@@ -23,7 +23,7 @@ def parser() -> argparse.ArgumentParser:
     p = cli.parser("seo-service", __doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1])
     sub = cli.subparsers(p)
     inst = sub.add_parser("install", help="install the services (see seo-service install --help)")
-    inst.add_argument("--wheel", type=cli.existing_file, default=None, help="the seod wheel to install")
+    inst.add_argument("--wheel", type=cli.existing_file, default=None, help="the seod wheel to install (required unless --no-venv)")
     inst.add_argument("--no-venv", action="store_true", help="do not create PREFIX/.venv (it exists)")
     inst.add_argument("--prefix", type=Path, default=DEFAULT_PREFIX, help="installation directory")
     inst.add_argument("--root", type=cli.existing_dir, default=Path("/"), help="file-system root to install into")
@@ -37,13 +37,13 @@ def parser() -> argparse.ArgumentParser:
         "default: a new CA of this host in /etc/seod/ca",
     )
     inst.add_argument(
-        "--edge-san", action="append", default=[], help="an address of the edge for its certificate (repeatable)"
+        "--edge-san", action="append", default=[], help="an address of the edge for its certificate (repeatable; default: loopback only)"
     )
     inst.add_argument(
-        "--pip-arg", action="append", default=[], help="passed to pip install (repeatable), e.g. --pip-arg=--no-index"
+        "--pip-arg", action="append", default=[], help="passed to pip install (repeatable), e.g. --pip-arg=--no-index (default: none)"
     )
     probe = sub.add_parser("probe", help="open a fresh session to the edge (exit 0 ok, 1 not)")
-    probe.add_argument("--config", type=cli.existing_file, default=Path("/etc/seod/site.yaml"), help="site config")
+    probe.add_argument("--config", type=cli.config_file, default=Path("/etc/seod/site.yaml"), help="site config")
     probe.add_argument(
         "--role",
         choices=("edge", "vehicle"),

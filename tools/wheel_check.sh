@@ -16,7 +16,7 @@ printf 'r,xi,beta,v\n10,3.0,0.0,10\n' > q.csv
 "$B/seo-eval" sensor-gating --json > gating.json
 "$B/python" -c 'import json, sys; rows = json.load(open("gating.json")); sys.exit(not rows)'
 "$B/seo-demo" > /dev/null
-"$B/seod" --config "$("$B/python" -c 'import seod.resources as r; print(r.shipped_config("inprocess.yaml"))')" \
+"$B/seod" --config shipped:inprocess.yaml \
     --no-offload --duration-s 1 --summary-json summary.json > /dev/null
 test -s summary.json
 echo "wheel-check: ok"
