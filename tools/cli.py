@@ -230,7 +230,7 @@ def refuse_existing(path: Path | None, force: bool, flag: str) -> None:
     """Outputs never overwrite: an existing `path` (a non-empty directory) is a usage error without --force."""
     if path is None or force:
         return
-    if path.is_dir() and any(path.iterdir()) or path.is_file():
+    if (path.is_dir() and any(path.iterdir())) or path.is_file():
         raise UsageError(f"{flag} {path}: exists; pass --force to replace it")
 
 
@@ -268,7 +268,7 @@ def percent(fraction: float | None, digits: int = 1) -> str:
     return f"{100.0 * fraction:.{digits}f} %"
 
 
-def counts(mapping: Mapping[str, int]) -> str:
+def counts(mapping: Mapping[Any, int]) -> str:
     """{'not_sent': 2, 'late': 1} → 'not_sent 2, late 1' (none: '—')."""
     return ", ".join(f"{k} {v}" for k, v in mapping.items()) or "—"
 
