@@ -67,6 +67,12 @@ def test_install_creates_users_venv_site_config_pki_and_state(installed: Path) -
     for script in ("seod", "seo-edge", "seo-service"):
         assert os.access(installed / "opt/seod/.venv/bin" / script, os.X_OK), script
     assert (installed / "opt/seod/README.md").read_text().startswith("# seod")
+    # the wheel itself ships what the installer needs (a target installs from it alone)
+    share = next((installed / "opt/seod/.venv/lib").glob("python3*/site-packages/seod/share"))
+    for shipped in ("systemd/seod.service", "systemd/seo-edge.service", "systemd/seod.sysusers",
+                    "config/site/vehicle.yaml"):  # fmt: skip
+        assert (share / shipped).is_file(), shipped
+    assert list((installed / "opt/seod/.venv/lib").glob("python3*/site-packages/seod-*.dist-info/**/LICENSE"))
     pki = installed / "etc/seod/pki"
     for name, owner in (("ego1.key", "seod"), ("edge0.key", "seo-edge")):
         st = (pki / name).stat()

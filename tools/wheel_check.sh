@@ -4,7 +4,7 @@
 set -eu
 B="$1"
 test -z "$(ls -A .)" || { echo "wheel_check: run me in an empty directory" >&2; exit 2; }
-for cmd in seod seo-edge seo-plant seo-lut seo-record seo-replay seo-eval seo-demo seo-run seo-pki; do
+for cmd in seod seo-edge seo-plant seo-lut seo-record seo-replay seo-eval seo-demo seo-run seo-pki seo-service; do
     "$B/$cmd" --help > /dev/null
     "$B/$cmd" --version
 done
