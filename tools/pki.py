@@ -43,7 +43,7 @@ def parser() -> argparse.ArgumentParser:
     p_issue.add_argument(
         "--days", type=cli.positive_int, default=365, help=f"validity (default 365, max {MAX_NODE_DAYS})"
     )
-    p_issue.add_argument("--san", action="append", default=[], help="extra DNS name or IP (repeatable)")
+    p_issue.add_argument("--san", action="append", default=[], help="extra DNS name or IP (repeatable; default: loopback names only)")
     p_issue.add_argument(
         "--roster", type=cli.existing_file, default=DEFAULT_ROSTER, help="fleet roster (YAML)"
     )

@@ -35,13 +35,14 @@ from seod_tools.supervise import Supervisor, bin_path
 from seod import pki
 from seod.config import Config, load_config
 from seod.daemon import format_summary
+from seod.drivers import DriverKind, driver_kind
 from seod.offload.session import ZenohConfigError, load_zenoh_config, node_security, pki_dir, roster_of
 
 
 def plant_endpoint(config: Config) -> str | None:
     """Where seo-plant must listen: the endpoint the Zenoh frame drivers connect to."""
     for p in config.pipelines:
-        if p.driver.startswith("zenoh_") and "connect" in p.driver_options:
+        if driver_kind(p.driver) is DriverKind.ZENOH and "connect" in p.driver_options:
             return str(p.driver_options["connect"])
     return None
 
@@ -93,7 +94,7 @@ def parser() -> argparse.ArgumentParser:
     )
     cli.add_duration(p, "safety net for the whole drive (s; default 40)")
     p.set_defaults(duration_s=40.0)
-    p.add_argument("--seed", type=int, default=None, help="scenario seed for the plant")
+    p.add_argument("--seed", type=int, default=None, help="scenario seed for the plant (default: the scenario's)")
     return p
 
 
@@ -162,7 +163,7 @@ def run_main_job(args: argparse.Namespace) -> int:
             notify.bind(notify_path)
             seod = group.start(
                 "seod",
-                [bin_path("seod"), *config_arg, "--rrd", str(rrd), "--summary-json", str(summary),
+                [bin_path("seod"), *config_arg, "--rrd", str(rrd), "--summary-json", str(summary), "--force",
                  "--duration-s", str(args.duration_s)],
                 env={"NOTIFY_SOCKET": notify_path, "WATCHDOG_USEC": "2000000", **can_env["seod"]},
             )  # fmt: skip
