@@ -13,7 +13,7 @@ Every id is a certificate common name (seod.pki) and a key-expression chunk (seo
 node's session gets an `access_control` block with `default_permission: deny`, naming peers by
 `cert_common_names`; a message is let through only where a rule below allows it:
 
-- edge E: queries from roster vehicles on `<p>/*/offload/*` and on `<p>/edge/E/health` come in; the
+- edge E: queries from vehicle V only on `<p>/V/offload/*` and on `<p>/edge/E/health` come in; the
   edge declares its queryables to vehicles; a reply (or error reply) goes to vehicle V only on
   `<p>/V/offload/*` and on E's health key. So V never receives anything for another vehicle's key; the
   edge itself refuses such a request before any work and counts it (seod.offload.server), because its
@@ -145,7 +145,8 @@ def edge_acl(roster: Roster, edge_id: str) -> dict[str, Any]:
     health, alive = keys.health(edge_id), keys.alive(edge_id)
     served = [keys.offload_any(), health]  # `…/offload/<model>` and `…/offload/<model>/<edge>` (a fleet)
     acl = _Acl()
-    acl.allow("vehicle-queries", ["query"], ["ingress"], served, "vehicles", roster.vehicles)
+    for v in roster.vehicles:  # issue 23: vehicle V's certificate may ask only on V's keys
+        acl.allow(f"queries-{v}", ["query"], ["ingress"], [keys.offload_of(v), health], f"vehicle-{v}", [v])
     acl.allow("serve", ["declare_queryable"], ["egress"], served, "vehicles", roster.vehicles)
     acl.allow("liveliness-watch", ["declare_liveliness_subscriber", "liveliness_query"], ["ingress"], [alive],
               "vehicles", roster.vehicles)  # fmt: skip

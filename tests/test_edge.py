@@ -191,7 +191,7 @@ def test_health_counts_requests_and_errors_by_code(session: Any, edge: EdgeProce
     assert after["ok"] - before["ok"] == 1
     assert after["errors_by_code"].get("bad_header", 0) - before["errors_by_code"].get("bad_header", 0) == 1
     assert after["models"]["camera"]["mean_server_ms"] > 0
-    assert after["pid"] == edge.pid and after["faults"] == {"delay_ms": 0.0, "mode": "none"}
+    assert "pid" not in after and after["faults"] == {"delay_ms": 0.0, "mode": "none"}  # issue 23: no PID to vehicles
 
 
 def test_a_request_the_queue_cannot_serve_in_time_is_refused_at_once(session: Any) -> None:

@@ -218,12 +218,13 @@ def test_a_flooding_vehicle_does_not_starve_another(edges: Any, test_pki: Any) -
         flooder.join(2)
         time.sleep(0.3)
         health = edge1.health(fleet.sessions["ego2"])
+        flooder_health = edge1.health(fleet.sessions["fz"])  # each vehicle sees its own count only (issue 23)
     finally:
         fleet.close()
     ok = sum(1 for _, _, c in mine if c == "ok")
     assert len(mine) == 30 and ok >= 0.95 * 30, mine
     assert health is not None and health["overloaded"] > 0  # the flood hit its quota
-    assert health["served_by_vehicle"]["fz"] > health["served_by_vehicle"]["ego2"]  # it was served too
+    assert flooder_health is not None and flooder_health["served_to_you"] > health["served_to_you"]  # served too
 
 
 def test_with_no_edge_yet_the_vehicle_gates_then_offloads_once_one_appears(

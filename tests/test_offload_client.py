@@ -215,7 +215,7 @@ def test_healthy_edge_serves_every_offload(
         run = drive(client, runners, 60, ledger=ledger)
         counters = client.counters()
         health = client.edge_health()
-    assert health is not None and health["ok"] == counters["accepted"] and health["pid"] == edge.pid
+    assert health is not None and health["ok"] == counters["accepted"] and "pid" not in health
     check_invariant(run)
     assert counters["offloads"] == run.decisions["offload_start"] > 0
     assert counters["accepted"] == run.decisions["accept_offload"] == counters["offloads"]

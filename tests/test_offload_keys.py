@@ -92,14 +92,16 @@ def test_the_vehicle_acl_admits_exactly_its_own_keys() -> None:
     assert admitted(acl, "subscribe") == frame_keys("ego1")
 
 
-def test_the_edge_acl_admits_every_vehicles_requests_and_replies_to_each_only_on_its_keys() -> None:
+def test_the_edge_acl_admits_each_vehicles_requests_only_on_its_keys_and_replies_likewise() -> None:
     acl = edge_acl(ROSTER, "edge0")
     requests = offload_keys("ego1") | offload_keys("ego2")
-    assert admitted(acl, "vehicle-queries") == requests | {KEYS.health("edge0")}
     assert admitted(acl, "serve") == requests | {KEYS.health("edge0")}
     assert admitted(acl, "liveliness") == {KEYS.alive("edge0")}
-    for v in ROSTER.vehicles:
+    for v in ROSTER.vehicles:  # issue 23: per-vehicle ingress, bound to that vehicle's certificate
+        assert admitted(acl, f"queries-{v}") == offload_keys(v) | {KEYS.health("edge0")}
         assert admitted(acl, f"reply-{v}") == offload_keys(v) | {KEYS.health("edge0")}
+        subjects = {sub["id"]: sub["cert_common_names"] for sub in acl["subjects"]}
+        assert subjects[f"vehicle-{v}"] == [v]
 
 
 def test_the_plant_and_router_acls_keep_each_identity_to_its_key_space() -> None:

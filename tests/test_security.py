@@ -107,7 +107,9 @@ def test_pki_ca_key_can_be_encrypted(tmp_path: Path) -> None:
     assert pki.issue(d, "ego1", role="vehicle", passphrase=b"correct horse").missing() == []
 
 
-def test_a_certificate_without_its_role_or_of_another_ca_is_refused_by_the_loader(tmp_path: Path, test_pki: Any) -> None:
+def test_a_certificate_without_its_role_or_of_another_ca_is_refused_by_the_loader(
+    tmp_path: Path, test_pki: Any
+) -> None:
     """Issue 23: the role is bound into the certificate and the one Zenoh loader checks it."""
     from seod.offload.session import ZenohConfigError, load_zenoh_config
 
@@ -130,7 +132,9 @@ def test_a_certificate_without_its_role_or_of_another_ca_is_refused_by_the_loade
 def test_seo_pki_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from seod_tools import pki as pki_cli
 
-    def run(*args: str) -> subprocess.CompletedProcess[str]:  # in-process: the same main() as the console script
+    def run(
+        *args: str,
+    ) -> subprocess.CompletedProcess[str]:  # in-process: the same main() as the console script
         code = pki_cli.main(list(args))
         out, err = capsys.readouterr()
         return subprocess.CompletedProcess(list(args), code, out, err)
@@ -151,7 +155,9 @@ def test_seo_pki_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None
     too_long = run("issue", d, "ego2", "--role", "vehicle", "--days", "36500")
     assert too_long.returncode == 2 and "36500" in too_long.stderr
     dev = run("dev", d)  # what seo-run uses: vehicle, edge, plant; no router where none runs
-    assert dev.returncode == 0 and "edge0" not in dev.stdout and "ego1" in dev.stdout and "plant" in dev.stdout
+    assert (
+        dev.returncode == 0 and "edge0" not in dev.stdout and "ego1" in dev.stdout and "plant" in dev.stdout
+    )
     assert not Path(d, "router").exists() and not Path(d, "ego2").exists()
     assert run("dev", d).stdout.strip().endswith("nothing (all present)")
     from seod.roster import DEFAULT_ROSTER
@@ -165,7 +171,9 @@ def test_a_revoked_id_is_in_no_access_rule_and_cannot_start(tmp_path: Path) -> N
     from seod.roster import edge_acl, load_roster, router_acl
 
     path = tmp_path / "fleet.yaml"
-    path.write_text("vehicles: [ego1, ego2]\nedges: [edge0]\nplants: [plant]\nrouters: [r1]\nrevoked: [ego2]\n")
+    path.write_text(
+        "vehicles: [ego1, ego2]\nedges: [edge0]\nplants: [plant]\nrouters: [r1]\nrevoked: [ego2]\n"
+    )
     roster = load_roster(path)
     assert roster.vehicles == ("ego1",) and roster.revoked == ("ego2",)
     for acl in (edge_acl(roster, "edge0"), vehicle_acl(roster, "ego1"), router_acl(roster)):
@@ -300,7 +308,9 @@ def test_the_vehicle_opens_no_listener(test_pki: Any) -> None:
 
     before = listening_inodes()
     port = free_port()
-    offload = open_session(VEHICLE_ZENOH, connect=[f"tls/127.0.0.1:{port}"], security=test_pki.vehicle("ego1"))
+    offload = open_session(
+        VEHICLE_ZENOH, connect=[f"tls/127.0.0.1:{port}"], security=test_pki.vehicle("ego1")
+    )
     frames = open_session(PEER_CONFIG, connect=[f"tls/127.0.0.1:{port}"], security=test_pki.vehicle("ego1"))
     try:
         time.sleep(0.3)
@@ -317,7 +327,9 @@ def test_a_vehicle_on_another_vehicles_key_is_denied_and_counted_on_both_sides(
     edge: EdgeProcess, test_pki: Any, model: Path
 ) -> None:
     # ego2 holds a valid certificate but claims to be ego1 (header and key), with no ACL of its own.
-    impostor = open_session(VEHICLE_ZENOH, connect=[edge.endpoint], security=Security(test_pki.identity("ego2")))
+    impostor = open_session(
+        VEHICLE_ZENOH, connect=[edge.endpoint], security=Security(test_pki.identity("ego2"))
+    )
     honest = open_session(VEHICLE_ZENOH, connect=[edge.endpoint], security=test_pki.vehicle("ego2"))
     try:
         edge.wait_reachable(honest)
@@ -329,11 +341,8 @@ def test_a_vehicle_on_another_vehicles_key_is_denied_and_counted_on_both_sides(
             assert as_ego1.counters()["replies"] == 0  # the edge's refusal never reached it either
         after = edge.health(honest)
         assert after is not None
-        refused = after["errors_by_code"].get("identity_mismatch", 0) - before["errors_by_code"].get(
-            "identity_mismatch", 0
-        )
-        assert refused == 1
-        assert after["ok"] == before["ok"]  # no model ran for it
+        # issue 23: the edge's per-vehicle ingress rules refuse it before it reaches the edge's code
+        assert after["received"] == before["received"] and after["ok"] == before["ok"]
         # the same vehicle on its own key, through its own ACL: served
         with camera_client(honest, "ego2", model) as own:
             assert offload_once(own) == "accepted"
@@ -349,7 +358,9 @@ def test_a_rogue_cannot_read_the_health_key(
     edge: EdgeProcess, test_pki: Any, rogues: dict[str, pki.Identity]
 ) -> None:
     key = health_key("seo", edge.edge_id)
-    rogue = rogue_session(edge.endpoint, rogues["unlisted"], test_pki.dir / "ca.pem")  # our CA, not in the roster
+    rogue = rogue_session(
+        edge.endpoint, rogues["unlisted"], test_pki.dir / "ca.pem"
+    )  # our CA, not in the roster
     try:
         assert [link.auth_identifier for link in links_after(rogue)] == ["edge0"]  # connected…
         assert list(rogue.get(key, timeout=1.0)) == []  # …but refused
@@ -412,7 +423,10 @@ def test_a_rogue_cannot_publish_frames_the_vehicle_accepts(
     plant = open_session(PLANT_CONFIG, listen=[endpoint], security=test_pki.plant())
     vehicle = open_session(PEER_CONFIG, connect=[endpoint], security=test_pki.vehicle("ego1"))
     ca = test_pki.dir / "ca.pem"
-    attackers = [rogue_session(endpoint, rogues["unlisted"], ca), rogue_session(endpoint, test_pki.identity("ego2"), ca)]
+    attackers = [
+        rogue_session(endpoint, rogues["unlisted"], ca),
+        rogue_session(endpoint, test_pki.identity("ego2"), ca),
+    ]
     source = ZenohFrameSource(vehicle, sensor_key("ego1", "camera"), MonotonicClock(), 1.0)
     forged = encode_frame(CameraFrame(timestamp=0.0, seq=666, image=np.zeros((64, 128, 3), np.uint8)))
     try:
@@ -438,6 +452,87 @@ def test_a_rogue_cannot_publish_frames_the_vehicle_accepts(
             a.close()
         vehicle.close()
         plant.close()
+
+
+def router_mode_session(endpoint: str, identity: pki.Identity) -> Any:
+    """A roster vehicle's certificate, its session opened as a Zenoh *router* (the red team's trick)."""
+    tls = {
+        "root_ca_certificate": str(identity.ca), "connect_certificate": str(identity.certificate),
+        "connect_private_key": str(identity.private_key), "enable_mtls": True,
+    }  # fmt: skip
+    conf = {
+        "mode": "router", "listen": {"endpoints": []}, "connect": {"endpoints": [endpoint]},
+        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+        "transport": {"link": {"tls": tls}, "shared_memory": {"enabled": False}},
+    }  # fmt: skip
+    return zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
+
+
+def test_a_vehicle_that_declares_itself_a_router_is_still_only_itself(
+    edge: EdgeProcess, test_pki: Any, model: Path
+) -> None:
+    """Issue 23, item 2: ego2 opening its session with mode "router" was served on ego1's key and on
+    invented names (ghost001), and while it was connected even a peer-mode vehicle was. Now "routed" is
+    trusted only on a roster router's certificate, the edge's ingress rules are per vehicle, and only
+    roster names get state; the health reply shows ego1 its own figures only."""
+    rogue = router_mode_session(edge.endpoint, test_pki.identity("ego2"))
+    other = open_session(VEHICLE_ZENOH, connect=[edge.endpoint], security=Security(test_pki.identity("ego3")))
+    honest = open_session(VEHICLE_ZENOH, connect=[edge.endpoint], security=test_pki.vehicle("ego1"))
+
+    def health_as_ego1() -> dict[str, Any] | None:  # with ego1's source info: its own figures
+        for reply in get_as_self(honest, health_key("seo", edge.edge_id), timeout=2.0):
+            if reply.ok is not None:
+                body: dict[str, Any] = json.loads(reply.ok.payload.to_bytes())
+                return body
+        return None
+
+    try:
+        edge.wait_reachable(honest)
+        time.sleep(0.5)  # the rogue's and the other's sessions are up
+        before = health_as_ego1()
+        assert before is not None
+        for session, vehicle in ((rogue, "ego1"), (rogue, "ghost001"), (other, "ego1")):
+            with camera_client(session, vehicle, model) as client:
+                assert offload_once(client) in ("denied", "no_server"), (vehicle, session is rogue)
+        after = health_as_ego1()
+        assert after is not None
+        assert after["received"] == before["received"], "a request on someone else's key reached the edge"
+        assert after["served_to_you"] == before["served_to_you"] == 0
+        text = json.dumps(after)
+        assert "pid" not in after and "served_by_vehicle" not in after
+        assert all(name not in text for name in ("ego2", "ego3", "ghost001"))
+        with camera_client(honest, "ego1", model) as own:
+            assert offload_once(own) == "accepted"
+        assert (health_as_ego1() or {})["served_to_you"] == 1
+        assert (edge.health(honest) or {})["served_to_you"] is None  # anonymous: nobody's figures
+    finally:
+        for s in (rogue, other, honest):
+            s.close()
+
+
+def test_the_edge_identity_check_trusts_routing_only_on_a_router_certificate() -> None:
+    """The check itself (seod.offload.edge_identity) on Zenoh's session info as 1.10 exposes it."""
+    from types import SimpleNamespace as NS
+
+    from seod.offload.codec import CodecError
+    from seod.offload.edge_identity import check_identity
+
+    def session(*links: tuple[str, str, str]) -> Any:  # (zid, certificate CN, declared whatami)
+        return NS(info=NS(links=lambda: [NS(zid=z, auth_identifier=cn) for z, cn, _ in links],
+                          transports=lambda: [NS(zid=z, whatami=w) for z, _, w in links]))  # fmt: skip
+
+    unsourced = NS(source_info=None)
+    from_ego2 = NS(source_info=NS(source_id=NS(zid="b")))
+    self_declared = session(("b", "ego2", "router"))  # ego2 opened its session as a router
+    for query in (unsourced, from_ego2):
+        with pytest.raises(CodecError) as refused:
+            check_identity(self_declared, query, "ego1", {"ego1", "ego2"}, {"r1"})
+        assert refused.value.code in ("no_identity", "identity_mismatch")
+    with pytest.raises(CodecError, match="unknown_vehicle"):
+        check_identity(session(("r", "r1", "router")), unsourced, "ghost001", {"ego1", "ego2"}, {"r1"})
+    check_identity(
+        session(("r", "r1", "router")), unsourced, "ego1", {"ego1", "ego2"}, {"r1"}
+    )  # routed: the router's ACL
 
 
 def test_roster_acls_name_each_vehicle_only_on_its_own_keys(test_pki: Any) -> None:
@@ -479,7 +574,9 @@ def _rss_mb(pid: int) -> float:
     raise AssertionError("no VmRSS")
 
 
-def test_an_oversized_message_is_refused_by_the_transport(edge: EdgeProcess, test_pki: Any, model: Path) -> None:
+def test_an_oversized_message_is_refused_by_the_transport(
+    edge: EdgeProcess, test_pki: Any, model: Path
+) -> None:
     """Four concurrent 32 MiB requests (Zenoh's default would reassemble each, 1 GiB allowed): the edge's
     1 MiB max_message_size drops them in the transport; its memory stays flat and it keeps serving."""
     identity = test_pki.identity("ego1")
@@ -519,7 +616,9 @@ def test_an_oversized_message_is_refused_by_the_transport(edge: EdgeProcess, tes
     vehicle = open_session(VEHICLE_ZENOH, connect=[edge.endpoint], security=test_pki.vehicle("ego1"))
     try:
         health = edge.wait_reachable(vehicle)
-        assert health_before is not None and health["received"] == health_before["received"]  # never reached it
+        assert (
+            health_before is not None and health["received"] == health_before["received"]
+        )  # never reached it
         with camera_client(vehicle, "ego1", model) as client:
             assert offload_once(client) == "accepted"
     finally:
@@ -530,8 +629,12 @@ def test_a_flooding_vehicle_does_not_starve_another(model: Path, test_pki: Any) 
     """ego2 keeps 200 requests in flight as fast as the edge takes or refuses them; ego1 offloads 40
     times with a 200 ms budget. The edge holds each request 5 ms (a slower model): it serves ~200/s.
     With one shared queue (before issue 14's per-vehicle quotas) ego1 got 0 of 40 here."""
-    with EdgeProcess({"camera": model}, edge_id="edge1", extra_args=["--workers", "1", "--fault-delay-ms", "5"]) as flood_edge:
-        flooder = open_session(VEHICLE_ZENOH, connect=[flood_edge.endpoint], security=test_pki.vehicle("ego2"))
+    with EdgeProcess(
+        {"camera": model}, edge_id="edge1", extra_args=["--workers", "1", "--fault-delay-ms", "5"]
+    ) as flood_edge:
+        flooder = open_session(
+            VEHICLE_ZENOH, connect=[flood_edge.endpoint], security=test_pki.vehicle("ego2")
+        )
         victim = open_session(VEHICLE_ZENOH, connect=[flood_edge.endpoint], security=test_pki.vehicle("ego1"))
         stop = threading.Event()
         sent = [0]
@@ -583,13 +686,20 @@ def test_frame_queues_are_bounded_by_bytes_not_only_by_count(test_pki: Any) -> N
     vehicle = open_session(PEER_CONFIG, connect=[endpoint], security=test_pki.vehicle("ego1"))
     frame_bytes = len(encode_frame(CameraFrame(timestamp=0.0, seq=0, image=np.zeros((64, 128, 3), np.uint8))))
     source = ZenohFrameSource(
-        vehicle, sensor_key("ego1", "camera"), MonotonicClock(), 1.0, maxlen=64, max_bytes=int(3.5 * frame_bytes)
+        vehicle,
+        sensor_key("ego1", "camera"),
+        MonotonicClock(),
+        1.0,
+        maxlen=64,
+        max_bytes=int(3.5 * frame_bytes),
     )
     publisher = ZenohFramePublisher(plant, "ego1")
     try:
         time.sleep(0.8)
         for seq in range(10):  # at the camera's pace: a burst can be dropped by Zenoh's congestion control
-            publisher.publish("camera", CameraFrame(timestamp=0.0, seq=seq, image=np.zeros((64, 128, 3), np.uint8)))
+            publisher.publish(
+                "camera", CameraFrame(timestamp=0.0, seq=seq, image=np.zeros((64, 128, 3), np.uint8))
+            )
             time.sleep(0.02)
         time.sleep(0.5)
         got = source.read()
@@ -605,18 +715,30 @@ def test_frame_queues_are_bounded_by_bytes_not_only_by_count(test_pki: Any) -> N
 # --- the fleet topology: a Zenoh router in the middle -------------------------------------------------------
 
 
-def test_behind_a_router_each_vehicle_keeps_to_its_own_key_space(test_pki: Any, tmp_path: Path, model: Path) -> None:
+def test_behind_a_router_each_vehicle_keeps_to_its_own_key_space(
+    test_pki: Any, tmp_path: Path, model: Path
+) -> None:
     """config/zenoh/router.json5 with the roster's router ACL; vehicles and an in-process edge as clients."""
     from seod.inference import OnnxRunner
     from seod.offload.server import EdgeServer
     from seod.offload.session import ZENOH_CONFIG_DIR
     from seod.roster import Roster, router_acl
 
-    roster = Roster("seo", test_pki.roster.vehicles, test_pki.roster.edges, test_pki.roster.plants, ("router",))
+    roster = Roster(
+        "seo", test_pki.roster.vehicles, test_pki.roster.edges, test_pki.roster.plants, ("router",)
+    )
     pki.ensure(test_pki.dir, {"router": "router"})
     endpoint = f"tls/127.0.0.1:{free_port()}"
     client_conf = tmp_path / "client.json5"
-    client_conf.write_text(json.dumps({"mode": "client", "listen": {"endpoints": []}, "transport": {"link": {"rx": {"max_message_size": 1 << 20}}}}))
+    client_conf.write_text(
+        json.dumps(
+            {
+                "mode": "client",
+                "listen": {"endpoints": []},
+                "transport": {"link": {"rx": {"max_message_size": 1 << 20}}},
+            }
+        )
+    )
 
     def client(name: str, acl: dict[str, Any] | None) -> Any:
         return open_session(client_conf, connect=[endpoint], security=Security(test_pki.identity(name), acl))
@@ -624,7 +746,7 @@ def test_behind_a_router_each_vehicle_keeps_to_its_own_key_space(test_pki: Any, 
     router = open_session(ZENOH_CONFIG_DIR / "router.json5", listen=[endpoint],
                           security=Security(test_pki.identity("router"), router_acl(roster)))  # fmt: skip
     edge_session = client("edge0", edge_acl(roster, "edge0"))
-    server = EdgeServer(edge_session, {"camera": OnnxRunner(model, name="camera")})
+    server = EdgeServer(edge_session, {"camera": OnnxRunner(model, name="camera")}, roster=roster)
     server.start()
     ego1 = client("ego1", vehicle_acl(roster, "ego1"))
     ego2 = client("ego2", None)  # a roster vehicle that ignores its own ACL

@@ -28,7 +28,7 @@ from seod.daemon import write_summary
 from seod.inference import InferenceError, OnnxRunner
 from seod.names import check_name
 from seod.offload.server import EdgeServer, FaultInjection, ServerLimits, health_key
-from seod.offload.session import ZenohConfigError, node_security, open_session
+from seod.offload.session import ZenohConfigError, node_security, open_session, roster_of
 from seod.service import ServiceNotifier, SignalFlags
 
 
@@ -108,7 +108,10 @@ def parser() -> argparse.ArgumentParser:
         help="each service lasts at least this long: emulates the edge's accelerator (e.g. the platform's T_N)",
     )
     p.add_argument(
-        "--summary-json", type=Path, default=None, help="keep the counters here (rewritten every second, and at exit; default: none)"
+        "--summary-json",
+        type=Path,
+        default=None,
+        help="keep the counters here (rewritten every second, and at exit; default: none)",
     )
     p.add_argument(
         "--allow-plaintext",
@@ -123,7 +126,10 @@ def parser() -> argparse.ArgumentParser:
         "--health-probe-failures misses in a row stop petting the systemd watchdog (0: off)",
     )
     p.add_argument(
-        "--health-probe-failures", type=cli.positive_int, default=3, help="misses in a row that make it unhealthy"
+        "--health-probe-failures",
+        type=cli.positive_int,
+        default=3,
+        help="misses in a row that make it unhealthy",
     )
     faults = p.add_argument_group("fault injection (tests only; off by default)")
     faults.add_argument(
@@ -201,6 +207,7 @@ def serve(args: argparse.Namespace) -> int:
         faults=FaultInjection(delay_ms=args.fault_delay_ms, mode=args.fault),
         service_ms=args.service_ms,
         check_identity=not args.allow_plaintext,
+        roster=None if args.allow_plaintext else roster_of(config),
     )
     prober = None
     try:
@@ -248,7 +255,9 @@ def _health_probe(args: argparse.Namespace, config: Config, edge_id: str) -> Any
         raise cli.UsageError("--health-probe-s needs mutual TLS (not with --allow-plaintext)")
     remote = config.security.remote_endpoints
     try:
-        endpoint = probe_target(listen_endpoints(args.zenoh_config or config.offload.edge_zenoh, args.zenoh_listen, remote))
+        endpoint = probe_target(
+            listen_endpoints(args.zenoh_config or config.offload.edge_zenoh, args.zenoh_listen, remote)
+        )
     except ValueError as exc:
         raise cli.UsageError(f"--health-probe-s: {exc}") from None
     timeout_s = min(5.0, max(1.0, args.health_probe_s))

@@ -51,10 +51,11 @@ from seod.offload.admission import EdgeAdmission, Refusal, ServerLimits
 from seod.offload.channel import MovingAverage
 from seod.offload.codec import CodecError, Header
 from seod.offload.edf import Job
-from seod.offload.edge_identity import asking_vehicle, check_identity
+from seod.offload.edge_identity import asking_vehicle, check_identity, sender_of
 from seod.offload.edge_replies import FaultInjection, FaultMode, send_error, send_outputs
 from seod.offload.ratelog import RateLimitedLog
 from seod.offload.session import direct_callback
+from seod.roster import Roster
 
 __all__ = ["EdgeServer", "FaultInjection", "FaultMode", "ServerLimits", "health_key", "offload_key"]
 
@@ -89,6 +90,7 @@ class EdgeServer:
         service_ms: float = 0.0,
         clock: Any = time.monotonic,
         check_identity: bool = True,
+        roster: Roster | None = None,
     ) -> None:
         if not models:
             raise ValueError("seo-edge needs at least one model to serve")
@@ -105,6 +107,9 @@ class EdgeServer:
         self.limits = limits
         self.faults = faults
         self.check_identity = check_identity
+        # Issue 23: state and quota only for the roster's vehicles; "routed" only over a router's certificate.
+        self.vehicles: frozenset[str] | None = frozenset(roster.vehicles) if roster is not None else None
+        self.routers: frozenset[str] = frozenset(roster.routers) if roster is not None else frozenset()
         self.service_s = service_ms / 1000.0
         self._clock = clock
         self._admission: EdgeAdmission[_Work] = EdgeAdmission(workers, limits)
@@ -225,7 +230,7 @@ class EdgeServer:
             raise CodecError("bad_header", "expected a request")
         vehicle, model = self._key_parts(str(query.key_expr))
         if self.check_identity:
-            check_identity(self.session, query, vehicle)
+            check_identity(self.session, query, vehicle, self.vehicles, self.routers)
         if header.model != model or header.model != name:
             raise CodecError("wrong_model", f"header names model {header.model!r}, the key {model!r}")
         if header.vehicle != vehicle:
@@ -234,11 +239,9 @@ class EdgeServer:
 
     def _health(self, query: Any) -> None:
         try:
-            # `?vehicle=ID`: the load figure as that vehicle sees it (its fair share counts; a hint only)
-            vehicle = asking_vehicle(query)
             query.reply(
                 query.key_expr,
-                json.dumps(self.counters(vehicle)).encode(),
+                json.dumps(self.health_for(*self._health_asker(query))).encode(),
                 encoding=zenoh.Encoding.APPLICATION_JSON,
             )
         except Exception:  # the asker went away: nothing to answer
@@ -394,6 +397,31 @@ class EdgeServer:
                 "utilisation": min(1.0, self._queue.stats.busy_s / (uptime * self.workers)),
                 "service_ms": {m: round(a.value * 1000.0, 3) for m, a in self._service_estimate.items()},
             }
+
+    def _health_asker(self, query: Any) -> tuple[str | None, str | None]:
+        """(the roster vehicle whose certificate asks, on a direct link, or None; the vehicle whose view
+        of the load is asked for: that one, else the `?vehicle=ID` hint if it is a roster name)."""
+        try:
+            cn, _ = sender_of(self.session, query, self.routers)
+        except (AttributeError, zenoh.ZError):
+            cn = None
+        known = self.vehicles
+
+        def roster_name(name: str | None) -> str | None:
+            return name if name is not None and (known is None or name in known) else None
+
+        authenticated = roster_name(cn)
+        return authenticated, authenticated or roster_name(asking_vehicle(query))
+
+    def health_for(self, asker: str | None, view: str | None = None) -> dict[str, Any]:
+        """The health reply (issue 23): the load as `view` sees it, the count of `asker`'s own requests
+        served (an authenticated vehicle only), no other vehicle's name or count and no PID;
+        `counters()` keeps everything for the edge itself."""
+        figures = self.counters(view)
+        del figures["pid"]
+        served = figures.pop("served_by_vehicle")
+        figures["served_to_you"] = served.get(asker, 0) if asker is not None else None
+        return figures
 
     def counters(self, vehicle: str | None = None) -> dict[str, Any]:
         load = self.load(vehicle)
