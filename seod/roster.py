@@ -82,10 +82,14 @@ def load_roster(path: Path | str = DEFAULT_ROSTER) -> Roster:
     path = Path(path)
     data = load_yaml(path)
     if not isinstance(data, dict):
-        raise ConfigError(path, "", "a mapping with key_prefix, vehicles, edges, plants, routers, revoked", data)
+        raise ConfigError(
+            path, "", "a mapping with key_prefix, vehicles, edges, plants, routers, revoked", data
+        )
     unknown = set(data) - {"key_prefix", "vehicles", "edges", "plants", "routers", "revoked"}
     if unknown:
-        raise ConfigError(path, sorted(unknown)[0], "one of key_prefix, vehicles, edges, plants, routers, revoked")
+        raise ConfigError(
+            path, sorted(unknown)[0], "one of key_prefix, vehicles, edges, plants, routers, revoked"
+        )
     prefix = data.get("key_prefix", "seo")
     if name_problem(prefix):
         raise ConfigError(path, "key_prefix", NAME_RULE, prefix)
@@ -106,7 +110,9 @@ def load_roster(path: Path | str = DEFAULT_ROSTER) -> Roster:
     if not isinstance(revoked, list) or any(name_problem(n) for n in revoked):
         raise ConfigError(path, "revoked", f"a list of ids ({NAME_RULE})", revoked)
     kept = {k: tuple(n for n in v if n not in revoked) for k, v in lists.items()}
-    return Roster(prefix, kept["vehicles"], kept["edges"], kept["plants"], kept["routers"], path, tuple(revoked))
+    return Roster(
+        prefix, kept["vehicles"], kept["edges"], kept["plants"], kept["routers"], path, tuple(revoked)
+    )
 
 
 # --- access control -----------------------------------------------------------------------------------
