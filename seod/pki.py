@@ -64,8 +64,10 @@ class Identity:
 
     @classmethod
     def of(cls, directory: Path | str, name: str) -> Identity:
-        """Node `name`'s files in PKI directory DIR (DIR/NAME/)."""
-        d = Path(directory) / name
+        """Node `name`'s files in PKI directory DIR (DIR/NAME/), or in DIR itself when it is one node's
+        directory (DIR/NAME.pem: what `LoadCredential=` hands a service, or DIR/NAME/ named directly)."""
+        d = Path(directory)
+        d = d if (d / f"{name}.pem").is_file() else d / name
         return cls(d / f"{CA_NAME}.pem", d / f"{name}.pem", d / f"{name}.key", name)
 
     def missing(self) -> list[Path]:

@@ -504,7 +504,9 @@ def test_a_vehicle_that_declares_itself_a_router_is_still_only_itself(
         with camera_client(honest, "ego1", model) as own:
             assert offload_once(own) == "accepted"
         assert (health_as_ego1() or {})["served_to_you"] == 1
-        assert (edge.health(honest) or {})["served_to_you"] is None  # anonymous: nobody's figures
+        anonymous = [json.loads(r.ok.payload.to_bytes()) for r in honest.get(health_key("seo", edge.edge_id), timeout=2.0)
+                     if r.ok is not None]  # fmt: skip
+        assert anonymous and anonymous[0]["served_to_you"] is None  # no source info: nobody's figures
     finally:
         for s in (rogue, other, honest):
             s.close()

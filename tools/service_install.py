@@ -160,6 +160,8 @@ def _pki(opts: InstallOptions, users: dict[str, int]) -> None:
         for path in wanted:
             if not path.exists():
                 src = source / path.name
+                if not src.is_file():  # a PKI directory: each node's files in DIR/NAME/ (seod.pki)
+                    src = source / path.stem / path.name
                 if not src.is_file():
                     raise InstallError(f"--pki-from {source}: {path.name} is missing")
                 shutil.copyfile(src, path)
@@ -181,7 +183,7 @@ def _new_ca(opts: InstallOptions, nodes: dict[str, str]) -> Path:
         pki.init_ca(ca_dir, common_name="seod site CA")
         opts.done.append(f"new CA {ca_dir} (its key root-only; a fleet passes --pki-from instead)")
     for unit, name in nodes.items():
-        if not (ca_dir / f"{name}.pem").exists():
+        if not pki.Identity.of(ca_dir, name).certificate.exists():
             sans = opts.edge_sans if unit == "seo-edge" else ()
             pki.issue(ca_dir, name, role=SERVICES[unit], sans=sans)  # type: ignore[arg-type]
     return ca_dir

@@ -109,7 +109,10 @@ class EdgeProcess:
         raise TimeoutError(f"seo-edge on {self.endpoint} did not answer its health key in {timeout_s} s")
 
     def health(self, session: Any, timeout_s: float = 1.0) -> dict[str, Any] | None:
-        for reply in session.get(health_key("seo", self.edge_id), timeout=timeout_s):
+        """The health reply as `session`'s vehicle sees it (its source info names it to the edge)."""
+        from seod.offload.session import get_as_self
+
+        for reply in get_as_self(session, health_key("seo", self.edge_id), timeout=timeout_s):
             if reply.ok is not None:
                 body: dict[str, Any] = json.loads(reply.ok.payload.to_bytes())
                 return body
