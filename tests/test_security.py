@@ -497,13 +497,13 @@ def test_a_vehicle_that_declares_itself_a_router_is_still_only_itself(
         after = health_as_ego1()
         assert after is not None
         assert after["received"] == before["received"], "a request on someone else's key reached the edge"
-        assert after["served_to_you"] == before["served_to_you"] == 0
+        assert after["served_to_you"] == before["served_to_you"]  # (the module's edge served ego1 before)
         text = json.dumps(after)
         assert "pid" not in after and "served_by_vehicle" not in after
         assert all(name not in text for name in ("ego2", "ego3", "ghost001"))
         with camera_client(honest, "ego1", model) as own:
             assert offload_once(own) == "accepted"
-        assert (health_as_ego1() or {})["served_to_you"] == 1
+        assert (health_as_ego1() or {})["served_to_you"] == after["served_to_you"] + 1
         anonymous = [json.loads(r.ok.payload.to_bytes()) for r in honest.get(health_key("seo", edge.edge_id), timeout=2.0)
                      if r.ok is not None]  # fmt: skip
         assert anonymous and anonymous[0]["served_to_you"] is None  # no source info: nobody's figures

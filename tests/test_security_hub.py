@@ -361,3 +361,17 @@ def test_half_sent_handshakes_time_out_on_one_thread(tcp_hub: CanHub) -> None:
             assert s.recv(1) == b""  # closed by the hub
         s.close()
     assert time.monotonic() - start < HANDSHAKE_TIMEOUT_S + 3
+
+
+def test_the_hub_carries_can_fd_frames(hub: CanHub) -> None:
+    """The frame path is generic (issue 21 brings CAN FD with SecOC): 64 data bytes, FD and BRS flags."""
+    seod, plant = hub.bus("seod"), hub.bus("plant")
+    try:
+        payload = bytes(range(64))
+        plant.send(can.Message(arbitration_id=RADAR_OBJECT, data=payload, is_extended_id=False, is_fd=True,
+                               bitrate_switch=True))  # fmt: skip
+        got = seod.recv(2.0)
+    finally:
+        seod.shutdown()
+        plant.shutdown()
+    assert got is not None and got.is_fd and got.bitrate_switch and bytes(got.data) == payload and got.dlc == 64
