@@ -1,7 +1,7 @@
 """What a vehicle makes of an edge's answer, sans-I/O: the bytes of a reply or an error → a `LinkReply`.
 
 The real transport (Zenoh replies), the virtual edge (the bytes a modelled edge sends) and scripted
-edges in tests all read answers here, then hand the `LinkReply` to the policy (`VehiclePolicy.on_link`):
+edges in tests all read answers here, then hand the `LinkReply` to the policy (`deliver`):
 a reply is valid only if it decodes, carries this request's (vehicle, model, seq) and window, and has
 the model's output names, dtypes and shapes; an error reply's JSON names its code (and, for a refusal
 for lack of room, the edge's backlog and service time).
