@@ -19,8 +19,9 @@ from seod.clock import MonotonicClock
 from seod.config import ConfigError, OffloadConfig, RadioConfig, build, load_config
 from seod.energy import EnergyLedger, ModelEnergy, WifiRadio
 from seod.inference import OnnxRunner
-from seod.offload.channel import EmulatedChannel, MovingAverage, ResponseEstimator
+from seod.offload.channel import EmulatedChannel, MovingAverage
 from seod.offload.client import OffloadClient
+from seod.offload.edges import EdgeBook
 from seod.offload.process import EdgeProcess
 from seod.offload.session import (
     EDGE_ZENOH,
@@ -54,15 +55,17 @@ def test_property_moving_average_is_the_mean_of_the_last_samples(samples: list[f
 
 
 def test_estimator_emulated_adds_transmit_time_measured_folds_it_into_the_round_trip() -> None:
-    emulated = ResponseEstimator(prior_rate_bps=10e6)
-    emulated.observe_reply(bits=1e5, round_trip_s=0.004, server_s=0.003)
-    e = emulated.estimate(1e6)
+    """δ̂'s one estimator (EdgeBook, the policy's): bits/φ̂ + ŝ + r̂, the transmission inside r̂ on a real link."""
+    reply = {"server_s": 0.003, "queue_s": 0.0, "backlog_s": None, "now": 0.0, "accepted": True}
+    emulated = EdgeBook(prior_rate_bps=10e6)
+    emulated.observe_reply(None, "m", bits=1e5, round_trip_s=0.004, **reply)
+    e = emulated.estimate(None, "m", 1e6, 0.0)
     assert (e.transmit_s, e.server_s, e.network_s) == pytest.approx((0.1, 0.003, 0.001))
-    measured = ResponseEstimator(prior_rate_bps=10e6, transmit_in_round_trip=True)
-    measured.observe_reply(bits=1e6, round_trip_s=0.053, server_s=0.003)
-    m = measured.estimate(1e6)
-    assert m.transmit_s == 0 and m.total_s == pytest.approx(0.053)
-    assert m.rate_bps == pytest.approx(1e6 / 0.05)  # the effective rate, for the energy model
+    measured = EdgeBook(prior_rate_bps=10e6, transmit_in_round_trip=True)
+    measured.observe_reply(None, "m", bits=1e6, round_trip_s=0.053, **reply)
+    m = measured.estimate(None, "m", 1e6, 0.0)
+    assert m.transmit_s == 0 and m.eta_s == pytest.approx(0.053)
+    assert measured.rate("m").value == pytest.approx(1e6 / 0.05)  # the effective rate, for the energy model
 
 
 def test_offload_config_section_loads_and_checks_its_values(tmp_path: Path) -> None:
@@ -113,8 +116,12 @@ def _client(session: Any, camera: OnnxRunner, channel: Any, **config: Any) -> Of
     )
 
 
-def test_eta_follows_the_rule_and_a_slow_channel_keeps_the_model_local(camera: OnnxRunner, test_pki: Any) -> None:
-    session = open_session(VEHICLE_ZENOH, connect=[f"tls/127.0.0.1:{free_port()}"], security=test_pki.vehicle("ego1"))
+def test_eta_follows_the_rule_and_a_slow_channel_keeps_the_model_local(
+    camera: OnnxRunner, test_pki: Any
+) -> None:
+    session = open_session(
+        VEHICLE_ZENOH, connect=[f"tls/127.0.0.1:{free_port()}"], security=test_pki.vehicle("ego1")
+    )
     try:
         fast = _client(session, camera, EmulatedChannel(20e6), margin_ms=2.0)
         slow = _client(session, camera, EmulatedChannel(0.05e6), margin_ms=2.0)
@@ -138,7 +145,9 @@ def test_eta_follows_the_rule_and_a_slow_channel_keeps_the_model_local(camera: O
         session.close()
 
 
-def test_the_emulated_transmission_delays_the_request(tmp_path: Path, camera: OnnxRunner, test_pki: Any) -> None:
+def test_the_emulated_transmission_delays_the_request(
+    tmp_path: Path, camera: OnnxRunner, test_pki: Any
+) -> None:
     with EdgeProcess({"camera": camera.path}) as edge:
         session = open_session(VEHICLE_ZENOH, connect=[edge.endpoint], security=test_pki.vehicle("ego1"))
         try:
@@ -181,7 +190,9 @@ def test_the_emulated_transmission_delays_the_request(tmp_path: Path, camera: On
     assert counters["tx_j"] + counters["rx_j"] == pytest.approx(expected)
 
 
-def test_measured_channel_sends_at_once_and_learns_the_effective_rate(camera: OnnxRunner, test_pki: Any) -> None:
+def test_measured_channel_sends_at_once_and_learns_the_effective_rate(
+    camera: OnnxRunner, test_pki: Any
+) -> None:
     with EdgeProcess({"camera": camera.path}) as edge:
         session = open_session(VEHICLE_ZENOH, connect=[edge.endpoint], security=test_pki.vehicle("ego1"))
         try:

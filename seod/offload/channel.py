@@ -6,15 +6,13 @@ it leaves, which is what the transmission would have taken on that link. `Measur
 delay: on a real link the measured round trip already contains the transmission, and the rate is
 inferred from it. Either way the energy of a transmission is E_tx = T_tx·P_up(φ) (seod.energy.WifiRadio).
 
-`ResponseEstimator` keeps the moving averages the offload rule needs: rate, server processing time
-and network round trip (request out → reply in, minus the server's own time).
+`MovingAverage` is what δ̂'s terms are made of (seod.offload.edges.EdgeBook, the one estimator).
 """
 
 from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
@@ -91,46 +89,3 @@ class MovingAverage:
     @property
     def value(self) -> float:
         return self._sum / len(self._samples) if self._samples else self.prior
-
-
-@dataclass(frozen=True)
-class Estimate:
-    rate_bps: float
-    transmit_s: float
-    server_s: float
-    network_s: float
-
-    @property
-    def total_s(self) -> float:
-        return self.transmit_s + self.server_s + self.network_s
-
-
-class ResponseEstimator:
-    """δ̂ = bits/φ̂ + ŝ + r̂: moving averages of the rate, the server's time and the bare round trip.
-
-    Emulated channel: φ̂ averages the last drawn rates (SEO.md §7, "the last observed rates"); r̂ is the
-    round trip after the request left (the loopback hop) minus the server's time. Measured channel:
-    the transmission is inside the measured round trip, so r̂ = round trip − server time already holds
-    it and the bits/φ̂ term is left out (`transmit_in_round_trip`); φ̂ is then the effective rate
-    bits/r̂, kept for the energy model.
-    """
-
-    def __init__(
-        self, *, prior_rate_bps: float, window: int = 8, transmit_in_round_trip: bool = False
-    ) -> None:
-        self.rate = MovingAverage(window, prior_rate_bps)
-        self.server_s = MovingAverage(window, 0.0)
-        self.network_s = MovingAverage(window, 0.0)
-        self.transmit_in_round_trip = transmit_in_round_trip
-
-    def observe_reply(self, *, bits: float, round_trip_s: float, server_s: float) -> None:
-        network = max(0.0, round_trip_s - server_s)
-        self.server_s.add(server_s)
-        self.network_s.add(network)
-        if self.transmit_in_round_trip and network > 0:
-            self.rate.add(bits / network)
-
-    def estimate(self, bits: float) -> Estimate:
-        rate = self.rate.value
-        transmit = 0.0 if self.transmit_in_round_trip else transmit_time_s(bits, rate)
-        return Estimate(rate, transmit, self.server_s.value, self.network_s.value)
