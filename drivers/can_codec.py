@@ -13,7 +13,6 @@ from __future__ import annotations
 import logging
 import math
 import typing
-from collections import Counter
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,6 +23,7 @@ import cantools
 import cantools.database
 
 from seod import resources
+from seod.counted_log import CountedLog
 from seod.drivers import ActuatorCommand, RadarObject, RadarScan
 
 DEFAULT_DBC = resources.dbc()
@@ -126,21 +126,11 @@ class CanCodec:
         return message.name, signals
 
 
-class ErrorCounts:
-    """Per-kind error counters; logs the first few of each kind, then every 1000th."""
+class ErrorCounts(CountedLog):
+    """Dropped CAN frames per kind, logged rate-limited (seod.counted_log)."""
 
     def __init__(self, logger: logging.Logger = log) -> None:
-        self.counts: Counter[str] = Counter()
-        self.logger = logger
-
-    def add(self, kind: str, detail: str, n: int = 1) -> None:
-        self.counts[kind] += n
-        n = self.counts[kind]
-        if n <= 5 or n % 1000 == 0:
-            self.logger.warning("dropped CAN frame (%s, #%d): %s", kind, n, detail)
-
-    def as_dict(self) -> dict[str, int]:
-        return dict(self.counts)
+        super().__init__(logger, "dropped CAN frame ({kind}, #{n}): {detail}")
 
 
 class RadarScanEncoder:

@@ -43,7 +43,6 @@ class CanRadarSource:
         self._last_time: float | None = None
         self._owner = owner
         self._bus_detail = ""
-        self._last_error: float | None = None
 
     def read(self) -> list[RadarScan]:
         now = self.clock.now()
@@ -53,12 +52,8 @@ class CanRadarSource:
         except (can.CanError, OSError) as exc:
             self.errors.add("bus_error", str(exc))
             self._bus_detail = f"bus error: {exc}"
-            self._last_error = now
             return []
-        errors_before = sum(self.errors.counts.values())
         scans = [s for s in (self.decoder.feed(m, now) for m in frames) if s is not None]
-        if sum(self.errors.counts.values()) != errors_before:
-            self._last_error = now
         if scans:
             self.last_scan = scans[-1]
             self._last_time = now
@@ -68,7 +63,7 @@ class CanRadarSource:
         now = self.clock.now()
         stale = self._last_time is None or now - self._last_time > self.stale_after_s
         detail = self._bus_detail or ("no radar scan yet" if self._last_time is None else "")
-        return DriverStatus(self._last_time, stale, self.errors.as_dict(), detail, self._last_error)
+        return DriverStatus(self._last_time, stale, self.errors.as_dict(), detail)
 
     def close(self) -> None:
         if self._owner is not None:

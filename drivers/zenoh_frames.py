@@ -28,11 +28,11 @@ from pathlib import Path
 from typing import Any
 
 import zenoh
-from seod_drivers.can_codec import ErrorCounts
 from seod_drivers.frame_codec import FrameFormatError, decode_frame, encode_frame
 
 from seod.clock import Clock
 from seod.config import ConfigError, meta, positive
+from seod.counted_log import CountedLog
 from seod.drivers import DriverContext, DriverError, DriverKind, DriverSpec, DriverStatus, Frame
 from seod.offload.session import FRAMES_ZENOH, PLANT_ZENOH, ZenohConfigError, node_security, open_session
 
@@ -72,7 +72,7 @@ class ZenohFrameSource:
         self.key = key
         self.clock = clock
         self.stale_after_s = stale_after_s
-        self.errors = ErrorCounts(log)
+        self.errors = CountedLog(log, "dropped Zenoh frame ({kind}, #{n}): {detail}")
         self.maxlen = maxlen
         self.max_bytes = max_bytes
         self._queue: deque[tuple[float, bytes]] = deque()

@@ -28,7 +28,8 @@ from seod.clock import VirtualClock
 from seod.config import Config
 from seod.drivers import ActuatorCommand, Frame, GroundTruth, RadarScan
 from seod.energy import EnergyLedger
-from seod.loop import ControllerPort, SeoLoop
+from seod.loop import SeoLoop
+from seod.loop_ports import ControllerPort
 from seod.records import TickRecord
 from seod.safety.model import barrier
 from seod.safety.table import ExpirationTable

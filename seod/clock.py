@@ -90,7 +90,6 @@ class Ratekeeper:
             raise ValueError("period must be positive")
         self.period_s = period_s
         self.clock = clock
-        self.frame = 0
         self.stats = LagStats(lags_s=deque(maxlen=max_samples))
         self._next = clock.now() + period_s
         self._last_wake = clock.now()
@@ -121,5 +120,4 @@ class Ratekeeper:
         self.stats.lags_s.append(max(0.0, woke - self._next))
         self._last_wake = woke
         self._next += self.period_s
-        self.frame += 1
         return overran

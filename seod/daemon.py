@@ -11,7 +11,6 @@ in-process buses and replay/evaluation inject a virtual clock.
 from __future__ import annotations
 
 import logging
-import time
 from collections import deque
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
@@ -20,6 +19,7 @@ from typing import Any
 
 from seod import strict_json
 from seod.clock import Clock, Ratekeeper
+from seod.counted_log import due
 from seod.drivers import (
     ActuatorSink,
     CameraFrame,
@@ -46,7 +46,6 @@ class DaemonStats:
     collisions: int = 0
     off_road: int = 0
     finished: bool = False
-    source_errors: dict[str, dict[str, int]] = field(default_factory=dict)
     source_stale_ticks: dict[str, int] = field(default_factory=dict)  # ticks each Λ' sensor was stale
 
 
@@ -232,9 +231,7 @@ class Seod:
             if self.keeper.keep_time():
                 overruns = self.keeper.stats.overruns
                 self.telemetry.event(self.stats.ticks, f"overrun at tick {self.stats.ticks}")
-                if (
-                    overruns <= 5 or overruns % 100 == 0
-                ):  # rate-limited: a slow machine must not flood the log
+                if due(overruns, every=100):  # rate-limited: a slow machine must not flood the log
                     log.warning("tick %d overran τ (%d overruns so far)", self.stats.ticks, overruns)
         if self.notifier is not None:
             self.notifier.stopping()
@@ -295,9 +292,6 @@ def write_summary(path: Path, summary: Mapping[str, Any]) -> None:
     tmp.write_text(strict_json.dumps(summary, indent=2, sort_keys=True) + "\n")
     tmp.replace(path)
 
-
-def now_id() -> str:
-    return time.strftime("%Y%m%dT%H%M%S")
 
 
 def format_summary(summary: Mapping[str, Any]) -> str:

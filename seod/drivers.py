@@ -201,14 +201,13 @@ class ActuatorCommand:
 class DriverStatus:
     """Health of a driver: when it last delivered, whether that is too long ago, and error counts.
 
-    The scheduler's fail-safe (SEO.md §5) treats the critical state as stale when `stale` is true or an
-    error was seen in the current tick (`last_error_time` ≥ the tick's start)."""
+    The daemon's fail-safe (SEO.md §5) treats the critical state as stale when `stale` is true or the
+    critical driver's error count grew since the last tick."""
 
     last_frame_time: float | None = None
     stale: bool = True
     errors: dict[str, int] = field(default_factory=dict)
     detail: str = ""
-    last_error_time: float | None = None  # when a bad frame or bus error was last seen (driver clock)
 
     @property
     def error_count(self) -> int:

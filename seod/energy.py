@@ -14,6 +14,7 @@ for the others it is the same on both sides and would only dilute the gain.
 
 from __future__ import annotations
 
+import dataclasses
 from collections import Counter
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
@@ -117,6 +118,12 @@ class ModelAccount:
     def gain(self) -> float:
         return 1.0 - self.seo_j / self.baseline_j if self.baseline_j > 0 else 0.0
 
+    def energy_j(self) -> dict[str, float]:
+        """The energy fields, named without their `_j` (the summary's `energy_j.per_model.<model>`)."""
+        return {
+            f.name.removesuffix("_j"): getattr(self, f.name) for f in dataclasses.fields(self) if f.name.endswith("_j")
+        }
+
 
 class EnergyLedger:
     """Charges each sample's decision and its baseline; radio energy per offload exchange."""
@@ -187,16 +194,7 @@ class EnergyLedger:
             "energy_j": {
                 "baseline": self.baseline_j,
                 "seo": self.seo_j,
-                "per_model": {
-                    n: {
-                        "baseline": a.baseline_j,
-                        "seo": a.seo_j,
-                        "compute": a.compute_j,
-                        "sensor": a.sensor_j,
-                        "radio": a.radio_j,
-                    }
-                    for n, a in self.accounts.items()
-                },
+                "per_model": {n: a.energy_j() for n, a in self.accounts.items()},
             },
             "gain": {"combined": self.gain, "per_model": {n: a.gain for n, a in self.accounts.items()}},
             "decisions": {n: dict(a.decisions) for n, a in self.accounts.items()},

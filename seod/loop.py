@@ -6,7 +6,7 @@
     window logic of Algorithm 1 for each N_i in Λ'     # optimize_update()
 
 Everything outside — the clock, the sensor frames, the models, the safety filter and table, the
-offload client — comes in through the small ports below, so the daemon (real clock, CAN and Zenoh
+offload client — comes in through the small ports of `seod.loop_ports`, so the daemon (real clock, CAN and Zenoh
 drivers), replay (recorded frames) and evaluation (the simulator on a virtual clock) all run this
 same code. The caller sends the command that `controls_update()` returns.
 """
@@ -16,18 +16,26 @@ from __future__ import annotations
 import logging
 import math
 from collections import Counter
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Protocol
-
-import numpy as np
 
 from seod.aggregate import Aggregate, AggregateError, Lane, RadarState, Theta, kinematic_yaw_rate
 from seod.clock import Clock
 from seod.config import Config
+from seod.counted_log import CountedLog, counters_dict
+from seod.critical import check_scan
 from seod.drivers import ActuatorCommand, Frame, RadarScan
 from seod.energy import EnergyLedger
 from seod.inference import InferenceError
+from seod.loop_ports import (
+    ControllerPort,
+    DetectorPort,
+    Obstacles,
+    OffloadPort,
+    SafetyPort,
+    Shielded,
+    Tensors,
+)
 from seod.records import TickRecord
 from seod.safety.memory import ObstacleMemory
 from seod.safety.road import RoadView
@@ -35,92 +43,10 @@ from seod.scheduler import Decision, Scheduler, TickPlan
 
 log = logging.getLogger(__name__)
 
-Tensors = dict[str, np.ndarray]
-MIN_RANGE_M = 0.01  # a radar object closer than this is not a measurement
-Obstacles = Sequence[tuple[float, float]]  # (r, ξ) per obstacle, SEO.md §3
 TRUSTED_LANE_HEADING_RAD = 0.1  # the camera's lane estimate re-anchors the road view only this near alignment
 
 
-# --- ports -------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class Shielded:
-    """Ψ's verdict on one steering command."""
-
-    steering_rad: float
-    intervened: bool
-    barrier_h: list[float]
-    brake: bool = False  # the braking fallback: full brake (no admissible steering keeps the road)
-
-
-class SafetyPort(Protocol):
-    """Ψ and the table T, in steering terms (the port converts to the slip angle β)."""
-
-    def shield(self, obstacles: Obstacles, steering_rad: float, road: RoadView | None = None) -> Shielded:
-        """Ψ, and with `road` the braking fallback of the filtered control (seod.safety.road)."""
-        ...
-
-    def expiration_s(self, obstacles: Obstacles, steering_rad: float, speed_mps: float) -> float:
-        """Δmax for holding this control; 0 for bad input, ∞ with nothing in range."""
-        ...
-
-
-class ControllerPort(Protocol):
-    """π: Θ → actuator command."""
-
-    def control(self, theta: Theta) -> ActuatorCommand: ...
-
-
-class DetectorPort(Protocol):
-    """One optimizable model N_i: turns its sensor frame into input tensors and runs locally."""
-
-    def prepare(self, frame: Frame) -> Tensors: ...
-
-    def infer(self, feeds: Tensors) -> Tensors: ...
-
-    @property
-    def last_latency_ms(self) -> float: ...
-
-
-class OffloadPort(Protocol):
-    """The edge client (SEO.md §7; seod.offload.client.OffloadClient). Nothing here blocks the loop.
-
-    The client charges the radio energy of each exchange to the loop's ledger itself.
-    """
-
-    def eta_ticks(self, name: str) -> int | None:
-        """δ̂ for `name` in ticks (rounded up); None when offloading is impossible now."""
-        ...
-
-    def ready_now(self) -> frozenset[str]:
-        """Models whose reply for their current window has arrived (valid, in time)."""
-        ...
-
-    def start(self, name: str, window: int, feeds: Tensors, deadline_s: float) -> None:
-        """Send `feeds` for `window`; the reply is useful only until `deadline_s` (clock time)."""
-        ...
-
-    def accept(self, name: str) -> Tensors:
-        """The edge's outputs for `name`'s current window (at ACCEPT_OFFLOAD)."""
-        ...
-
-    def fallback(self, name: str) -> str:
-        """Conclude `name`'s offload without a usable reply (at FALLBACK); returns the reason."""
-        ...
-
-
 # --- the loop ----------------------------------------------------------------------------------------
-
-
-def _as_float(value: object) -> float:
-    """`value` as a float; NaN for anything that is not a real number (a string, None, a huge int)."""
-    if isinstance(value, bool):
-        return math.nan
-    try:
-        return float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError, OverflowError):
-        return math.nan
 
 
 @dataclass
@@ -178,6 +104,8 @@ class SeoLoop:
         self.ledger = ledger if ledger is not None else EnergyLedger.from_config(config)
         self.aggregate = Aggregate([m.name for m in self.scheduler.models])
         self.counters = LoopCounters()
+        self._faults = CountedLog(log, "critical fault ({kind} #{n}): {detail}; δmax = 0", self.counters.critical_faults)
+        self._bad_inputs = CountedLog(log, "{kind}: frame dropped (#{n}): {detail}", self.counters.bad_inputs)
         missing = [m.name for m in self.scheduler.models if m.name not in self.detectors]
         if missing:
             raise ValueError(f"no detector for optimizable model(s): {', '.join(missing)}")
@@ -218,7 +146,7 @@ class SeoLoop:
         """
         now = self.clock.now()
         if radar is not None:
-            problem = self._check_scan(radar, now)
+            problem = check_scan(radar, self._radar, now, self.config.safety.v_max_mps, self.scheduler.tau_s)
             if problem is None:
                 try:
                     state = radar.state  # (r, ξ) per object, computed once per scan
@@ -248,37 +176,8 @@ class SeoLoop:
             )
             self._was_stale = self._stale
 
-    def _check_scan(self, radar: RadarScan, now: float) -> tuple[str, str] | None:
-        """(fault kind, detail) if `radar` cannot be the critical state, else None."""
-        stamp, speed = _as_float(radar.timestamp), _as_float(radar.ego_speed_mps)
-        if not math.isfinite(stamp):
-            return "bad_stamp", f"scan {radar.seq}: non-finite stamp {radar.timestamp!r}"
-        if not math.isfinite(speed):
-            return "bad_speed", f"scan {radar.seq}: non-finite ego speed {radar.ego_speed_mps!r}"
-        if not 0.0 <= speed <= self.config.safety.v_max_mps:
-            # Ψ and T are checked at the worst-case speed v_max: beyond it their guarantee is void.
-            return "speed_out_of_range", f"scan {radar.seq}: ego speed {speed:g} m/s not in [0, v_max]"
-        for o in radar.objects:
-            r = _as_float(getattr(o, "r", math.nan))
-            if not r >= MIN_RANGE_M:  # NaN too; below 1 cm is no measurement (and Ψ divides by r²)
-                return "bad_state", f"scan {radar.seq}: object {getattr(o, 'id', '?')} at range {r!r} m"
-        held = self._radar
-        if held is not None and stamp < held.timestamp:
-            return (
-                "out_of_order",
-                f"scan {radar.seq} stamped {stamp:.6f} before the held {held.timestamp:.6f}",
-            )
-        if stamp > now + self.scheduler.tau_s:
-            # A stamp ahead of the clock would stay "fresh" for as long as it lies ahead, and would
-            # make every honest scan after it look out of order.
-            return "future_stamp", f"scan {radar.seq} stamped {stamp - now:.3f} s in the future"
-        return None
-
     def _fault(self, kind: str, detail: str) -> None:
-        self.counters.critical_faults[kind] += 1
-        n = self.counters.critical_faults[kind]
-        if n <= 5 or n % 1000 == 0:  # rate-limited: a bad sensor must not flood the log
-            log.warning("critical fault (%s #%d): %s; δmax = 0", kind, n, detail)
+        self._faults.add(kind, detail)
 
     @property
     def critical_stale(self) -> bool:
@@ -497,10 +396,7 @@ class SeoLoop:
                 self.counters.late_outputs += 1
 
     def _bad_input(self, name: str, exc: Exception) -> None:
-        self.counters.bad_inputs[name] += 1
-        n = self.counters.bad_inputs[name]
-        if n <= 5 or n % 1000 == 0:
-            log.warning("%s: frame dropped (#%d): %s", name, n, exc)
+        self._bad_inputs.add(name, exc)
 
     def _accept(self, name: str, outputs: Tensors, stamp_s: float) -> bool:
         try:
@@ -514,6 +410,7 @@ class SeoLoop:
     # -- summary ------------------------------------------------------------------------------------
 
     def summary(self) -> dict[str, object]:
+        """The run so far: ticks, windows, the ledger's energy, gains and decisions, and every counter."""
         energy = self.ledger.summary()
         return {
             "ticks": self.scheduler.tick,
@@ -521,18 +418,6 @@ class SeoLoop:
             "energy_j": energy["energy_j"],
             "gain": energy["gain"],
             "decisions": energy["decisions"],
-            "offloads": self.counters.offloads,
-            "accepted_offloads": self.counters.accepted_offloads,
-            "fallbacks": self.counters.fallbacks,
-            "fallback_reasons": dict(self.counters.fallback_reasons),
-            "offload_opportunities": self.counters.offload_opportunities,
-            "late_outputs": self.counters.late_outputs,
-            "filter_interventions": self.counters.filter_interventions,
-            "braking_ticks": self.counters.braking_ticks,
-            "stale_critical_ticks": self.counters.stale_critical_ticks,
             "late_window_ends": self.scheduler.late_window_ends,
-            "missing_frames": dict(self.counters.missing_frames),
-            "bad_outputs": dict(self.counters.bad_outputs),
-            "bad_inputs": dict(self.counters.bad_inputs),
-            "critical_faults": dict(self.counters.critical_faults),
+            **counters_dict(self.counters),
         }

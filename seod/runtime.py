@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -23,7 +23,8 @@ from seod.drivers import (
     create_driver,
 )
 from seod.energy import EnergyLedger, WifiRadio
-from seod.loop import Obstacles, OffloadPort, SeoLoop, Shielded
+from seod.loop import SeoLoop
+from seod.loop_ports import Obstacles, OffloadPort, Shielded
 from seod.records import RoadGeometry
 from seod.safety.expiration import true_delta_max
 from seod.safety.filter import SafetyFilter
@@ -32,6 +33,9 @@ from seod.safety.road import RoadView, keeps_road
 from seod.safety.table import ExpirationTable, default_table
 
 log = logging.getLogger(__name__)
+
+# Makes the edge client of a loop from its ledger (radio energy is charged there) and its detectors.
+OffloadFactory = Callable[[EnergyLedger, Mapping[str, OnnxDetector]], OffloadPort]
 
 
 class TableSafety:
@@ -125,7 +129,7 @@ def build_loop(
     config: Config,
     clock: Clock,
     *,
-    offload_factory: Any = None,
+    offload_factory: OffloadFactory | None = None,
     oracle: bool = False,
     detectors: Mapping[str, OnnxDetector] | None = None,
     table: ExpirationTable | None = None,
@@ -148,7 +152,7 @@ def build_loop(
     )
 
 
-def zenoh_offload_factory(config: Config, clock: Clock, session: Any) -> Any:
+def zenoh_offload_factory(config: Config, clock: Clock, session: Any) -> OffloadFactory:
     """An OffloadClient over an open Zenoh session, for `build_loop(offload_factory=...)`."""
     from seod.offload.client import OffloadClient
 

@@ -108,7 +108,6 @@ def test_bad_frames_are_counted_per_kind_and_dropped(buses: tuple[can.BusABC, ca
     enc = RadarScanEncoder(CODEC)
     send_all(tx, enc.encode(scan(1)))
     radar.read()
-    assert radar.status().last_error_time is None
     frames = enc.encode(scan(2))
     speed, status, obj0, obj1 = frames
     bad_sum = bytearray(obj0.data)
@@ -143,7 +142,6 @@ def test_bad_frames_are_counted_per_kind_and_dropped(buses: tuple[can.BusABC, ca
     assert errors["unexpected_object"] == 1 and errors["incomplete_scan"] == 1
     assert len(scans) == 1 and len(scans[0].objects) == 1
     assert not radar.status().stale
-    assert radar.status().last_error_time == 0.0  # seen in this read (VirtualClock at 0)
 
 
 def test_actuator_command_frames_carry_counter_and_checksum(buses: tuple[can.BusABC, can.BusABC]) -> None:

@@ -15,7 +15,7 @@ def test_virtual_ratekeeper_ticks_exactly_on_period() -> None:
     for _ in range(50):
         assert keeper.keep_time() is False
     assert clock.now() == pytest.approx(50 * 0.02)
-    assert keeper.frame == 50 and keeper.stats.overruns == 0
+    assert len(keeper.stats.lags_s) == 50 and keeper.stats.overruns == 0
     assert keeper.stats.percentile_ms(99) == 0.0
 
 

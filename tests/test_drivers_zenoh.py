@@ -85,7 +85,9 @@ def test_frames_cross_a_zenoh_session_unchanged(sessions: tuple[zenoh.Session, z
     publisher.close()
 
 
-def test_bad_payloads_are_counted_and_dropped(sessions: tuple[zenoh.Session, zenoh.Session, int]) -> None:
+def test_bad_payloads_are_counted_and_dropped(
+    sessions: tuple[zenoh.Session, zenoh.Session, int], caplog: pytest.LogCaptureFixture
+) -> None:
     pub_s, sub_s, _ = sessions
     key = sensor_key("ego1", "camera")
     src = ZenohFrameSource(sub_s, key, MonotonicClock(), 0.2)
@@ -99,6 +101,8 @@ def test_bad_payloads_are_counted_and_dropped(sessions: tuple[zenoh.Session, zen
         dataclasses.replace(frame, timestamp=0.0)
     ]
     assert src.status().errors == {"bad_payload": 2}
+    dropped = [r.getMessage() for r in caplog.records if "bad_payload" in r.getMessage()]
+    assert len(dropped) == 2 and all(m.startswith("dropped Zenoh frame (bad_payload, #") for m in dropped)
 
 
 def test_a_slow_reader_loses_the_oldest_frames_and_counts_them(

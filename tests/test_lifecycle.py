@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 from seod_drivers.recording import RecordingReader
-from seod_tools.daemon import CLOSE_TIMEOUT_S, prepare_run_dir
+from seod_tools.startup import CLOSE_TIMEOUT_S, prepare_run_dir
 
 from seod.adapters.telemetry import entity_paths
 

@@ -16,68 +16,25 @@ from __future__ import annotations
 import argparse
 import logging
 import os
-import re
-import shutil
-import threading
-import time
-from collections.abc import Callable
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import TYPE_CHECKING
+
+from seod_tools.startup import (
+    Startup,
+    StartupInterrupted,
+    prepare_run_dir,
+    run_id,
+    run_summary,
+    write_summary,
+)
 
 from seod.service import SignalFlags
 
+if TYPE_CHECKING:
+    from seod.config import Config
+    from seod.runtime import OffloadFactory
+
 log = logging.getLogger("seod")
-
-CLOSE_TIMEOUT_S = 3.0  # below the unit's TimeoutStopSec=5s: the summary is out long before SIGKILL
-RUN_DIR_PATTERN = re.compile(r"^\d{8}T\d{6}Z-\d+$")
-
-
-class StartupInterrupted(Exception):
-    """A stop signal arrived while seod was starting."""
-
-
-def run_id() -> str:
-    """UTC start time and pid: sortable, and unique even for a restart within the same second."""
-    return time.strftime("%Y%m%dT%H%M%SZ", time.gmtime()) + f"-{os.getpid()}"
-
-
-def prepare_run_dir(runs_dir: Path, keep: int, this_run: str) -> Path:
-    """Create runs_dir/this_run, point `latest` at it and prune the oldest runs beyond `keep`."""
-    run_dir = runs_dir / this_run
-    run_dir.mkdir(parents=True, exist_ok=False)
-    runs = sorted(
-        p for p in runs_dir.iterdir() if p.is_dir() and not p.is_symlink() and RUN_DIR_PATTERN.match(p.name)
-    )
-    for old in runs[: max(0, len(runs) - max(1, keep))]:
-        if old.name != this_run:
-            shutil.rmtree(old, ignore_errors=True)
-            log.info("pruned run %s (keeping the newest %d)", old.name, keep)
-    latest = runs_dir / "latest"
-    tmp = runs_dir / f".latest-{os.getpid()}"
-    tmp.unlink(missing_ok=True)
-    tmp.symlink_to(this_run)
-    tmp.replace(latest)
-    return run_dir
-
-
-def close_within(steps: list[tuple[str, Callable[[], Any]]], timeout_s: float) -> str | None:
-    """Run the close steps in order on a helper thread; returns the step still running at the timeout
-    (None: all done). A step that raises is logged and the next one runs."""
-    current: list[str] = []
-
-    def run() -> None:
-        for name, step in steps:
-            current[:] = [name]
-            try:
-                step()
-            except Exception:
-                log.exception("closing %s failed", name)
-        current[:] = []
-
-    closer = threading.Thread(target=run, name="seod-close", daemon=True)
-    closer.start()
-    closer.join(timeout_s)
-    return current[0] if closer.is_alive() and current else None
 
 
 def parser() -> argparse.ArgumentParser:
@@ -146,7 +103,7 @@ def _start(args: argparse.Namespace, flags: SignalFlags) -> int:
 
 def _run(
     args: argparse.Namespace,
-    config: Any,
+    config: Config,
     flags: SignalFlags,
     rrd: Path | None,
     summary_path: Path | None,
@@ -164,17 +121,7 @@ def _run(
     telemetry: Telemetry = (
         RerunTelemetry(rrd, recording_id=f"{config.vehicle}-{this_run}") if rrd else NullTelemetry()
     )
-    closers: list[tuple[str, Callable[[], Any]]] = []
-    phase = "imports"
-
-    def step(name: str) -> None:
-        nonlocal phase
-        if flags.stop.is_set():
-            raise StartupInterrupted(phase)
-        phase = name
-
-    daemon: Any = None
-    loop: Any = None
+    startup = Startup(flags, telemetry)
     try:
         from seod.clock import MonotonicClock
         from seod.config import ConfigError
@@ -184,51 +131,49 @@ def _run(
         from seod.service import ServiceNotifier
 
         clock = MonotonicClock()
-        offload_factory = None
+        offload_factory: OffloadFactory | None = None
         wants_offload = any(p.optimization == "offload" for p in config.optimizable)
         if wants_offload and not args.no_offload and config.offload.zenoh is not None:
-            step("opening the Zenoh session")
+            startup.step("opening the Zenoh session")
             from seod.offload.session import ZenohConfigError, node_security, open_session
 
             try:
                 security = node_security(config, "vehicle", config.vehicle)
                 session = open_session(config.offload.zenoh, security=security)
             except (ConfigError, ZenohConfigError) as exc:
-                _startup_failed(telemetry, closers, exc)
-            closers.append(("the Zenoh session", session.close))
+                startup.failed(exc)
+            startup.opened("the Zenoh session", session.close)
             offload_factory = zenoh_offload_factory(config, clock, session)
-        step("loading the models and the table")
+        startup.step("loading the models and the table")
         from seod.inference import InferenceError
         from seod.safety.table import LutError
 
         try:
             loop = build_loop(config, clock, offload_factory=offload_factory)
         except (InferenceError, LutError) as exc:  # a model file or a table that does not fit the config
-            _startup_failed(telemetry, closers, exc)
-        if loop.offload is not None and hasattr(loop.offload, "close"):
-            closers.insert(0, ("the offload client", loop.offload.close))
-        step("starting the drivers")
+            startup.failed(exc)
+        close_offload = getattr(loop.offload, "close", None)
+        if callable(close_offload):
+            startup.opened("the offload client", close_offload, first=True)
+        startup.step("starting the drivers")
         try:
             drivers = build_drivers(config, clock)
         except (DriverError, ConfigError) as exc:  # ConfigError: a driver option that does not fit
-            _startup_failed(telemetry, closers, exc)
+            startup.failed(exc)
         if drivers.road is None and drivers.ground_truth is not None:
             from seod_sim.drivers import scenario_road  # a simulated world run by a separate plant
 
             drivers.road = scenario_road(config)
-        step("starting the loop")
+        startup.step("starting the loop")
         daemon = Seod.from_drivers(loop, drivers, clock, telemetry=telemetry, notifier=ServiceNotifier())
     except StartupInterrupted as stop:
         log.warning("stop signal during start-up (%s): exiting cleanly", stop)
         telemetry.event(0, f"stopped during start-up ({stop})")
-        summary = {
-            "run": this_run,
-            "vehicle": config.vehicle,
-            "ticks": 0,
-            "stopped_during_startup": str(stop),
-        }
-        _write(summary_path, summary)
-        _close(telemetry, closers)
+        write_summary(
+            summary_path,
+            {"run": this_run, "vehicle": config.vehicle, "ticks": 0, "stopped_during_startup": str(stop)},
+        )
+        startup.close(telemetry)
         print(f"seod: stopped during start-up ({stop})")
         return 0
 
@@ -250,12 +195,12 @@ def _run(
     except Exception:  # the loop itself died: the evidence still goes out, and systemd restarts us
         log.exception("the loop died at tick %d", daemon.stats.ticks)
         code = 1
-    summary = _summary(daemon, loop, this_run, code)
-    _write(summary_path, summary)  # first: whatever happens while closing, the summary is out
-    stuck = _close(daemon, closers)
+    summary = run_summary(daemon, loop, this_run, code)
+    write_summary(summary_path, summary)  # first: whatever happens while closing, the summary is out
+    stuck = startup.close(daemon)
     if stuck is not None:
         summary["close_timed_out"] = stuck
-        _write(summary_path, summary)
+        write_summary(summary_path, summary)
         logging.shutdown()
         os._exit(code)  # a hung close (a Zenoh thread, a bus) must not keep the process past TimeoutStopSec
     if "energy_j" in summary:
@@ -265,48 +210,6 @@ def _run(
     if rrd:
         print(f"Rerun recording: {rrd}  (view: rerun {rrd})")
     return code
-
-
-def _startup_failed(telemetry: Any, closers: list[tuple[str, Callable[[], Any]]], exc: Exception) -> NoReturn:
-    """A user's mistake found at start-up (a Zenoh file, a model, a table, a bus): recorded in the
-    recording's events, everything opened so far closed, then one line and exit 2 (seod_tools.cli)."""
-    from seod_tools import cli
-
-    telemetry.event(0, f"start-up failed: {exc}")
-    _close(telemetry, closers)
-    raise cli.UsageError(str(exc)) from None
-
-
-def _summary(daemon: Any, loop: Any, this_run: str, code: int) -> dict[str, Any]:
-    summary: dict[str, Any] = {"run": this_run}
-    try:
-        summary.update(daemon.summary())
-        if loop.offload is not None and hasattr(loop.offload, "counters"):
-            summary["offload_client"] = loop.offload.counters()
-    except Exception as exc:  # a summary with less in it beats none
-        log.exception("building the summary failed")
-        summary.update({"ticks": daemon.stats.ticks, "summary_error": f"{type(exc).__name__}: {exc}"})
-    if code != 0:
-        summary["loop_died"] = True
-    return summary
-
-
-def _write(path: Path | None, summary: dict[str, Any]) -> None:
-    if path is None:
-        return
-    from seod.daemon import write_summary
-
-    try:
-        write_summary(path, summary)
-    except OSError as exc:
-        log.error("could not write the summary to %s: %s", path, exc)
-
-
-def _close(first: Any, closers: list[tuple[str, Callable[[], Any]]]) -> str | None:
-    stuck = close_within([("the daemon", first.close), *closers], CLOSE_TIMEOUT_S)
-    if stuck is not None:
-        log.error("closing %s did not finish within %.0f s: exiting anyway", stuck, CLOSE_TIMEOUT_S)
-    return stuck
 
 
 if __name__ == "__main__":

@@ -30,7 +30,7 @@ from seod.aggregate import Theta
 from seod.config import DEFAULT_CONFIG, Config, ControllerConfig, load_config
 from seod.controller import EXTRA_FEATURES, feature_count, features
 from seod.drivers import ActuatorCommand
-from seod.loop import ControllerPort
+from seod.loop_ports import ControllerPort
 from seod.runtime import build_detectors
 
 from .common import MODELS_DIR, export, seed_all, train
