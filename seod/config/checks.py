@@ -58,7 +58,32 @@ def check_references(config: Config, path: Path) -> None:
 
 def check_network(config: Config, path: Path) -> None:
     """Endpoints parsed at load (seod.endpoints): loopback IP literals only, nothing string-matched."""
-    from seod.endpoints import EndpointError, parse_hub_url, require_loopback
+    from seod.endpoints import (
+        EndpointError,
+        check_endpoint,
+        parse_hub_url,
+        parse_remote_endpoint,
+        require_loopback,
+    )
+
+    remote = config.security.remote_endpoints
+    for i, endpoint in enumerate(remote):
+        try:
+            parse_remote_endpoint(endpoint)
+        except EndpointError as exc:
+            why = str(exc).split(": ", 1)[-1]
+            raise ConfigError(
+                path, f"security.remote_endpoints[{i}]", f"tls/IP:PORT, a unicast IP literal ({why})", endpoint
+            ) from None
+    for i, endpoint in enumerate(config.offload.connect or []):
+        try:
+            check_endpoint(endpoint, remote)
+        except EndpointError as exc:
+            why = str(exc).split(": ", 1)[-1].split(" (a site config")[0]
+            raise ConfigError(
+                path, f"offload.connect[{i}]", f"a loopback endpoint or one of security.remote_endpoints ({why})",
+                endpoint,
+            ) from None
 
     if config.can.interface == "remote":
         try:

@@ -220,6 +220,11 @@ class OffloadConfig:
     """Offloading to seo-edge over Zenoh (SEO.md §7). Owned by seod.offload."""
 
     zenoh: Path | None = field(default=None, metadata=meta(doc="Zenoh JSON5 config of the vehicle session"))
+    connect: list[str] | None = field(
+        default=None,
+        metadata=meta(doc="the edge endpoints the vehicle dials (default: the Zenoh file's); beyond loopback "
+        "only those listed in security.remote_endpoints"),
+    )
     edge_zenoh: Path = field(
         default=resources.zenoh_dir() / "edge.json5", metadata=meta(doc="seo-edge's Zenoh config")
     )
@@ -262,6 +267,11 @@ class SecurityConfig:
     )
     roster: Path = field(
         default=resources.config_dir() / "fleet.yaml", metadata=meta(doc="fleet roster; $SEOD_ROSTER overrides")
+    )
+    remote_endpoints: list[str] = field(
+        default_factory=list,
+        metadata=meta(doc="opt-in: endpoints beyond loopback this node may dial or listen on, each "
+        "tls/IP:PORT (an edge beside the road); empty in every shipped config"),
     )
 
 
