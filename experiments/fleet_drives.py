@@ -13,11 +13,11 @@ import dataclasses
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 from seod import resources
 from seod.clock import VirtualClock
 from seod.config import Config, load_config
+from seod.drivers import DriverKind, is_kind
 from seod.offload import codec
 
 #: The fleet's vehicles drive the in-process simulator (as seo-fleet's daemons do).
@@ -38,11 +38,7 @@ class DriveTrace:
 
 def offload_config(config: Config) -> Config:
     """Every optimizable pipeline offloads (the fleet's question); the rest of `config` as is."""
-    pipelines = [
-        dataclasses.replace(p, optimization="offload") if p.subset == "optimizable" else p
-        for p in config.pipelines
-    ]
-    return config.replace(pipelines=pipelines)
+    return config.with_optimization("offload")
 
 
 def record_drive(config: Config, seed: int, max_s: float = 30.0) -> DriveTrace:
@@ -53,20 +49,14 @@ def record_drive(config: Config, seed: int, max_s: float = 30.0) -> DriveTrace:
     from seod.daemon import Seod
     from seod.runtime import build_drivers, build_loop
 
-    def variant(p: Any) -> Any:
-        if p.subset == "optimizable":
-            p = dataclasses.replace(p, optimization="gating")
-        if p.driver.startswith("sim_"):
-            p = dataclasses.replace(p, driver_options={**p.driver_options, "seed": seed})
-        return p
-
-    not_sim = [p.name for p in config.pipelines if not p.driver.startswith("sim_")]
+    sim = [p.name for p in config.pipelines if is_kind(p.driver, DriverKind.SIMULATOR)]
+    not_sim = [p.name for p in config.pipelines if p.name not in sim]
     if not_sim:
         raise ValueError(
             f"{config.source}: a fleet's drives need the in-process simulator drivers (sim_*), "
             f"not {', '.join(not_sim)}'s; e.g. {FLEET_CONFIG}"
         )
-    gating = config.replace(pipelines=[variant(p) for p in config.pipelines])
+    gating = config.with_optimization("gating").with_driver_options({"seed": seed}, pipelines=sim)
     tau = gating.runtime.tau_s
     clock = VirtualClock()
     loop = build_loop(gating, clock)

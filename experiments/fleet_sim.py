@@ -154,12 +154,7 @@ class VirtualFleet:
         }
         self.edges = [_Edge(i, EdgeAdmission(1)) for i in range(spec.edges)]
         self.vehicles: list[_Vehicle] = []
-        gating = config.replace(
-            pipelines=[
-                dataclasses.replace(p, optimization="gating") if p.subset == "optimizable" else p
-                for p in config.pipelines
-            ]
-        )
+        gating = config.with_optimization("gating")
         for v in range(spec.vehicles):
             trace = traces[v % len(traces)]
             channel = EmulatedChannel(cfg.rayleigh_scale_mbps * 1e6, seed=spec.seed * 100_003 + v)

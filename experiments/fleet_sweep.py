@@ -6,16 +6,17 @@ records the pool of drives once (seod_experiments.fleet_drives.traces_for).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from seod_experiments.executors import Mapper, serial_map
 from seod_experiments.fleet_drives import FLEET_CONFIG, DriveTrace, traces_for
 from seod_experiments.fleet_sim import FleetResult, FleetSpec, VirtualFleet
 
 from seod.config import load_config
 
-__all__ = ["FLEET_CONFIG", "Mapper", "SweepCell", "run_cell", "sweep"]
+__all__ = ["FLEET_CONFIG", "SweepCell", "run_cell", "sweep"]
 
 
 @dataclass(frozen=True)
@@ -37,9 +38,6 @@ def run_cell(cell: SweepCell, traces: Sequence[DriveTrace] | None = None) -> Fle
     return VirtualFleet(config, traces, spec).run()
 
 
-Mapper = Callable[[Callable[[SweepCell], FleetResult], list[SweepCell]], Iterable[FleetResult]]
-
-
 def sweep(
     vehicles: Sequence[int],
     edges: Sequence[int],
@@ -48,9 +46,9 @@ def sweep(
     seed: int = 0,
     drives: int = 8,
     config_path: str | Path = FLEET_CONFIG,
-    mapper: Mapper | None = None,
+    mapper: Mapper = serial_map,
 ) -> list[FleetResult]:
-    """One FleetResult per (vehicles, edges), vehicles-major. `mapper(fn, cells)` spreads the cells
-    (serial when None; a process or Dask map for large sweeps); each worker records the drives once."""
+    """One FleetResult per (vehicles, edges), vehicles-major. `mapper` (seod_experiments.executors)
+    spreads the cells (a process or Dask map for large sweeps); each worker records the drives once."""
     cells = [SweepCell(n, m, duration_s, seed, str(config_path), drives) for n in vehicles for m in edges]
-    return list(mapper(run_cell, cells) if mapper is not None else map(run_cell, cells))
+    return list(mapper(run_cell, cells))

@@ -346,3 +346,12 @@ def driver_kind(name: str) -> DriverKind:
     """The kind the driver registered as `name` declares (`OTHER` for a plain factory)."""
     factory = lookup(name)
     return factory.kind if isinstance(factory, DriverSpec) else DriverKind.OTHER
+
+
+def is_kind(name: str, kind: DriverKind) -> bool:
+    """Whether the driver registered as `name` is of `kind` (False for an unknown name: creating it
+    names the problem)."""
+    try:
+        return driver_kind(name) is kind
+    except DriverError:
+        return False

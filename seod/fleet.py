@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from seod.config import Config, yaml_fields
-from seod.drivers import DriverError, DriverKind, driver_kind
+from seod.drivers import DriverKind, is_kind
 from seod.offload.edges import jain_index
 
 
@@ -54,20 +54,12 @@ def vehicle_config(
     doc: dict[str, Any] = config_document(base)
     doc["vehicle"] = vehicle
     for ref in [*doc["pipelines"], doc.get("actuator"), doc.get("ground_truth")]:
-        if isinstance(ref, dict) and _simulated(str(ref.get("driver", ""))):
+        if isinstance(ref, dict) and is_kind(str(ref.get("driver", "")), DriverKind.SIMULATOR):
             ref["driver_options"] = {**(ref.get("driver_options") or {}), "seed": seed}
     doc["offload"] = {**doc["offload"], "zenoh": str(zenoh), "discovery": "liveliness", "seed": seed}
     if "telemetry" in doc and isinstance(doc["telemetry"], dict):
         doc["telemetry"] = {**doc["telemetry"], "rrd": str(rrd) if rrd else None}
     return doc
-
-
-def _simulated(driver: str) -> bool:
-    """Whether `driver` drives the in-process simulated world (it takes the drive's seed)."""
-    try:
-        return driver_kind(driver) is DriverKind.SIMULATOR
-    except DriverError:  # an unknown driver: the daemon names it when it starts
-        return False
 
 
 def client_zenoh(router: str, *, max_message_size: int = 1 << 20) -> str:

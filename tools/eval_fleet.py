@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from seod_experiments import fleet_sweep
-from seod_experiments.executors import Mapper, dask_map, default_workers, process_map
+from seod_experiments.executors import Mapper, dask_map, default_workers, process_map, serial_map
 from seod_tools import cli
 
 from seod.config import load_config
@@ -71,12 +71,12 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
-def _mapper(args: argparse.Namespace) -> Mapper | None:
+def _mapper(args: argparse.Namespace) -> Mapper:
     if args.backend == "dask":
         return dask_map(args.scheduler, args.workers)
     if args.backend == "process" and args.workers > 1:
         return process_map(args.workers)
-    return None
+    return serial_map
 
 
 def table(rows: Sequence[dict[str, Any]]) -> str:

@@ -31,7 +31,7 @@ from seod_tools.supervise import Supervisor, bin_path, wait_for_port
 from seod import pki
 from seod.config import Config, load_config
 from seod.daemon import format_summary
-from seod.drivers import DriverKind, driver_kind
+from seod.drivers import DriverKind, is_kind
 from seod.endpoints import parse_hub_url
 from seod.offload.session import ZenohConfigError, load_zenoh_config, node_security, pki_dir, roster_of
 
@@ -39,7 +39,7 @@ from seod.offload.session import ZenohConfigError, load_zenoh_config, node_secur
 def plant_endpoint(config: Config) -> str | None:
     """Where seo-plant must listen: the endpoint the Zenoh frame drivers connect to."""
     for p in config.pipelines:
-        if driver_kind(p.driver) is DriverKind.ZENOH and "connect" in p.driver_options:
+        if is_kind(p.driver, DriverKind.ZENOH) and "connect" in p.driver_options:
             return str(p.driver_options["connect"])
     return None
 
