@@ -8,7 +8,7 @@ STAMP := $(VENV)/.installed
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/pip install --quiet --quiet --disable-pip-version-check -e '.[dev,eval]'
+	$(BIN)/pip install --quiet --quiet --disable-pip-version-check -e '.[dev,eval,highway]'
 	touch $(STAMP)
 
 # The main job: seo-edge, seo-plant and seod across processes on loopback, one 100 m drive in real time.
@@ -32,6 +32,8 @@ bench: $(STAMP)
 luts: $(STAMP)
 	$(BIN)/seo-lut build --config config/default.yaml --method path --out models/luts/path.npz --force
 	$(BIN)/seo-lut build --config config/default.yaml --method lipschitz --out models/luts/lipschitz.npz --force
+	$(BIN)/seo-lut build --config config/highway_env.yaml --method path --out models/luts/highway_path.npz --force
+	$(BIN)/seo-lut build --config config/highway_env.yaml --method lipschitz --out models/luts/highway_lipschitz.npz --force
 
 # The project's own ONNX models (detectors, neural policy), trained on simulator data with torch (CPU,
 # the `train` extra; ~10 min on 2 cores). The .onnx files and their cards are committed.

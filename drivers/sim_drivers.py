@@ -9,7 +9,8 @@ daemon without an actuator pipeline still gets a moving vehicle.
 
 Options (the first driver created in a process sets up the world): ``scenario`` (path or name;
 default: config `scenario:`, else straight_0), ``seed``, ``dt_ms`` (default: τ), ``autopilot``
-(default true).
+(default true), ``world`` (``sim``, the default, or ``highway-env``: `seod_sim.worlds`; the config's
+safety parameters must then be highway-env's vehicle's, e.g. config/highway_env.yaml).
 """
 
 from __future__ import annotations
@@ -22,7 +23,8 @@ from typing import Any
 
 from seod_sim.autopilot import GroundTruthPolicy
 from seod_sim.scenario import load_scenario
-from seod_sim.world import SENSORS, Simulator
+from seod_sim.world import SENSORS
+from seod_sim.worlds import SimulatedWorld, check_config, make_world
 
 from seod.clock import Clock
 from seod.drivers import ActuatorCommand, DriverContext, DriverStatus, Frame
@@ -33,7 +35,7 @@ STREAMS = (*SENSORS, "truth")
 
 
 class SimWorld:
-    def __init__(self, sim: Simulator, clock: Clock, dt: float, autopilot: bool = True) -> None:
+    def __init__(self, sim: SimulatedWorld, clock: Clock, dt: float, autopilot: bool = True) -> None:
         self.sim = sim
         self.clock = clock
         self.dt = dt
@@ -122,7 +124,9 @@ def world(context: DriverContext) -> SimWorld:
         scenario = load_scenario(name)
         seed = opts.get("seed")
         dt = float(opts.get("dt_ms", context.config.runtime.tau_ms)) / 1000.0
-        sim = Simulator(scenario, seed=None if seed is None else int(seed))
+        kind = str(opts.get("world", "sim"))
+        sim = make_world(kind, scenario, seed=None if seed is None else int(seed), tau_s=dt)
+        check_config(kind, context.config, sim.scenario)
         return SimWorld(sim, context.clock, dt, bool(opts.get("autopilot", True)))
 
     return context.resource(WORLD_KEY, make)

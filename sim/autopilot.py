@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 from seod_sim.scenario import Scenario
 from seod_sim.world import Obstacle, RunResult, Simulator
+from seod_sim.worlds import SimulatedWorld
 
 from seod.drivers import ActuatorCommand, GroundTruth
 
@@ -48,7 +49,7 @@ class GroundTruthPolicy:
         self.waypoints = self._plan(sorted(obstacles, key=lambda o: o.x_m))
 
     @classmethod
-    def for_simulator(cls, sim: Simulator, params: PolicyParams | None = None) -> GroundTruthPolicy:
+    def for_simulator(cls, sim: SimulatedWorld, params: PolicyParams | None = None) -> GroundTruthPolicy:
         return cls(sim.scenario, sim.obstacles, sim.target_speed_mps, sim.vehicle.y_m, params)
 
     def _plan(self, obstacles: list[Obstacle]) -> list[tuple[float, float]]:

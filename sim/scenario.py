@@ -18,6 +18,17 @@ max_ξ r_min(ξ)·sin ξ (4.76 m with SEO.md §3's σ = 0.48, r̄ = 4 m; `pass_c
 control always has a way to the end. Longitudinally, obstacles are uniform in `obstacle_zone` with at
 least `obstacle_min_gap_m` between consecutive ones. `way_through: false` draws centres uniformly
 across the road (no guarantee: Ψ may then have no way past an obstacle near the centre line).
+
+Obstacles may also be listed explicitly, as users write scenarios::
+
+    obstacles: [{x_m: 72.0, y_m: 1.5}, {x_m: 85.0, y_m: -2.0, radius_m: 0.5}]
+
+x along the road from the start, y the lateral offset from the road's centre line (positive to the
+left), radius default `obstacle_radius_m`. Both worlds (`seod_sim.world`, `seod_sim.highway_world`)
+place them there. With `way_through: true` such a file is refused unless a way through exists by the
+same rule as above: some straight line y* with the body `way_edge_m` or more inside the road edges
+(|y*| ≤ road_width/2 − width/2 − way_edge_m) keeps `pass_clearance_m` from every obstacle centre; the
+error names the obstacles that close the road.
 """
 
 from __future__ import annotations
@@ -81,6 +92,15 @@ class RadarSpec:
 
 
 @dataclass(frozen=True)
+class ObstacleSpec:
+    """One obstacle placed by the scenario file: metres along the road, metres left of the centre line."""
+
+    x_m: float = field(metadata=meta(doc="along the road from the start"))
+    y_m: float = field(metadata=meta(doc="lateral offset from the centre line, positive to the left"))
+    radius_m: float | None = field(default=None, metadata=meta(doc="default: the scenario's obstacle_radius_m"))
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A 100 m straight road with lanes and 0–N static obstacles in its final third (SEO.md §9)."""
 
@@ -90,7 +110,9 @@ class Scenario:
     road_width_m: float = field(default=10.5, metadata=meta(check=positive))
     lanes: int = field(default=3, metadata=meta(check=positive))
     start_lane: int | None = field(default=None, metadata=meta(doc="0 = rightmost; default: middle"))
-    obstacles: int = field(default=0, metadata=meta(check=non_negative))
+    obstacles: int | tuple[ObstacleSpec, ...] = field(
+        default=0, metadata=meta(doc="a count (seeded placement) or a list of {x_m, y_m[, radius_m]}")
+    )
     obstacle_radius_m: float = field(default=0.6, metadata=meta(check=positive))
     obstacle_zone: tuple[float, float] = field(
         default=(2.0 / 3.0, 0.95), metadata=meta(doc="longitudinal zone, fractions of the road length")
@@ -109,6 +131,18 @@ class Scenario:
     lidar: LidarSpec = field(default_factory=LidarSpec)
     radar: RadarSpec = field(default_factory=RadarSpec)
     source: Path | None = field(default=None, compare=False)
+
+    @property
+    def obstacle_count(self) -> int:
+        return self.obstacles if isinstance(self.obstacles, int) else len(self.obstacles)
+
+    @property
+    def explicit_obstacles(self) -> tuple[ObstacleSpec, ...] | None:
+        """The listed obstacles, or None when the file gives a count."""
+        return None if isinstance(self.obstacles, int) else self.obstacles
+
+    def obstacle_radius(self, o: ObstacleSpec) -> float:
+        return self.obstacle_radius_m if o.radius_m is None else o.radius_m
 
     @property
     def lane_width_m(self) -> float:
@@ -152,14 +186,20 @@ def load_scenario(path: Path | str) -> Scenario:
     if not p.suffix and not p.exists():
         p = SCENARIO_DIR / f"{p.name}.yaml"
     p = p.resolve()
-    scenario = build(Scenario, load_yaml(p), file=p)
-    _check(scenario, p)
+    data = load_yaml(p)
+    listed = data.get("obstacles") if isinstance(data, dict) else None
+    if isinstance(listed, list):  # each entry first, so an error names its index and key
+        for i, item in enumerate(listed):
+            build(ObstacleSpec, item, file=p, key=f"obstacles[{i}]")
+    scenario = build(Scenario, data, file=p)
+    check_scenario(scenario, p)
     from dataclasses import replace
 
     return replace(scenario, source=p)
 
 
-def _check(s: Scenario, path: Path) -> None:
+def check_scenario(s: Scenario, path: Path | str) -> None:
+    """Raise ConfigError (file, key, what was expected) if `s` cannot run: e.g. no way through."""
     if len(s.obstacle_zone) != 2 or not 0.0 <= s.obstacle_zone[0] < s.obstacle_zone[1] <= 1.0:
         raise ConfigError(path, "obstacle_zone", "two fractions 0 <= a < b <= 1", list(s.obstacle_zone))
     if s.speed_min_kmh > s.speed_max_kmh:
@@ -168,15 +208,25 @@ def _check(s: Scenario, path: Path) -> None:
         )
     if s.start_lane is not None and not 0 <= s.start_lane < s.lanes:
         raise ConfigError(path, "start_lane", f"a lane index in [0, {s.lanes - 1}]", s.start_lane)
+    if 2 * s.obstacle_radius_m >= s.road_width_m:
+        raise ConfigError(
+            path, "obstacle_radius_m", "an obstacle narrower than the road", s.obstacle_radius_m
+        )
+    if not isinstance(s.obstacles, int):
+        _check_listed(s, s.obstacles, path)
+        return
+    n = s.obstacles
+    if n < 0:
+        raise ConfigError(path, "obstacles", "a count >= 0 or a list of {x_m, y_m}", n)
     zone = (s.obstacle_zone[1] - s.obstacle_zone[0]) * s.road_length_m
-    if s.obstacles > 1 and (s.obstacles - 1) * s.obstacle_min_gap_m > zone:
+    if n > 1 and (n - 1) * s.obstacle_min_gap_m > zone:
         raise ConfigError(
             path,
             "obstacle_min_gap_m",
-            f"a gap that fits {s.obstacles} obstacles in {zone:.1f} m",
+            f"a gap that fits {n} obstacles in {zone:.1f} m",
             s.obstacle_min_gap_m,
         )
-    if s.way_through and s.obstacles > 0:
+    if s.way_through and n > 0:
         low, high = s.obstacle_band(1.0)
         if low > high:
             raise ConfigError(
@@ -186,7 +236,38 @@ def _check(s: Scenario, path: Path) -> None:
                 f"{s.way_through_y(1.0) + s.road_width_m / 2 - s.obstacle_radius_m:.2f} m)",
                 s.pass_clearance_m,
             )
-    if 2 * s.obstacle_radius_m >= s.road_width_m:
+
+
+def way_through_gaps(s: Scenario, obstacles: tuple[ObstacleSpec, ...]) -> list[tuple[float, float]]:
+    """The intervals of y* (straight lines the reference point may follow, the body `way_edge_m` inside
+    the road) that keep `pass_clearance_m` from every obstacle centre; empty: no way through."""
+    limit = s.road_width_m / 2 - s.vehicle.width_m / 2 - s.way_edge_m
+    gaps = [(-limit, limit)] if limit >= 0 else []
+    for o in obstacles:
+        lo, hi = o.y_m - s.pass_clearance_m, o.y_m + s.pass_clearance_m
+        gaps = [part for a, b in gaps for part in ((a, min(b, lo)), (max(a, hi), b)) if part[0] <= part[1]]
+    return gaps
+
+
+def _check_listed(s: Scenario, listed: tuple[ObstacleSpec, ...], path: Path | str) -> None:
+    for i, o in enumerate(listed):
+        radius = s.obstacle_radius(o)
+        if not radius > 0:
+            raise ConfigError(path, f"obstacles[{i}].radius_m", "a number > 0", o.radius_m)
+        if not 0.0 <= o.x_m <= s.road_length_m:
+            raise ConfigError(path, f"obstacles[{i}].x_m", f"a position on the road, 0 to {s.road_length_m:g} m", o.x_m)
+        if abs(o.y_m) > s.road_width_m / 2:
+            raise ConfigError(
+                path, f"obstacles[{i}].y_m", f"an offset on the road, |y| <= {s.road_width_m / 2:g} m", o.y_m
+            )
+    if s.way_through and listed and not way_through_gaps(s, listed):
+        blocking = ", ".join(f"#{i} at y {o.y_m:+.2f} m (x {o.x_m:g} m)" for i, o in enumerate(listed))
+        limit = s.road_width_m / 2 - s.vehicle.width_m / 2 - s.way_edge_m
         raise ConfigError(
-            path, "obstacle_radius_m", "an obstacle narrower than the road", s.obstacle_radius_m
+            path,
+            "obstacles",
+            f"a layout with a way through: no straight line with |y| <= {limit:.2f} m keeps "
+            f"pass_clearance_m = {s.pass_clearance_m:g} m from every obstacle centre ({blocking}); move an "
+            "obstacle, or set way_through: false to drive it without that guarantee",
+            [[o.x_m, o.y_m] for o in listed],
         )

@@ -97,8 +97,12 @@ def place_obstacles(scenario: Scenario, seed: int) -> tuple[Obstacle, ...]:
     """Seeded obstacle positions: longitudinally uniform in the obstacle zone with at least
     `obstacle_min_gap_m` between consecutive ones; laterally uniform in the band that leaves the way
     through free (the seed picks its side; `seod_sim.scenario` states the rule), or uniform across
-    the road with `way_through: false`."""
+    the road with `way_through: false`. Obstacles listed in the scenario file stand where it says."""
+    listed = scenario.explicit_obstacles
+    if listed is not None:
+        return tuple(Obstacle(i, o.x_m, o.y_m, scenario.obstacle_radius(o)) for i, o in enumerate(listed))
     n = scenario.obstacles
+    assert isinstance(n, int)
     if n == 0:
         return ()
     rng = np.random.default_rng([seed, _SENSOR_STREAM["placement"]])
@@ -204,8 +208,13 @@ class Simulator:
             h = min(sub_ns, left)
             if not self.done:
                 self._integrate(command, h / NS)
-                self._check_events()
+                self.check_events()
             left -= h
+        return self.advance_clock(dt_ns)
+
+    def advance_clock(self, dt_ns: int) -> SimOutput:
+        """Time moves on by `dt_ns` after the vehicle moved; the sensors that fall due sample. (Shared
+        with a world that moves the vehicle itself: `seod_sim.highway_world`.)"""
         self.t_ns += dt_ns
         self.steps += 1
         out = SimOutput(self.t, self.ground_truth())
@@ -263,7 +272,8 @@ class Simulator:
         st.yaw_rad = wrap_angle(st.yaw_rad + dpsi)
         st.speed_mps = v1
 
-    def _check_events(self) -> None:
+    def check_events(self) -> None:
+        """Collision, road departure and finish of the current state (sticky; the vehicle stops)."""
         # Plain floats: a handful of obstacles is faster without numpy.
         spec = self.scenario.vehicle
         st = self.vehicle
