@@ -503,4 +503,6 @@ def asdict_scenario(scenario: Any) -> dict[str, Any]:
     d = dataclasses.asdict(scenario)
     d["source"] = portable_name(d["source"]) if d.get("source") is not None else None  # no machine paths
     d["obstacle_zone"] = list(d["obstacle_zone"])
+    if isinstance(d["obstacles"], tuple):  # listed obstacles (YAML has no tuples)
+        d["obstacles"] = list(d["obstacles"])
     return d

@@ -24,7 +24,7 @@ from seod_drivers.can_bus import drain
 from seod_drivers.can_codec import ActuatorCodec, CanCodec, ErrorCounts, RadarScanEncoder
 from seod_drivers.zenoh_frames import ZenohFramePublisher
 from seod_sim.autopilot import GroundTruthPolicy
-from seod_sim.world import Simulator
+from seod_sim.worlds import SimulatedWorld
 
 from seod.clock import Clock, Ratekeeper
 from seod.drivers import ActuatorCommand, GroundTruth
@@ -49,7 +49,7 @@ class PlantStats:
 class Plant:
     def __init__(
         self,
-        sim: Simulator,
+        sim: SimulatedWorld,
         bus: can.BusABC,
         publisher: ZenohFramePublisher | None,
         clock: Clock,

@@ -27,7 +27,7 @@ from seod_drivers.can_codec import ActuatorCodec, CanCodec, RadarScanEncoder
 from seod_drivers.recording import CAN_LOG, META, SENSORS_MCAP, RecordingWriter, asdict_scenario
 from seod_sim.autopilot import GroundTruthPolicy
 from seod_sim.scenario import Scenario
-from seod_sim.world import Simulator
+from seod_sim.worlds import make_world
 
 from seod.resources import portable_name
 
@@ -65,11 +65,12 @@ def record_scenario(
     *,
     pace: Pace = "asap",
     stop: threading.Event | None = None,
+    world: str = "sim",
 ) -> RecordSummary:
     if pace not in PACES:
         raise ValueError(f"pace {pace!r}: expected one of {', '.join(PACES)}")
     out = Path(out_dir)
-    sim = Simulator(scenario, seed=seed)
+    sim = make_world(world, scenario, seed=seed, tau_s=dt)  # highway-env steps at dt
     policy = GroundTruthPolicy.for_simulator(sim)
     codec = CanCodec(dbc)
     actuator = ActuatorCodec(codec)
@@ -103,8 +104,9 @@ def record_scenario(
     meta: dict[str, Any] = {
         "format": "seod-recording/1",
         "scenario": {"name": scenario.name, "file": portable_name(scenario.source) if scenario.source else None},
-        "scenario_parameters": asdict_scenario(scenario),
+        "scenario_parameters": asdict_scenario(sim.scenario),  # as the world drove it
         "seed": sim.seed,
+        "world": world,
         "dt_s": dt,
         "pace": pace,
         "target_speed_mps": sim.target_speed_mps,

@@ -35,6 +35,13 @@ def parser() -> argparse.ArgumentParser:
         "--scenario", default=None, help="scenario file or name (default: the config's, else straight_0)"
     )
     p.add_argument("--seed", type=int, default=None, help="obstacle seed (default: the scenario's)")
+    p.add_argument(
+        "--world",
+        choices=("sim", "highway-env"),
+        default="sim",
+        help="sim: the project's simulator (default); highway-env: highway-env stepped at τ (the config's "
+        "safety parameters must be its vehicle's: config/highway_env.yaml)",
+    )
     p.add_argument("--vehicle", default=None, help="vehicle name in the Zenoh keys (default: the config's)")
     cli.add_tau(p)
     p.add_argument(
@@ -81,7 +88,7 @@ def plant(args: argparse.Namespace) -> int:
     from seod_drivers.zenoh_frames import ZenohFramePublisher
     from seod_sim.plant import Plant
     from seod_sim.scenario import load_scenario
-    from seod_sim.world import Simulator
+    from seod_sim.worlds import check_config, make_world
 
     from seod.names import check_name
     from seod.offload.session import ZenohConfigError, node_security, open_session, roster_of
@@ -103,6 +110,8 @@ def plant(args: argparse.Namespace) -> int:
         dbc=config.can.dbc,
     )
     tau_s = (args.tau_ms or config.runtime.tau_ms) / 1000.0
+    world = make_world(args.world, scenario, seed=args.seed, tau_s=tau_s)
+    check_config(args.world, config, world.scenario)
     try:
         bus = open_bus(can_cfg)
     except Exception as exc:  # python-can raises several kinds (CanError, OSError, ValueError …)
@@ -119,7 +128,7 @@ def plant(args: argparse.Namespace) -> int:
         from seod_drivers.can_codec import CanCodec
 
         plant = Plant(
-            Simulator(scenario, seed=args.seed),
+            world,
             bus,
             publisher,
             MonotonicClock(),
@@ -135,7 +144,9 @@ def plant(args: argparse.Namespace) -> int:
         signal.signal(signal.SIGTERM, stop)
         signal.signal(signal.SIGINT, stop)
         print(
-            strict_json.dumps({"event": "ready", "scenario": scenario.name, "seed": plant.sim.seed}),
+            strict_json.dumps(
+                {"event": "ready", "scenario": scenario.name, "seed": plant.sim.seed, "world": args.world}
+            ),
             flush=True,
         )
         stats = plant.run(args.duration_s, args.exit_at_end)

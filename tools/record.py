@@ -51,6 +51,13 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="--out may hold files: they are replaced")
     p.add_argument("--seed", type=int, default=None, help="obstacle seed (default: the scenario's)")
     p.add_argument("--tau-ms", type=cli.positive_float, default=20.0, help="control tick τ (default 20 ms)")
+    p.add_argument(
+        "--world",
+        choices=("sim", "highway-env"),
+        default="sim",
+        help="sim: the project's simulator (default); highway-env: highway-env at τ (replay it with "
+        "--config config/highway_env.yaml)",
+    )
     cli.add_duration(p, "longest drive (s of simulated time; default 60)")
     p.set_defaults(duration_s=60.0)
     p.add_argument(
@@ -79,7 +86,14 @@ def record(args: argparse.Namespace, stop: threading.Event) -> int:
             raise cli.UsageError(f"--out {out} is not empty; pass --force to replace its contents")
         shutil.rmtree(out)
     summary = record_scenario(
-        scenario, out, args.seed, args.tau_ms / 1000.0, args.duration_s, pace=args.pace, stop=stop
+        scenario,
+        out,
+        args.seed,
+        args.tau_ms / 1000.0,
+        args.duration_s,
+        pace=args.pace,
+        stop=stop,
+        world=args.world,
     )
     print(
         json.dumps(

@@ -85,6 +85,12 @@ def parser() -> argparse.ArgumentParser:
     cli.add_duration(p, "safety net for the whole drive (s; default 40)")
     p.set_defaults(duration_s=40.0)
     p.add_argument("--seed", type=int, default=None, help="scenario seed for the plant")
+    p.add_argument(
+        "--world",
+        choices=("sim", "highway-env"),
+        default="sim",
+        help="the plant's world: sim (default) or highway-env (with --config config/highway_env.yaml)",
+    )
     return p
 
 
@@ -95,6 +101,11 @@ def main(argv: list[str] | None = None) -> int:
 def run_main_job(args: argparse.Namespace) -> int:
     try:
         config = load_config(args.config)
+        if args.world != "sim":  # refuse a config of another vehicle before anything starts
+            from seod_sim.scenario import load_scenario
+            from seod_sim.worlds import check_config
+
+            check_config(args.world, config, load_scenario(config.scenario or "straight_0"))
         ensure_dev_pki(config)
         edge_listen = edge_endpoints(config)
     except (ZenohConfigError, pki.PkiError) as exc:
@@ -147,6 +158,7 @@ def run_main_job(args: argparse.Namespace) -> int:
             ]
             if args.seed is not None:
                 plant_args += ["--seed", str(args.seed)]
+            plant_args += ["--world", args.world]
             endpoint = plant_endpoint(config)
             plant_args += ["--zenoh-listen", endpoint] if endpoint else ["--no-zenoh"]
             plant = group.start("seo-plant", plant_args)
