@@ -165,6 +165,10 @@ class DriveResult:
     interventions: int  # ticks on which Ψ changed π's steering
     braking_ticks: int  # ticks on which the braking fallback was applied
     summary: dict[str, Any] = field(default_factory=dict)  # SeoLoop.summary()
+    # highway-env: our simulator's geometric verdict on the same drive (`outcome` is highway-env's),
+    # and the commands its ContinuousAction clipped, by kind. Empty in `sim`.
+    own_verdict: dict[str, bool] = field(default_factory=dict)
+    clipped: dict[str, int] = field(default_factory=dict)
 
 
 TickObserver = Callable[[SeoLoop, TickPlan, TickRecord, GroundTruth], None]
@@ -256,9 +260,11 @@ def simulate(
     controller: Callable[[ControllerPort], ControllerPort] | None = None,
     observers: Sequence[TickObserver] = (),
     max_time_s: float = 30.0,
+    world: str = "sim",
 ) -> tuple[DriveResult, SeoLoop]:
     """One drive of the simulator (`seod_sim`) on `scenario` (a Scenario or a scenario name/path) and
     `seed`, by the loop built from `config` — its τ, periods, Ω, filter, table, max_window, platform.
+    `world`: "sim" or "highway-env" (`seod_sim.worlds`; the config must fit its vehicle).
 
     The radar scans at the critical pipeline's period. `offload`: the optimizable models with
     `optimization: offload` offload to the virtual edge (seeded channel model; else they are gated).
@@ -266,7 +272,7 @@ def simulate(
     result and the loop (its ledger and counters).
     """
     from seod_sim.scenario import Scenario, load_scenario
-    from seod_sim.world import Simulator
+    from seod_sim.worlds import check_config, make_world
 
     from seod.offload.virtual_edge import VirtualEdge
     from seod.runtime import build_loop
@@ -274,7 +280,8 @@ def simulate(
     world_spec = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     radar_ms = config.critical[0].period_ms if config.critical else config.runtime.tau_ms
     world_spec = dataclasses.replace(world_spec, radar=dataclasses.replace(world_spec.radar, period_ms=radar_ms))
-    sim = Simulator(world_spec, seed=seed, sensors=("radar",))
+    sim = make_world(world, world_spec, seed=seed, sensors=("radar",), tau_s=config.runtime.tau_s)
+    check_config(world, config, world_spec)
     clock = VirtualClock()
 
     def edge(ledger: EnergyLedger, dets: Mapping[str, Any]) -> VirtualEdge:
@@ -291,4 +298,6 @@ def simulate(
     if controller is not None:
         loop.controller = controller(loop.controller)
     result = ClosedLoop(loop, sim, clock, max_time_s=max_time_s, observers=observers).run()
+    result.own_verdict = dict(getattr(sim, "own_verdict", {}))
+    result.clipped = dict(getattr(getattr(sim, "actions", None), "clipped", {}))
     return result, loop

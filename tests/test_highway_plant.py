@@ -22,7 +22,7 @@ from seod_sim.worlds import make_world
 from seod import resources
 from seod.clock import VirtualClock
 from seod.config import CanConfig, load_config
-from seod.decisions import compare, read_decisions
+from seod_experiments.decisions import compare, read_decisions
 from seod.drivers import ActuatorCommand, DriverContext, create_driver
 
 HIGHWAY_CONFIG = resources.config_dir() / "highway_env.yaml"
