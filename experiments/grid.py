@@ -23,6 +23,10 @@ What a cell takes from the base config and what it overrides (`variant`):
   (energy), the sensor data sheets, the radio, the controller, the models, the offload settings.
 
 Mean δmax and its histogram are over windows (the δmax each window started with).
+
+Two options (`seo-eval --world`, `--scenario`; `EvaluationGrid.world`, `.scenarios`): the world that
+drives (`sim`, or `highway-env` with a config of its vehicle, e.g. config/highway_env.yaml), and
+scenario files in place of the `straight_N` grid — the obstacle column is then the scenario's name.
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Literal
 
 from seod.config import Config, Optimization
@@ -44,21 +49,27 @@ OBSTACLES = (0, 2, 4)
 TAUS_MS = (20.0, 25.0)
 MAX_SIM_S = 30.0
 
-Cell = tuple[float, str, int, str, str]
+Cell = tuple[float, str, int | str, str, str]
 
 
 @dataclass(frozen=True)
 class RunSpec:
     tau_ms: float
     control: Control
-    obstacles: int
+    obstacles: int | str  # the count of straight_N, or the name of a scenario file (`scenario`)
     method: Technique
     expiration: Expiration
     seed: int
+    world: str = "sim"
+    scenario: str | None = None  # the scenario file; None: straight_<obstacles>
 
     @property
     def cell(self) -> Cell:
         return (self.tau_ms, self.control, self.obstacles, self.method, self.expiration)
+
+    @property
+    def scenario_file(self) -> str:
+        return self.scenario or f"straight_{self.obstacles}"
 
 
 @dataclass(frozen=True)
@@ -74,13 +85,16 @@ class EvaluationGrid:
     expirations: Sequence[Expiration] = EXPIRATIONS
     runs: int = 25
     seed: int = 0
+    world: str = "sim"
+    scenarios: dict[str, str] = dataclasses.field(default_factory=dict)  # name → file, replaces obstacles
 
     def cells(self) -> list[Cell]:
+        rows: Sequence[int | str] = list(self.scenarios) if self.scenarios else self.obstacles
         return [
             (tau, control, n, method, expiration)
             for tau in self.taus_ms
             for control in self.controls
-            for n in self.obstacles
+            for n in rows
             for method in self.methods
             for expiration in self.expirations
         ]
@@ -88,13 +102,16 @@ class EvaluationGrid:
     def specs(self) -> list[RunSpec]:
         """Every drive: each cell on the same seeds."""
         return [
-            RunSpec(c[0], c[1], c[2], c[3], c[4], s)  # type: ignore[arg-type]
+            RunSpec(c[0], c[1], c[2], c[3], c[4], s, self.world, self.scenarios.get(str(c[2])))  # type: ignore[arg-type]
             for c in self.cells()
             for s in range(self.seed, self.seed + self.runs)
         ]
 
     def as_dict(self) -> dict[str, Any]:
-        return {k: list(v) if isinstance(v, Sequence) else v for k, v in dataclasses.asdict(self).items()}
+        return {
+            k: list(v) if isinstance(v, Sequence) and not isinstance(v, str) else v
+            for k, v in dataclasses.asdict(self).items()
+        }
 
 
 def variant(base: Config, spec: RunSpec) -> Config:
@@ -102,6 +119,18 @@ def variant(base: Config, spec: RunSpec) -> Config:
     optimization: Optimization = "offload" if spec.method == "offloading" else "gating"
     cell = base.with_tau(spec.tau_ms, scale_periods=True).with_optimization(optimization)
     method = "path" if spec.expiration == "oracle" else spec.expiration
-    lut = base.safety.lut if method == base.safety.method else None
+    lut = base.safety.lut if method == base.safety.method else sibling_table(base.safety.lut, method)
     safety = dataclasses.replace(base.safety, filtered=spec.control == "filtered", method=method, lut=lut)
     return cell.replace(safety=safety)
+
+
+def sibling_table(lut: Path | None, method: str) -> Path | None:
+    """The table of `method` beside a configured table of the other method, named the same way
+    (`highway_path.npz` → `highway_lipschitz.npz`); None (the shipped table) if there is none."""
+    if lut is None:
+        return None
+    for other in ("path", "lipschitz"):
+        if lut.stem.endswith(other) and other != method:
+            candidate = lut.with_name(lut.stem[: -len(other)] + method + lut.suffix)
+            return candidate if candidate.exists() else None
+    return None

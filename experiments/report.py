@@ -22,7 +22,7 @@ from seod.resources import portable_name
 class CellSummary:
     tau_ms: float
     control: str
-    obstacles: int
+    obstacles: int | str
     method: str
     expiration: str
     runs: int
@@ -37,6 +37,10 @@ class CellSummary:
     interventions: int
     braking_ticks: int
     delta_max_histogram: dict[int, int] = field(default_factory=dict)
+    # highway-env: how many drives our simulator's own test calls collided / off road (`outcomes` are
+    # highway-env's verdict), and the commands its action space clipped. Empty in `sim`.
+    own_outcomes: dict[str, int] = field(default_factory=dict)
+    clipped: dict[str, int] = field(default_factory=dict)
 
 
 def summarise(results: Sequence[RunResult]) -> list[CellSummary]:
@@ -67,9 +71,17 @@ def summarise(results: Sequence[RunResult]) -> list[CellSummary]:
                 interventions=sum(r.interventions for r in rs),
                 braking_ticks=sum(r.braking_ticks for r in rs),
                 delta_max_histogram=dict(sorted(Counter(deltas).items())),
+                own_outcomes=_own_outcomes(rs),
+                clipped=dict(sum((Counter(r.clipped) for r in rs), Counter())),
             )
         )
     return out
+
+
+def _own_outcomes(rs: Sequence[RunResult]) -> dict[str, int]:
+    if not any(r.own_verdict for r in rs):
+        return {}
+    return {k: sum(int(r.own_verdict.get(k, False)) for r in rs) for k in ("collided", "off_road")}
 
 
 def _pct(value: float | None) -> str:

@@ -41,6 +41,8 @@ class RunResult:
     offloads: int
     accepted_offloads: int
     fallbacks: int
+    own_verdict: dict[str, bool] = dataclasses.field(default_factory=dict)  # highway-env: our test too
+    clipped: dict[str, int] = dataclasses.field(default_factory=dict)  # highway-env: clipped commands
 
     def as_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -64,13 +66,14 @@ def run_one(spec: RunSpec, base: Config) -> RunResult:
     detectors, table = _shared(config)
     drive, loop = simulate(
         config,
-        f"straight_{spec.obstacles}",
+        spec.scenario_file,
         spec.seed,
         detectors=detectors,
         table=table,
         oracle=spec.expiration == "oracle",
         offload=spec.method == "offloading",
         max_time_s=MAX_SIM_S,
+        world=spec.world,
     )
     ledger = loop.ledger
     gain = {name: a.gain for name, a in ledger.accounts.items()}
@@ -97,6 +100,8 @@ def run_one(spec: RunSpec, base: Config) -> RunResult:
         offloads=int(summary["offloads"]),
         accepted_offloads=int(summary["accepted_offloads"]),
         fallbacks=int(summary["fallbacks"]),
+        own_verdict=drive.own_verdict,
+        clipped=drive.clipped,
     )
 
 

@@ -16,13 +16,13 @@ os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 pytest.importorskip("highway_env", reason="the optional extra `highway` (make test installs it)")
 
 from seod_drivers.can_bus import open_bus
+from seod_experiments.decisions import compare, read_decisions
 from seod_sim.scenario import load_scenario
 from seod_sim.worlds import make_world
 
 from seod import resources
 from seod.clock import VirtualClock
 from seod.config import CanConfig, load_config
-from seod_experiments.decisions import compare, read_decisions
 from seod.drivers import ActuatorCommand, DriverContext, create_driver
 
 HIGHWAY_CONFIG = resources.config_dir() / "highway_env.yaml"

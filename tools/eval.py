@@ -3,6 +3,7 @@
 seo-eval --out DIR [--config F] [--runs N] [--obstacles 0 2 4] [--methods offloading gating]
          [--controls filtered unfiltered] [--expiration lipschitz path oracle] [--tau-ms 20 25]
          [--seed S] [--backend process|dask|serial] [--workers N] [--scheduler tcp://127.0.0.1:8786]
+         [--world sim|highway-env] [--scenario F [F …]]
 seo-eval sensor-gating [--config F] [--window W] [--tau-ms T] [--runs N] --json
 seo-eval fleet [--vehicles 1 8 64 256] [--edges 1 4] [--json]   (seod_tools.eval_fleet)
 """
@@ -13,6 +14,7 @@ import argparse
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 from seod_experiments.closed_loop import OUTCOMES
 from seod_experiments.executors import Mapper, dask_map, default_workers, process_map, serial_map
@@ -90,7 +92,40 @@ def _protocol_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--workers", type=cli.positive_int, default=default_workers(), help="worker processes")
     p.add_argument("--scheduler", default=None, help="Dask scheduler address (with --backend dask)")
+    p.add_argument(
+        "--world",
+        choices=("sim", "highway-env"),
+        default="sim",
+        help="who drives: sim (the project's simulator, default) or highway-env (its vehicle, road and "
+        "verdict; --config must be of its vehicle, e.g. config/highway_env.yaml)",
+    )
+    p.add_argument(
+        "--scenario",
+        nargs="+",
+        default=None,
+        metavar="F",
+        help="scenario files (or shipped names) in place of the straight_N grid (--obstacles): the "
+        "obstacle column is each file's name; a layout with no way through is refused",
+    )
     return p
+
+
+def world_options(args: argparse.Namespace, base: Config) -> dict[str, Any]:
+    """--world and --scenario as EvaluationGrid fields, every file checked before the first drive: it
+    loads, has a way through (on the world's road too), and the config fits the world's vehicle."""
+    from seod_sim.scenario import load_scenario
+    from seod_sim.worlds import check_config, world_scenario
+
+    files = args.scenario or [f"straight_{n}" for n in args.obstacles]
+    scenarios: dict[str, str] = {}
+    for f in files:
+        scenario = load_scenario(f)
+        check_config(args.world, base, world_scenario(args.world, scenario))
+        if args.scenario is not None:
+            if scenario.name in scenarios:
+                raise cli.UsageError(f"--scenario: two files are named {scenario.name!r}")
+            scenarios[scenario.name] = str(scenario.source)
+    return {"world": args.world, "scenarios": scenarios}
 
 
 def _sensor_parser() -> argparse.ArgumentParser:
@@ -128,6 +163,7 @@ def run_protocol(args: argparse.Namespace) -> int:
         expirations=args.expiration,
         runs=args.runs,
         seed=args.seed,
+        **world_options(args, base),
     )
     check_cells(base, protocol)
     start = time.perf_counter()
