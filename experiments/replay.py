@@ -68,6 +68,7 @@ def replay(recording: Path, out: Path, config: Config | Path | str) -> dict[str,
     listing where a damaged recording stopped)."""
     base = config if isinstance(config, Config) else load_config(config)
     reader = RecordingReader(recording)
+    _check_world(reader, base)
     frames = reader.read("radar").frames
     if not frames:
         raise ValueError(f"{recording}: no radar scans to replay")
@@ -92,3 +93,12 @@ def replay(recording: Path, out: Path, config: Config | Path | str) -> dict[str,
     if damage:
         summary["damage"] = sorted(str(d) for d in damage)
     return summary
+
+
+def _check_world(reader: RecordingReader, config: Config) -> None:
+    """A drive recorded in highway-env replays only with a config of its vehicle (ConfigError)."""
+    world = str(reader.meta().get("world", "sim"))
+    if world != "sim":
+        from seod_sim.worlds import check_config
+
+        check_config(world, config)

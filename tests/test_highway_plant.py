@@ -95,3 +95,5 @@ def test_record_in_highway_env_then_replay_gives_identical_decisions(tmp_path: P
     _, a = read_decisions(first)
     _, b = read_decisions(second)
     assert len(a) > 50 and not list(compare(a, b))
+    default = run(str(BIN / "seo-replay"), str(drive), "--out", str(tmp_path / "c.jsonl"))
+    assert default.returncode == 2 and "safety.l_r_m: expected 2.5" in default.stderr  # the wrong vehicle
