@@ -252,11 +252,11 @@ def way_through_gaps(s: Scenario, obstacles: tuple[ObstacleSpec, ...]) -> list[t
 def _check_listed(s: Scenario, listed: tuple[ObstacleSpec, ...], path: Path | str) -> None:
     for i, o in enumerate(listed):
         radius = s.obstacle_radius(o)
-        if not radius > 0:
+        if not 0 < radius < math.inf:
             raise ConfigError(path, f"obstacles[{i}].radius_m", "a number > 0", o.radius_m)
         if not 0.0 <= o.x_m <= s.road_length_m:
             raise ConfigError(path, f"obstacles[{i}].x_m", f"a position on the road, 0 to {s.road_length_m:g} m", o.x_m)
-        if abs(o.y_m) > s.road_width_m / 2:
+        if not abs(o.y_m) <= s.road_width_m / 2:  # also NaN
             raise ConfigError(
                 path, f"obstacles[{i}].y_m", f"an offset on the road, |y| <= {s.road_width_m / 2:g} m", o.y_m
             )

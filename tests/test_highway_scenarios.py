@@ -78,6 +78,8 @@ def test_bad_entries_name_their_index_and_key(tmp_path: Path) -> None:
         "obstacles:\n  - {x_m: 70.0, y_m: -6.0}\n": "obstacles[0].y_m",
         "obstacles:\n  - {x_m: 70.0, y_m: -3.0, radius_m: -1}\n": "obstacles[0].radius_m",
         "obstacles: -1\n": "obstacles",
+        "obstacles:\n  - {x_m: .nan, y_m: 1.0}\n": "obstacles[0].x_m",
+        "obstacles:\n  - {x_m: 70.0, y_m: .nan}\n": "obstacles[0].y_m",
     }
     for body, key in cases.items():
         with pytest.raises(ConfigError) as err:
