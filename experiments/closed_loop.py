@@ -271,10 +271,10 @@ def simulate(
     `controller` wraps π (e.g. steering perturbations, recording what π saw). Returns the drive's
     result and the loop (its ledger and counters).
     """
+    from seod_experiments.virtual_edge import VirtualEdge
     from seod_sim.scenario import Scenario, load_scenario
     from seod_sim.worlds import check_config, make_world
 
-    from seod.offload.virtual_edge import VirtualEdge
     from seod.runtime import build_loop
 
     world_spec = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)

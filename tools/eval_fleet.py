@@ -1,4 +1,4 @@
-"""seo-eval fleet: how many vehicles an edge carries — the virtual fleet of seod.offload.fleet_sim.
+"""seo-eval fleet: how many vehicles an edge carries — the virtual fleet of seod_experiments.fleet_sim.
 
 seo-eval fleet [--vehicles 1 8 64 256] [--edges 1 4] [--duration-s 10] [--drives 8] [--seed 0]
                [--backend serial|process|dask] [--workers N] [--scheduler tcp://127.0.0.1:8786]
@@ -21,18 +21,18 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from seod_experiments import fleet_sweep
 from seod_experiments.executors import Mapper, dask_map, default_workers, process_map
 from seod_tools import cli
 
 from seod.config import load_config
-from seod.offload import fleet_sim
 from seod.resources import portable_name
 
 
 def parser() -> argparse.ArgumentParser:
     p = cli.parser("seo-eval fleet", "Capacity of a fleet of edges in virtual time (SEO.md §7).")
     cli.add_config(p)
-    p.set_defaults(config=fleet_sim.FLEET_CONFIG)  # the fleet's vehicles drive the in-process simulator
+    p.set_defaults(config=fleet_sweep.FLEET_CONFIG)  # the fleet's vehicles drive the in-process simulator
     p.add_argument(
         "--vehicles",
         type=cli.positive_int,
@@ -65,8 +65,8 @@ def parser() -> argparse.ArgumentParser:
         default=default_workers(),
         help="worker processes",
     )
-    p.add_argument("--scheduler", default=None, help="Dask scheduler address (with --backend dask)")
-    p.add_argument("--out", type=Path, default=None, help="also write fleet_sweep.json and a plot here")
+    p.add_argument("--scheduler", default=None, help="Dask scheduler address, needed with --backend dask (default: none)")
+    p.add_argument("--out", type=Path, default=None, help="also write fleet_sweep.json and a plot here (default: none, print only)")
     p.add_argument("--json", action="store_true", help="print the rows as JSON (default: a table)")
     return p
 
@@ -133,7 +133,7 @@ def run_fleet(args: argparse.Namespace) -> int:
     load_config(args.config)  # fail early, with the config's own error
     start = time.perf_counter()
     try:
-        results = fleet_sim.sweep(
+        results = fleet_sweep.sweep(
             args.vehicles,
             args.edges,
             duration_s=args.duration_s,
