@@ -192,10 +192,11 @@ class CanConfig:
     """The CAN bus carrying radar object frames in and actuator commands out (SEO.md §8)."""
 
     interface: Literal["socketcan", "virtual", "remote"] = field(
-        default="virtual", metadata=meta(doc="socketcan (Linux), virtual (in-process), remote (python-can-remote hub)")
+        default="virtual", metadata=meta(doc="socketcan (Linux), virtual (in-process), remote (seod's CAN hub)")
     )
     channel: str = field(
-        default="seod", metadata=meta(doc="vcan0 / a virtual channel name / ws://127.0.0.1:PORT/ for remote")
+        default="seod",
+        metadata=meta(doc="vcan0 / a virtual channel name / remote: unix or tcp/127.0.0.1:PORT (0: any) for the hub"),
     )
     dbc: Path | None = field(default=None, metadata=meta(doc="default: config/seod.dbc"))
 
