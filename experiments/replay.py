@@ -22,7 +22,15 @@ from seod.clock import VirtualClock
 from seod.config import Config, DriverRef, load_config
 from seod.daemon import Seod
 from seod.detectors import OnnxDetector
-from seod.drivers import ActuatorCommand, DriverContext, DriverStatus, register
+from seod.drivers import (
+    ActuatorCommand,
+    DriverContext,
+    DriverKind,
+    DriverSpec,
+    DriverStatus,
+    NoOptions,
+    register,
+)
 from seod.energy import EnergyLedger
 from seod.runtime import build_drivers, build_loop
 
@@ -43,11 +51,11 @@ class CommandLog:
         pass
 
 
-def _command_log(_context: DriverContext) -> CommandLog:
+def _command_log(_context: DriverContext, _options: NoOptions) -> CommandLog:
     return CommandLog()
 
 
-register("replay_commands", _command_log)
+register("replay_commands", DriverSpec(DriverKind.MEMORY, NoOptions, _command_log))
 
 
 def replay_config(base: Config, recording: Path) -> Config:
@@ -68,6 +76,7 @@ def replay(recording: Path, out: Path, config: Config | Path | str) -> dict[str,
     listing where a damaged recording stopped)."""
     base = config if isinstance(config, Config) else load_config(config)
     reader = RecordingReader(recording)
+    _check_world(reader, base)
     frames = reader.read("radar").frames
     if not frames:
         raise ValueError(f"{recording}: no radar scans to replay")
@@ -92,3 +101,12 @@ def replay(recording: Path, out: Path, config: Config | Path | str) -> dict[str,
     if damage:
         summary["damage"] = sorted(str(d) for d in damage)
     return summary
+
+
+def _check_world(reader: RecordingReader, config: Config) -> None:
+    """A drive recorded in highway-env replays only with a config of its vehicle (ConfigError)."""
+    world = str(reader.meta().get("world", "sim"))
+    if world != "sim":
+        from seod_sim.worlds import check_config
+
+        check_config(world, config)

@@ -7,12 +7,12 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 from seod.clock import Clock
-from seod.config import Config, SafetyConfig
+from seod.config import Config, ConfigError, SafetyConfig
 from seod.controller import make_controller
 from seod.detectors import OnnxDetector
 from seod.drivers import (
@@ -23,7 +23,8 @@ from seod.drivers import (
     create_driver,
 )
 from seod.energy import EnergyLedger, WifiRadio
-from seod.loop import Obstacles, OffloadPort, SeoLoop, Shielded
+from seod.loop import SeoLoop
+from seod.loop_ports import Obstacles, OffloadPort, Shielded
 from seod.records import RoadGeometry
 from seod.safety.expiration import true_delta_max
 from seod.safety.filter import SafetyFilter
@@ -32,6 +33,9 @@ from seod.safety.road import RoadView, keeps_road
 from seod.safety.table import ExpirationTable, default_table
 
 log = logging.getLogger(__name__)
+
+# Makes the edge client of a loop from its ledger (radio energy is charged there) and its detectors.
+OffloadFactory = Callable[[EnergyLedger, Mapping[str, OnnxDetector]], OffloadPort]
 
 
 class TableSafety:
@@ -125,7 +129,7 @@ def build_loop(
     config: Config,
     clock: Clock,
     *,
-    offload_factory: Any = None,
+    offload_factory: OffloadFactory | None = None,
     oracle: bool = False,
     detectors: Mapping[str, OnnxDetector] | None = None,
     table: ExpirationTable | None = None,
@@ -148,7 +152,7 @@ def build_loop(
     )
 
 
-def zenoh_offload_factory(config: Config, clock: Clock, session: Any) -> Any:
+def zenoh_offload_factory(config: Config, clock: Clock, session: Any) -> OffloadFactory:
     """An OffloadClient over an open Zenoh session, for `build_loop(offload_factory=...)`."""
     from seod.offload.client import OffloadClient
 
@@ -191,7 +195,7 @@ class Drivers:
 def _create(name: str, role: str, context: DriverContext) -> Any:
     try:
         return create_driver(name, context)
-    except DriverError:
+    except (DriverError, ConfigError):  # a ConfigError names the file and the option's key itself
         raise
     except Exception as exc:  # a bus or session that cannot be opened: say which driver, for what
         raise DriverError(
@@ -210,13 +214,13 @@ def build_drivers(config: Config, clock: Clock, shared: dict[str, Any] | None = 
     radar = _create(critical[0].driver, critical[0].name, context.for_pipeline(critical[0]))
     sources = {p.name: _create(p.driver, p.name, context.for_pipeline(p)) for p in config.optimizable}
     actuator_context = DriverContext(
-        config, clock, None, dict(config.actuator.driver_options), context.shared
+        config, clock, None, dict(config.actuator.driver_options), context.shared, "actuator.driver_options"
     )
     actuator = _create(config.actuator.driver, "the actuators", actuator_context)
     truth = None
     if config.ground_truth is not None:
         truth_context = DriverContext(
-            config, clock, None, dict(config.ground_truth.driver_options), context.shared
+            config, clock, None, dict(config.ground_truth.driver_options), context.shared, "ground_truth.driver_options"
         )
         truth = _create(config.ground_truth.driver, "the ground truth", truth_context)
     for name, driver in [(critical[0].name, radar), *sources.items(), ("ground truth", truth)]:

@@ -1,9 +1,8 @@
 """seo-plant: the simulated vehicle as its own process — radar out / actuators in over CAN, camera,
 LiDAR and ground truth out over Zenoh, in real time. Stops on SIGTERM/SIGINT or after --duration-s.
 
-    export SEOD_CAN_HUB_TOKEN=$(python -c "import secrets; print(secrets.token_urlsafe(24))")
-    python -m seod_drivers.can_hub --port 54701 &     # or seod_drivers.can_hub.CanHub
-    seo-plant --scenario straight_2 --can-interface remote --can-channel ws://127.0.0.1:54701/ \
+    # the CAN hub: seod_drivers.can_hub.CanHub (or seo-run) writes DIR/plant.credential (0600)
+    SEOD_CAN_CREDENTIAL=DIR/plant.credential seo-plant --scenario straight_2 --can-interface remote \
               --zenoh-listen tls/127.0.0.1:7450 --duration-s 10
 
 Its Zenoh session is mutual TLS with the plant's certificate (`--id`, default: the roster's first
@@ -35,6 +34,13 @@ def parser() -> argparse.ArgumentParser:
         "--scenario", default=None, help="scenario file or name (default: the config's, else straight_0)"
     )
     p.add_argument("--seed", type=int, default=None, help="obstacle seed (default: the scenario's)")
+    p.add_argument(
+        "--world",
+        choices=("sim", "highway-env"),
+        default="sim",
+        help="sim: the project's simulator (default); highway-env: highway-env stepped at τ (the config's "
+        "safety parameters must be its vehicle's: config/highway_env.yaml)",
+    )
     p.add_argument("--vehicle", default=None, help="vehicle name in the Zenoh keys (default: the config's)")
     cli.add_tau(p)
     p.add_argument(
@@ -46,7 +52,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--can-channel",
         default=None,
-        help="vcan0, a virtual channel or ws://127.0.0.1:PORT/ (default: the config's)",
+        help="vcan0 or a virtual channel; remote: the hub named by $SEOD_CAN_CREDENTIAL (default: the config's)",
     )
     cli.add_zenoh(p, PLANT_CONFIG)
     p.add_argument(
@@ -81,7 +87,7 @@ def plant(args: argparse.Namespace) -> int:
     from seod_drivers.zenoh_frames import ZenohFramePublisher
     from seod_sim.plant import Plant
     from seod_sim.scenario import load_scenario
-    from seod_sim.world import Simulator
+    from seod_sim.worlds import check_config, make_world
 
     from seod.names import check_name
     from seod.offload.session import ZenohConfigError, node_security, open_session, roster_of
@@ -103,6 +109,8 @@ def plant(args: argparse.Namespace) -> int:
         dbc=config.can.dbc,
     )
     tau_s = (args.tau_ms or config.runtime.tau_ms) / 1000.0
+    world = make_world(args.world, scenario, seed=args.seed, tau_s=tau_s)
+    check_config(args.world, config, world.scenario)
     try:
         bus = open_bus(can_cfg)
     except Exception as exc:  # python-can raises several kinds (CanError, OSError, ValueError …)
@@ -119,7 +127,7 @@ def plant(args: argparse.Namespace) -> int:
         from seod_drivers.can_codec import CanCodec
 
         plant = Plant(
-            Simulator(scenario, seed=args.seed),
+            world,
             bus,
             publisher,
             MonotonicClock(),
@@ -135,7 +143,9 @@ def plant(args: argparse.Namespace) -> int:
         signal.signal(signal.SIGTERM, stop)
         signal.signal(signal.SIGINT, stop)
         print(
-            strict_json.dumps({"event": "ready", "scenario": scenario.name, "seed": plant.sim.seed}),
+            strict_json.dumps(
+                {"event": "ready", "scenario": scenario.name, "seed": plant.sim.seed, "world": args.world}
+            ),
             flush=True,
         )
         stats = plant.run(args.duration_s, args.exit_at_end)
