@@ -139,7 +139,8 @@ def test_no_module_spells_a_zenoh_key_outside_the_key_space() -> None:
     """The key scheme lives in seod/keyspace.py only (a grep: an f-string building `…/offload/…`,
     `…/edge/…`, `…/sensor/…` or `…/truth` anywhere else in the shipped code is a second spelling)."""
     found = subprocess.run(
-        ["git", "grep", "-nE", r"f\"\{[a-z_.]*prefix[a-z_.]*\}/", "--", "seod", "drivers", "sim", "tools"],
+        ["git", "grep", "-nE", r"f\"\{([a-z_.]*prefix[a-z_.]*|p)\}/[^\"]*(offload|edge|sensor|truth|health|alive)",
+         "--", "seod", "drivers", "sim", "tools", "experiments"],
         capture_output=True, text=True, check=False,
     )  # fmt: skip
     assert found.returncode in (0, 1), found.stderr
