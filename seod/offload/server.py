@@ -21,8 +21,7 @@ model against the key, tensor names/dtypes/shapes against the model's inputs, ex
 `service_ms` (emulation, e.g. the platform's T_N) makes each service last at least that long, so an
 edge on this machine has the capacity of the accelerator it stands for.
 
-Identity: seod.offload.edge_identity (a request on another vehicle's key is refused before any work).
-Admission: seod.offload.admission (the same rules as the virtual fleet's edges).
+Identity: seod.offload.edge_identity; admission: seod.offload.admission (the virtual fleet's edges' too).
 
 Fault injection (tests only; off unless asked for): `delay_ms` holds each reply back, `mode` replies
 garbage, error replies, or valid outputs tagged with the wrong window.
