@@ -4,12 +4,32 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test lint typecheck pytest bench models luts replay-ref screenshot wheel-check clean fuzz
+.PHONY: lock run test lint typecheck pytest bench models luts replay-ref screenshot wheel-check clean fuzz
 
-$(STAMP): pyproject.toml
+UV := $(BIN)/uv
+LOCK := lock/requirements.txt
+
+# Installs come from the lock (issue 20): every dependency pinned with its hashes, for every platform
+# and Python >= 3.11 (uv's universal resolution), then the project itself without dependencies. The wheel
+# keeps pyproject's ranges. uv is bootstrapped into the venv by pip from its own hashes (lock/uv.txt).
+$(UV): lock/uv.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/pip install --quiet --quiet --disable-pip-version-check -e '.[dev,eval]'
+	$(BIN)/pip install --quiet --disable-pip-version-check --no-deps --require-hashes -r lock/uv.txt
+	touch $(UV)
+
+$(STAMP): $(UV) $(LOCK) pyproject.toml
+	$(UV) pip sync --quiet --python $(BIN)/python --require-hashes $(LOCK)
+	$(UV) pip install --quiet --python $(BIN)/python --no-deps --no-build-isolation -e .
 	touch $(STAMP)
+
+# Refresh the lock from pyproject: the runtime dependencies and every extra but `train` (torch, for
+# `make models` only), plus lock/tools.in and uv itself. Needs the package index; review the diff.
+LOCK_EXTRAS = $(shell $(PYTHON) -c "import tomllib; x = tomllib.load(open('pyproject.toml', 'rb'))['project'].get('optional-dependencies', {}); print(' '.join('--extra ' + k for k in sorted(x) if k != 'train'))")
+LOCK_FLAGS := --universal --python-version 3.11 --fork-strategy fewest --generate-hashes --custom-compile-command 'make lock' --quiet
+lock: $(UV)
+	$(UV) pip compile $(LOCK_FLAGS) lock/uv.in -o lock/uv.txt
+	$(UV) pip compile $(LOCK_FLAGS) $(LOCK_EXTRAS) pyproject.toml lock/tools.in lock/uv.in -o $(LOCK)
+	! grep -qiE '^(torch|nvidia-)' $(LOCK) || { echo "make lock: torch in the lock"; exit 1; }
 
 # The main job: seo-edge, seo-plant and seod across processes on loopback, one 100 m drive in real time.
 run: $(STAMP)
