@@ -23,10 +23,10 @@ import numpy.typing as npt
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from seod_experiments.decisions import CONTINUOUS, CONTROL_TOLERANCE, compare, read_decisions
 from seod_tools import replay as replay_cli
 
 from seod import controller as controller_module
-from seod.decisions import CONTINUOUS, CONTROL_TOLERANCE, compare, read_decisions
 from seod.inference import OnnxRunner
 from seod.scheduler import Decision
 
