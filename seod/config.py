@@ -36,6 +36,18 @@ class ConfigError(ValueError):
         tail = "" if got is dataclasses.MISSING else f", got {_show(got)}"
         super().__init__(f"{self.file}: {self.key}: expected {expected}{tail}")
 
+    def __reduce__(self) -> tuple[Any, ...]:
+        # Picklable, so that it crosses a process pool (seo-eval's workers): the default pickles only
+        # the message and then calls __init__ with it alone, which fails in the parent (issue 20).
+        return (_rebuild_config_error, (type(self), self.file, self.key, self.expected, str(self)))
+
+
+def _rebuild_config_error(cls: type[ConfigError], file: str, key: str, expected: str, text: str) -> ConfigError:
+    error = cls.__new__(cls)
+    error.file, error.key, error.expected = file, key, expected
+    ValueError.__init__(error, text)
+    return error
+
 
 def _show(value: Any) -> str:
     text = repr(value)
@@ -582,9 +594,13 @@ def _load_with_base(path: Path, depth: int = 0) -> Any:
     if not isinstance(base_name, str) or "/" in base_name or depth > 8:
         raise ConfigError(path, "extends", "the name of a config file in the same directory", base_name)
     base = path.parent / base_name
-    if not base.exists() and (resources.config_dir() / base_name).is_file():
-        base = resources.config_dir() / base_name
-    if not base.is_file():
+    try:
+        if not base.exists() and (resources.config_dir() / base_name).is_file():
+            base = resources.config_dir() / base_name
+        found = base.is_file()
+    except (OSError, ValueError):  # found by make fuzz: a name too long for the file system (errno 36)
+        raise ConfigError(path, "extends", "a file name the file system accepts", base_name) from None
+    if not found:
         raise ConfigError(
             path, "extends", f"a config file beside it or a shipped one ({resources.config_dir()})", base_name
         )

@@ -4,6 +4,7 @@ and hypothesis properties for the decoders: any input is a counted, dropped inpu
 from __future__ import annotations
 
 import contextlib
+import json
 import random
 from pathlib import Path
 
@@ -116,3 +117,43 @@ def test_property_any_frames_decode_to_scans_or_counted_errors(frames: list[tupl
         )
         scan = decoder.feed(msg, 0.0)
         assert scan is None or scan.ego_speed_mps == scan.ego_speed_mps  # never NaN
+
+
+# --- regressions of the full `make fuzz` run (issue 20) -------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", ["a" * 300, "a" * 5000, "x\x00.yaml"])
+def test_an_extends_name_the_file_system_refuses_is_a_config_error(tmp_path: Path, name: str) -> None:
+    """make fuzz, config boundary: 39 of 10⁵ inputs crashed with OSError(36, 'File name too long')."""
+    from seod.config import ConfigError, load_config
+
+    path = tmp_path / "site.yaml"
+    path.write_text(f"extends: {json.dumps(name)}\n")
+    with pytest.raises(ConfigError, match=r"site\.yaml: extends: expected"):
+        load_config(path)
+
+
+def test_a_hang_is_the_input_s_own_time_not_the_time_it_waited_for_a_cpu() -> None:
+    """make fuzz runs at nice 19 on a shared machine, where an input may wait seconds for a CPU: the hang
+    timer subtracts that wait (the kernel's schedstat); an input blocked for HANG_S is still a hang."""
+    import time
+
+    from fuzz import boundaries
+
+    class Sleeper(boundaries.Boundary):
+        name = "sleeper"
+
+        def generate(self, rng: random.Random) -> float:
+            return 0.2
+
+        def feed(self, x: float) -> str:
+            time.sleep(x)
+            return "ok"
+
+    old = boundaries.HANG_S
+    try:
+        boundaries.HANG_S = 0.1  # _HangTimer reads it at start()
+        counts, _ = Sleeper().run(2, random.Random(0))
+    finally:
+        boundaries.HANG_S = old
+    assert counts == {"HANG": 2}  # blocked past HANG_S of its own (not waiting for a CPU): a hang

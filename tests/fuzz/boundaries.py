@@ -91,8 +91,33 @@ class Hang(Exception):
     pass
 
 
-def _on_alarm(_signum: int, _frame: Any) -> None:
-    raise Hang()
+def _waited_s() -> float:
+    """Seconds this thread has spent runnable but not running (Linux schedstat); 0 where unknown."""
+    try:
+        with open("/proc/thread-self/schedstat") as f:
+            return int(f.read().split()[1]) / 1e9
+    except (OSError, ValueError, IndexError):
+        return 0.0
+
+
+class _HangTimer:
+    """HANG_S of an input's own time: wall time minus the time the scheduler kept this thread waiting
+    for a CPU. `make fuzz` runs at low priority beside other work (nice 19 on 2 shared cores), where an
+    input may get no CPU for seconds: starvation is not a hang. Past STARVED_MAX_S of wall time it is a
+    hang whatever the scheduler did."""
+
+    STARVED_MAX_S = 12 * HANG_S
+
+    def start(self) -> None:
+        self.t0, self.w0 = time.monotonic(), _waited_s()
+        signal.setitimer(signal.ITIMER_REAL, HANG_S)
+
+    def on_alarm(self, _signum: int, _frame: Any) -> None:
+        wall = time.monotonic() - self.t0
+        own = wall - (_waited_s() - self.w0)
+        if own >= HANG_S * 0.98 or wall >= self.STARVED_MAX_S:
+            raise Hang()
+        signal.setitimer(signal.ITIMER_REAL, max(0.05, HANG_S - own))
 
 
 def mutate_bytes(rng: random.Random, data: bytes, rounds: int | None = None) -> bytes:
@@ -231,11 +256,12 @@ class Boundary:
         """Feed n inputs; outcome counts and one example (repr) of each crash kind."""
         counts: Counter[str] = Counter()
         examples: dict[str, str] = {}
-        previous = signal.signal(signal.SIGALRM, _on_alarm)
+        timer = _HangTimer()
+        previous = signal.signal(signal.SIGALRM, timer.on_alarm)
         try:
             for i in range(n):
                 x = self.generate(rng)
-                signal.setitimer(signal.ITIMER_REAL, HANG_S)
+                timer.start()
                 try:
                     outcome = self.feed(x)
                 except Hang:
@@ -614,7 +640,9 @@ class OffloadEdge(Boundary):
 
         paths, self.feeds, _ = _offload_seeds()
         vehicle = security(workdir, "vehicle", "fz")  # (also creates the PKI the edge process uses)
-        self.edge = EdgeProcess(paths, extra_args=["-qq", "--vehicle-quota", "64"]).start()
+        self.edge = EdgeProcess(
+            paths, extra_args=["-qq", "--vehicle-quota", "64"], startup_timeout_s=180.0
+        ).start()  # at nice 19 on a busy machine the start-up (onnxruntime, TLS) can take a minute
         self.session = open_session(VEHICLE_ZENOH, connect=[self.edge.endpoint], security=vehicle)
         self.edge.wait_reachable(self.session)
         self.seeds = [
