@@ -32,14 +32,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
+from seod_experiments import executors
 from seod_experiments.closed_loop import OUTCOMES, Outcome, simulate
 
-from seod.config import Config, Optimization, SafetyConfig, check_window
+from seod.config import Config, ConfigError, Optimization, SafetyConfig, check_window
 from seod.detectors import OnnxDetector
 from seod.energy import EnergyLedger, ModelEnergy
 from seod.resources import portable_name
 from seod.runtime import build_detectors
-from seod.safety.table import ExpirationTable, default_table
+from seod.safety.table import ExpirationTable, LutError, default_table
 from seod.scheduler import ModelSpec, Scheduler
 
 Control = Literal["filtered", "unfiltered"]
@@ -67,6 +68,12 @@ class RunSpec:
     @property
     def cell(self) -> Cell:
         return (self.tau_ms, self.control, self.obstacles, self.method, self.expiration)
+
+    def __str__(self) -> str:
+        return (
+            f"drive τ = {self.tau_ms:g} ms, {self.control}, {self.obstacles} obstacles, {self.method}, "
+            f"{self.expiration}, seed {self.seed}"
+        )
 
 
 @dataclass
@@ -220,36 +227,10 @@ class RunJob:
         return run_one(spec, self.base)
 
 
-def serial_map(fn: Job, specs: list[RunSpec]) -> Iterable[RunResult]:
-    return map(fn, specs)
-
-
-def process_map(workers: int) -> Mapper:
-    def mapper(fn: Job, specs: list[RunSpec]) -> Iterable[RunResult]:
-        import multiprocessing
-
-        ctx = multiprocessing.get_context("fork")
-        with ctx.Pool(workers) as pool:
-            yield from pool.imap(fn, specs, chunksize=1)
-
-    return mapper
-
-
-def dask_map(scheduler: str) -> Mapper:
-    """Runs on a Dask distributed cluster at `scheduler` (e.g. tcp://127.0.0.1:8786)."""
-
-    def mapper(fn: Job, specs: list[RunSpec]) -> Iterable[RunResult]:
-        from distributed import Client, as_completed
-
-        with Client(scheduler) as client:  # type: ignore[no-untyped-call]
-            futures = client.map(fn, specs, pure=False)
-            order = {f.key: i for i, f in enumerate(futures)}
-            done: dict[int, RunResult] = {}
-            for future in as_completed(futures):  # type: ignore[no-untyped-call]
-                done[order[future.key]] = future.result()
-            yield from (done[i] for i in range(len(specs)))
-
-    return mapper
+# Where the drives run (seod_experiments.executors): a failing or hanging drive stops the run with its error.
+serial_map = executors.serial_map
+process_map = executors.process_map
+dask_map = executors.dask_map
 
 
 def run_protocol(
@@ -257,10 +238,14 @@ def run_protocol(
     base: Config,
     mapper: Mapper = serial_map,
     progress: Callable[[int], None] | None = None,
+    timeout_s: float | None = executors.TIMEOUT_S,
 ) -> list[RunResult]:
-    """Every drive of the protocol on `base`, in cell and seed order. None is dropped or replaced."""
+    """Every drive of the protocol on `base`, in cell and seed order. None is dropped or replaced: the
+    first drive that raises or runs past `timeout_s` stops the run (executors.TaskFailed; `usage` for a
+    config error)."""
+    job = executors.Guarded(RunJob(base), timeout_s, (ConfigError, LutError))
     results: list[RunResult] = []
-    for result in mapper(RunJob(base), protocol.specs()):
+    for result in mapper(job, protocol.specs()):
         results.append(result)
         if progress is not None:
             progress(1)

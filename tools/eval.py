@@ -13,9 +13,11 @@ import argparse
 import dataclasses
 import sys
 import time
+from collections.abc import Callable, Iterable
 from pathlib import Path
 
 from seod_experiments import evaluation as ev
+from seod_experiments import executors
 from seod_experiments.closed_loop import OUTCOMES
 from seod_tools import cli
 from tqdm import tqdm
@@ -71,13 +73,25 @@ def _protocol_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--tau-ms", type=cli.positive_float, nargs="+", default=list(ev.TAUS_MS), help="tick periods τ (ms)"
     )
-    p.add_argument("--seed", type=int, default=0, help="first seed; every cell runs the same seeds")
+    p.add_argument(
+        "--seed", type=_non_negative_int, default=0, help="first seed (>= 0); every cell runs the same seeds"
+    )
     p.add_argument(
         "--backend", choices=("process", "dask", "serial"), default="process", help="where drives run"
     )
     p.add_argument("--workers", type=cli.positive_int, default=ev.default_workers(), help="worker processes")
     p.add_argument("--scheduler", default=None, help="Dask scheduler address (with --backend dask)")
+    _add_timeout(p)
     return p
+
+
+def _add_timeout(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--drive-timeout-s",
+        type=cli.positive_float,
+        default=executors.TIMEOUT_S,
+        help=f"a drive without a result after this long stops the run, exit 1 (default {executors.TIMEOUT_S:g})",
+    )
 
 
 def _sensor_parser() -> argparse.ArgumentParser:
@@ -90,19 +104,42 @@ def _sensor_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--runs", type=cli.positive_int, default=None, help="also average over this many filtered gating runs"
     )
-    p.add_argument("--seed", type=int, default=0, help="first seed of those runs")
+    p.add_argument("--seed", type=_non_negative_int, default=0, help="first seed (>= 0) of those runs")
     p.add_argument("--json", action="store_true", help="print strict JSON (default: a table)")
+    _add_timeout(p)
     return p
 
 
 def _mapper(args: argparse.Namespace) -> ev.Mapper:
+    watchdog_s = args.drive_timeout_s + executors.GRACE_S
     if args.backend == "dask":
         if not args.scheduler:
-            raise cli.UsageError("--backend dask needs --scheduler ADDR")
-        return ev.dask_map(args.scheduler)
+            raise cli.UsageError("argument --backend: dask needs --scheduler ADDR")
+        return ev.dask_map(args.scheduler, watchdog_s)
+    if args.scheduler:
+        raise cli.UsageError(f"argument --scheduler: only with --backend dask (not {args.backend})")
     if args.backend == "process" and args.workers > 1:
-        return ev.process_map(args.workers)
+        return ev.process_map(args.workers, watchdog_s)
     return ev.serial_map
+
+
+def _drives(
+    protocol: ev.Protocol,
+    base: Config,
+    mapper: ev.Mapper,
+    timeout_s: float,
+    progress: Callable[[int], None] | None = None,
+) -> list[ev.RunResult]:
+    """The protocol's drives; a drive that fails stops the run: its config error is the user's (exit 2),
+    anything else, a timeout included, fails the job (exit 1)."""
+    try:
+        return ev.run_protocol(protocol, base, mapper, progress, timeout_s)
+    except executors.BackendUnavailable as exc:
+        raise cli.UsageError(str(exc)) from None
+    except executors.TaskFailed as exc:
+        if exc.usage:
+            raise cli.UsageError(str(exc)) from None
+        raise cli.JobFailed(f"{exc} (the run stops at the first failed drive)") from None
 
 
 def run_protocol(args: argparse.Namespace) -> int:
@@ -117,9 +154,12 @@ def run_protocol(args: argparse.Namespace) -> int:
         seed=args.seed,
     )
     check_cells(base, protocol)
+    mapper = _mapper(args)
+    if args.out.exists() and not args.out.is_dir():
+        raise cli.UsageError(f"argument --out: {args.out} exists and is not a directory")
     start = time.perf_counter()
     with tqdm(total=len(protocol.specs()), desc="seo-eval", unit="run", file=sys.stderr) as bar:
-        results = ev.run_protocol(protocol, base, _mapper(args), bar.update)
+        results = _drives(protocol, base, mapper, args.drive_timeout_s, bar.update)
     wall = time.perf_counter() - start
     cells = ev.summarise(results)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -137,10 +177,31 @@ def run_protocol(args: argparse.Namespace) -> int:
 
 
 def check_cells(base: Config, protocol: ev.Protocol) -> None:
-    """Fail before the first drive if a cell's variant of the config is not usable (e.g. its table)."""
+    """Fail before the first drive if a cell's variant of the config is not usable (e.g. its table) or an
+    obstacle count has no scenario."""
+    check_obstacles(protocol.obstacles)
     for cell in protocol.cells():
         spec = ev.RunSpec(*cell, seed=protocol.seed)  # type: ignore[arg-type]
         ev.check_variant(ev.variant(base, spec))
+
+
+def check_obstacles(counts: Iterable[int]) -> None:
+    """Every obstacle count names a scenario straight_N (seod_sim.scenario), checked before any drive."""
+    from seod_sim.scenario import SCENARIO_DIR, load_scenario
+
+    from seod.config import ConfigError
+
+    shipped = sorted(
+        int(p.stem.split("_")[1]) for p in SCENARIO_DIR.glob("straight_*.yaml") if p.stem[9:].isdigit()
+    )
+    for n in sorted(set(counts)):
+        try:
+            load_scenario(f"straight_{n}")
+        except ConfigError as exc:
+            available = ", ".join(str(k) for k in shipped)
+            raise cli.UsageError(
+                f"argument --obstacles: no scenario for {n} obstacles ({exc}); available: {available}"
+            ) from None
 
 
 def run_sensor_gating(args: argparse.Namespace) -> int:
@@ -157,7 +218,9 @@ def run_sensor_gating(args: argparse.Namespace) -> int:
             runs=args.runs,
             seed=args.seed,
         )
-        results = ev.run_protocol(protocol, load_config(args.config), ev.process_map(ev.default_workers()))
+        check_obstacles(protocol.obstacles)
+        mapper = ev.process_map(ev.default_workers(), args.drive_timeout_s + executors.GRACE_S)
+        results = _drives(protocol, load_config(args.config), mapper, args.drive_timeout_s)
         run_windows = [d for r in results for d in r.window_delta_max]
     rows = ev.sensor_gating_table(config, args.window, run_windows)
     if args.json:
