@@ -20,6 +20,7 @@ import argparse
 import logging
 import math
 import os
+import re
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -115,6 +116,27 @@ def positive_int(text: str) -> int:
     return value
 
 
+def non_negative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
+    return value
+
+
+def zenoh_endpoint(text: str) -> str:
+    """PROTOCOL/ADDRESS:PORT, checked here rather than by Zenoh (whose errors name its Rust sources)."""
+    from seod.endpoints import EndpointError, parse_locator
+
+    try:
+        parse_locator(text)
+    except EndpointError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
 def existing_file(text: str) -> Path:
     path = Path(text).expanduser()
     if not path.is_file():
@@ -164,6 +186,7 @@ def add_zenoh(p: argparse.ArgumentParser, default: Path) -> None:
     p.add_argument(
         "--zenoh-listen",
         action="append",
+        type=zenoh_endpoint,
         metavar="ENDPOINT",
         help="listen here instead of the config's endpoints (repeatable), e.g. tcp/127.0.0.1:7450",
     )
@@ -174,8 +197,12 @@ def setup_logging(verbose: int = 0, quiet: int = 0) -> None:
     logging.basicConfig(level=level, format=LOG_FORMAT, stream=sys.stderr, force=True)
 
 
+_RUST_SOURCE = re.compile(r" at /\S+?\.rs:\d+(:\d+)?\.?")
+
+
 def fail(prog: str, message: str) -> None:
-    print(f"{prog}: error: {message}", file=sys.stderr)
+    # Zenoh's errors carry the Rust source location of their origin: of no use to a user (issue 20).
+    print(f"{prog}: error: {_RUST_SOURCE.sub('', message)}", file=sys.stderr)
 
 
 def run(

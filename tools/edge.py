@@ -63,6 +63,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--zenoh-listen",
         action="append",
+        type=cli.zenoh_endpoint,
         metavar="ENDPOINT",
         help="listen here (repeatable), e.g. tls/127.0.0.1:7447",
     )

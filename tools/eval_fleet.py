@@ -54,7 +54,7 @@ def parser() -> argparse.ArgumentParser:
         default=8,
         help="closed-loop drives the vehicles replay (default 8)",
     )
-    p.add_argument("--seed", type=int, default=0, help="first seed")
+    p.add_argument("--seed", type=cli.non_negative_int, default=0, help="first seed")
     p.add_argument(
         "--backend",
         choices=("serial", "process", "dask"),

@@ -65,7 +65,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--kill-edge", action="append", default=[], metavar="ID@SECONDS", help="SIGKILL an edge then (repeatable)"
     )
-    p.add_argument("--seed", type=int, default=0, help="vehicle i drives scenario seed SEED + i (default 0)")
+    p.add_argument("--seed", type=cli.non_negative_int, default=0, help="vehicle i drives scenario seed SEED + i (default 0)")
     p.add_argument(
         "--service-ms", type=cli.positive_float, default=None, help="edge service time (default: the platform's T_N)"
     )

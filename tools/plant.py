@@ -34,7 +34,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--scenario", default=None, help="scenario file or name (default: the config's, else straight_0)"
     )
-    p.add_argument("--seed", type=int, default=None, help="obstacle seed (default: the scenario's)")
+    p.add_argument("--seed", type=cli.non_negative_int, default=None, help="obstacle seed (default: the scenario's)")
     p.add_argument("--vehicle", default=None, help="vehicle name in the Zenoh keys (default: the config's)")
     cli.add_tau(p)
     p.add_argument(

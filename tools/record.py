@@ -49,7 +49,7 @@ def parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--out", required=True, type=Path, help="output directory (new or empty)")
     p.add_argument("--force", action="store_true", help="--out may hold files: they are replaced")
-    p.add_argument("--seed", type=int, default=None, help="obstacle seed (default: the scenario's)")
+    p.add_argument("--seed", type=cli.non_negative_int, default=None, help="obstacle seed (default: the scenario's)")
     p.add_argument("--tau-ms", type=cli.positive_float, default=20.0, help="control tick τ (default 20 ms)")
     cli.add_duration(p, "longest drive (s of simulated time; default 60)")
     p.set_defaults(duration_s=60.0)

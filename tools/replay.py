@@ -6,7 +6,8 @@ The replay itself is `seod_experiments.replay`. The decision log goes to --out (
 current directory, never into the recording) and never over an existing file without --force. With
 --ref the log is compared with a reference, ignoring timing fields (like openpilot's process replay):
 any difference is printed and the exit code is 1. A damaged recording replays up to the damage, says
-where, and exits 3.
+where, and exits 3; so does a recording whose meta.yaml is missing or damaged (the drive itself
+replays from can.log and sensors.mcap).
 """
 
 from __future__ import annotations
@@ -34,6 +35,20 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
+def meta_problem(recording: Path) -> str | None:
+    """What is wrong with the recording's meta.yaml (missing, not YAML, not a seod recording), or None."""
+    from seod_drivers.recording import META, RecordingError, RecordingReader
+
+    try:
+        meta = RecordingReader(recording).meta()
+    except RecordingError as exc:
+        return str(exc)
+    expected = "seod-recording/1"
+    if meta.get("format") != expected:
+        return f"{recording / META}: format: expected {expected!r}, got {meta.get('format')!r}"
+    return None
+
+
 def run_replay(args: argparse.Namespace) -> int:
     out: Path = args.out
     if out.exists() and not args.force:
@@ -45,6 +60,10 @@ def run_replay(args: argparse.Namespace) -> int:
     damage = list(summary.get("damage", []))
     for problem in damage:
         print(f"seo-replay: damaged recording, replayed up to it: {problem}", file=sys.stderr)
+    meta = meta_problem(args.recording)
+    if meta is not None:  # the drive replays from can.log and sensors.mcap; its description is damaged
+        print(f"seo-replay: damaged recording (replayed from can.log and sensors.mcap): {meta}", file=sys.stderr)
+        damage.append(meta)
     print(
         f"replayed {summary['ticks']} ticks, combined gain {summary['gain']['combined']:.1%}; decisions: {out}"
     )

@@ -76,6 +76,16 @@ def wait_ready(sock: socket.socket, proc_alive: object, timeout_s: float) -> Non
     raise TimeoutError(f"seod did not report READY within {timeout_s:g} s")
 
 
+def child_error(log_path: Path) -> str | None:
+    """The last `PROG: error: …` line a child wrote to its log (the cause of its exit), if any."""
+    try:
+        lines = log_path.read_text(encoding="utf-8", errors="replace").splitlines()
+    except OSError:
+        return None
+    errors = [line.split(": error: ", 1)[1] for line in lines if ": error: " in line]
+    return errors[-1] if errors else None
+
+
 def parser() -> argparse.ArgumentParser:
     p = cli.parser("seo-run", __doc__.split("\n\n")[0])
     cli.add_config(p)
@@ -84,7 +94,7 @@ def parser() -> argparse.ArgumentParser:
     )
     cli.add_duration(p, "safety net for the whole drive (s; default 40)")
     p.set_defaults(duration_s=40.0)
-    p.add_argument("--seed", type=int, default=None, help="scenario seed for the plant")
+    p.add_argument("--seed", type=cli.non_negative_int, default=None, help="scenario seed for the plant")
     return p
 
 
@@ -135,8 +145,15 @@ def run_main_job(args: argparse.Namespace) -> int:
             )  # fmt: skip
             try:
                 wait_ready(notify, lambda: seod.poll() is None, timeout_s=60.0)
-            except (RuntimeError, TimeoutError) as exc:  # seod died or hung at start-up: its log says why
-                raise cli.JobFailed(f"{exc}; see {args.out / 'logs' / 'seod.log'}") from None
+            except (RuntimeError, TimeoutError) as exc:  # seod died or hung at start-up: relay why
+                log_path = args.out / "logs" / "seod.log"
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    seod.wait(5)
+                cause = child_error(log_path)
+                message = f"{exc}: {cause} (see {log_path})" if cause else f"{exc}; see {log_path}"
+                if seod.returncode == cli.EXIT_USAGE:  # its config, a bus or session it cannot open
+                    raise cli.UsageError(message) from None
+                raise cli.JobFailed(message) from None
             notify.close()  # nothing reads it from now on; seod drops further messages
             plant_args = [
                 bin_path("seo-plant"),
