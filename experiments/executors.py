@@ -11,7 +11,7 @@ and how none of them can hang the run (issue 20).
   in C code, a worker killed by the OOM killer, a Dask worker that went away).
 * A Dask scheduler that does not answer is refused after `CONNECT_TIMEOUT_S`, before any job.
 
-The order of results is the order of completion; callers sort (seo-eval sorts by cell and seed).
+Results come in the order of the items (a failure stops the run at once, whatever its place).
 """
 
 from __future__ import annotations
@@ -94,8 +94,11 @@ def serial_map(fn: Callable[[T], R], items: list[T]) -> Iterable[R]:
 
 
 def _watch(done: queue.Queue[tuple[int, Any, bool]], items: list[Any], watchdog_s: float) -> Iterator[Any]:
-    """Results as they arrive on `done` ((index, result or exception, ok)); the first failure raises."""
+    """The results in the order of `items`, from `done` ((index, result or exception, ok)) as they arrive;
+    the first failure raises at once, whatever its place."""
     pending = set(range(len(items)))
+    ready: dict[int, Any] = {}
+    following = 0
     while pending:
         try:
             i, value, ok = done.get(timeout=watchdog_s)
@@ -110,7 +113,10 @@ def _watch(done: queue.Queue[tuple[int, Any, bool]], items: list[Any], watchdog_
             if isinstance(value, TaskFailed):
                 raise value
             raise TaskFailed(str(items[i]), type(value).__name__, str(value))
-        yield value
+        ready[i] = value
+        while following in ready:
+            yield ready.pop(following)
+            following += 1
 
 
 def _put(done: queue.Queue[tuple[int, Any, bool]], i: int, ok: bool, value: Any) -> None:

@@ -22,6 +22,7 @@ from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
+from seod_experiments import executors
 from seod_tools import cli
 
 from seod.config import load_config
@@ -74,38 +75,23 @@ def parser() -> argparse.ArgumentParser:
 
 
 def _process_map(workers: int) -> Mapper:
-    def mapper(fn: Callable[[Any], Any], items: list[Any]) -> Iterable[Any]:
-        import multiprocessing
-
-        with multiprocessing.get_context("fork").Pool(workers) as pool:
-            yield from pool.imap(fn, items, chunksize=1)
-
-    return mapper
+    """seod_experiments.executors: a failing cell stops the sweep with its error (issue 20)."""
+    inner = executors.process_map(workers)
+    return lambda fn, items: inner(executors.Guarded(fn, None), items)
 
 
 def _dask_map(workers: int, scheduler: str | None) -> Mapper:
     def mapper(fn: Callable[[Any], Any], items: list[Any]) -> Iterable[Any]:
-        from distributed import Client, LocalCluster
+        from distributed import LocalCluster
 
+        job = executors.Guarded(fn, None)
         if scheduler is not None:
-            client = Client(scheduler)  # type: ignore[no-untyped-call]
-            cluster = None
-        else:  # loopback only, no dashboard listener
-            cluster = LocalCluster(  # type: ignore[no-untyped-call]
-                n_workers=workers,
-                threads_per_worker=1,
-                host="127.0.0.1",
-                dashboard_address=None,
-                processes=True,
-            )
-            client = Client(cluster)  # type: ignore[no-untyped-call]
-        try:
-            futures = client.map(fn, items, pure=False)
-            yield from client.gather(futures)  # type: ignore[no-untyped-call]
-        finally:
-            client.close()  # type: ignore[no-untyped-call]
-            if cluster is not None:
-                cluster.close()
+            yield from executors.dask_map(scheduler)(job, items)
+            return
+        with LocalCluster(  # type: ignore[no-untyped-call]
+            n_workers=workers, threads_per_worker=1, host="127.0.0.1", dashboard_address=None, processes=True
+        ) as cluster:  # loopback only, no dashboard listener
+            yield from executors.dask_map(cluster.scheduler_address)(job, items)
 
     return mapper
 
@@ -184,6 +170,12 @@ def run_fleet(args: argparse.Namespace) -> int:
     except ValueError as exc:  # a config the fleet cannot drive
         print(f"seo-eval fleet: {exc}", file=sys.stderr)
         return 2
+    except executors.BackendUnavailable as exc:
+        raise cli.UsageError(str(exc)) from None
+    except executors.TaskFailed as exc:  # a cell that raised in a worker
+        if exc.usage or exc.error_type in ("ConfigError", "ValueError"):
+            raise cli.UsageError(str(exc)) from None
+        raise cli.JobFailed(str(exc)) from None
     wall = time.perf_counter() - start
     rows = [r.row() for r in results]
     if args.out is not None:
