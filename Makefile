@@ -53,6 +53,8 @@ bench: $(STAMP)
 luts: $(STAMP)
 	$(BIN)/seo-lut build --config config/default.yaml --method path --out models/luts/path.npz --force
 	$(BIN)/seo-lut build --config config/default.yaml --method lipschitz --out models/luts/lipschitz.npz --force
+	$(BIN)/seo-lut build --config config/highway_env.yaml --method path --out models/luts/highway_path.npz --force
+	$(BIN)/seo-lut build --config config/highway_env.yaml --method lipschitz --out models/luts/highway_lipschitz.npz --force
 
 # The project's own ONNX models (detectors, neural policy), trained on simulator data with torch (CPU,
 # the `train` extra; ~10 min on 2 cores). The .onnx files and their cards are committed.
@@ -73,7 +75,7 @@ replay-ref: $(STAMP)
 # Debian's chromium (apt-get install chromium) — see tools/viewer_screenshot.py.
 screenshot: $(STAMP)
 	mkdir -p out
-	$(BIN)/seod --config config/inprocess.yaml --no-offload --rrd out/screenshot.rrd --summary-json out/screenshot.json
+	$(BIN)/seod --config config/inprocess.yaml --no-offload --rrd out/screenshot.rrd --summary-json out/screenshot.json --force
 	$(BIN)/python -m seod_tools.viewer_screenshot out/screenshot.rrd --out docs/viewer.png
 
 # The product as a user gets it: build the wheel, install it into a fresh venv, run the commands from

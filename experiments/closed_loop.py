@@ -28,7 +28,8 @@ from seod.clock import VirtualClock
 from seod.config import Config
 from seod.drivers import ActuatorCommand, Frame, GroundTruth, RadarScan
 from seod.energy import EnergyLedger
-from seod.loop import ControllerPort, SeoLoop
+from seod.loop import SeoLoop
+from seod.loop_ports import ControllerPort
 from seod.records import TickRecord
 from seod.safety.model import barrier
 from seod.safety.table import ExpirationTable
@@ -165,6 +166,10 @@ class DriveResult:
     interventions: int  # ticks on which Ψ changed π's steering
     braking_ticks: int  # ticks on which the braking fallback was applied
     summary: dict[str, Any] = field(default_factory=dict)  # SeoLoop.summary()
+    # highway-env: our simulator's geometric verdict on the same drive (`outcome` is highway-env's),
+    # and the commands its ContinuousAction clipped, by kind. Empty in `sim`.
+    own_verdict: dict[str, bool] = field(default_factory=dict)
+    clipped: dict[str, int] = field(default_factory=dict)
 
 
 TickObserver = Callable[[SeoLoop, TickPlan, TickRecord, GroundTruth], None]
@@ -256,25 +261,28 @@ def simulate(
     controller: Callable[[ControllerPort], ControllerPort] | None = None,
     observers: Sequence[TickObserver] = (),
     max_time_s: float = 30.0,
+    world: str = "sim",
 ) -> tuple[DriveResult, SeoLoop]:
     """One drive of the simulator (`seod_sim`) on `scenario` (a Scenario or a scenario name/path) and
     `seed`, by the loop built from `config` — its τ, periods, Ω, filter, table, max_window, platform.
+    `world`: "sim" or "highway-env" (`seod_sim.worlds`; the config must fit its vehicle).
 
     The radar scans at the critical pipeline's period. `offload`: the optimizable models with
     `optimization: offload` offload to the virtual edge (seeded channel model; else they are gated).
     `controller` wraps π (e.g. steering perturbations, recording what π saw). Returns the drive's
     result and the loop (its ledger and counters).
     """
+    from seod_experiments.virtual_edge import VirtualEdge
     from seod_sim.scenario import Scenario, load_scenario
-    from seod_sim.world import Simulator
+    from seod_sim.worlds import check_config, make_world
 
-    from seod.offload.virtual_edge import VirtualEdge
     from seod.runtime import build_loop
 
     world_spec = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     radar_ms = config.critical[0].period_ms if config.critical else config.runtime.tau_ms
     world_spec = dataclasses.replace(world_spec, radar=dataclasses.replace(world_spec.radar, period_ms=radar_ms))
-    sim = Simulator(world_spec, seed=seed, sensors=("radar",))
+    sim = make_world(world, world_spec, seed=seed, sensors=("radar",), tau_s=config.runtime.tau_s)
+    check_config(world, config, world_spec)
     clock = VirtualClock()
 
     def edge(ledger: EnergyLedger, dets: Mapping[str, Any]) -> VirtualEdge:
@@ -291,4 +299,6 @@ def simulate(
     if controller is not None:
         loop.controller = controller(loop.controller)
     result = ClosedLoop(loop, sim, clock, max_time_s=max_time_s, observers=observers).run()
+    result.own_verdict = dict(getattr(sim, "own_verdict", {}))
+    result.clipped = dict(getattr(getattr(sim, "actions", None), "clipped", {}))
     return result, loop

@@ -1,5 +1,6 @@
-"""Where many independent jobs (seo-eval's drives) run — serially, on a process pool, on a Dask cluster —
-and how none of them can hang the run (issue 20).
+"""Where independent jobs run — serially, on a process pool, on Dask — for `seo-eval` and `seo-eval fleet`,
+and how none of them can hang the run (issue 20). A `Mapper` takes a picklable function and its inputs
+and yields the results in input order, so a sweep's results do not depend on where it ran.
 
 * Every job runs inside `Guarded`: whatever it raises comes back as a `TaskFailed`, which always pickles
   (its arguments are strings), so a process pool or Dask can hand it to the parent. (An exception whose
@@ -11,22 +12,32 @@ and how none of them can hang the run (issue 20).
   in C code, a worker killed by the OOM killer, a Dask worker that went away).
 * A Dask scheduler that does not answer is refused after `CONNECT_TIMEOUT_S`, before any job.
 
-Results come in the order of the items (a failure stops the run at once, whatever its place).
+A failure stops the run at once, whatever its place among the items.
 """
 
 from __future__ import annotations
 
 import functools
+import os
 import queue
 import signal
 import threading
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
-from typing import Any, Generic, TypeVar
+from typing import Any, Generic, Protocol, TypeVar
 
+A = TypeVar("A")
 T = TypeVar("T")
 R = TypeVar("R")
-Mapper = Callable[[Callable[[T], R], list[T]], Iterable[R]]
+
+
+class Mapper(Protocol):
+    def __call__(self, fn: Callable[[A], R], items: list[A], /) -> Iterable[R]: ...
+
+
+def default_workers() -> int:
+    return max(1, min(len(os.sched_getaffinity(0)), 8))
+
 
 TIMEOUT_S = 300.0  # one drive takes ~0.2 CPU-s; 300 s is a drive that will not end
 GRACE_S = 30.0  # the parent's watchdog waits this much longer than a job's own timeout
@@ -89,7 +100,7 @@ class Guarded(Generic[T, R]):
                 signal.signal(signal.SIGALRM, previous)
 
 
-def serial_map(fn: Callable[[T], R], items: list[T]) -> Iterable[R]:
+def serial_map(fn: Callable[[A], R], items: list[A], /) -> Iterable[R]:
     return map(fn, items)
 
 
@@ -123,10 +134,11 @@ def _put(done: queue.Queue[tuple[int, Any, bool]], i: int, ok: bool, value: Any)
     done.put((i, value, ok))
 
 
-def process_map(workers: int, watchdog_s: float = TIMEOUT_S + GRACE_S) -> Mapper[Any, Any]:
-    """A fork pool of `workers` processes; terminated (running jobs killed) when the run stops."""
+def process_map(workers: int, watchdog_s: float = TIMEOUT_S + GRACE_S) -> Mapper:
+    """A pool of `workers` forked processes (each keeps its own caches, e.g. the detectors); terminated
+    (running jobs killed) when the run stops."""
 
-    def mapper(fn: Callable[[Any], Any], items: list[Any]) -> Iterator[Any]:
+    def mapper(fn: Callable[[Any], Any], items: list[Any], /) -> Iterator[Any]:
         import multiprocessing
 
         done: queue.Queue[tuple[int, Any, bool]] = queue.Queue()
@@ -148,13 +160,36 @@ def process_map(workers: int, watchdog_s: float = TIMEOUT_S + GRACE_S) -> Mapper
 
 
 def dask_map(
-    scheduler: str, watchdog_s: float = TIMEOUT_S + GRACE_S, connect_timeout_s: float = CONNECT_TIMEOUT_S
-) -> Mapper[Any, Any]:
-    """Jobs on the Dask cluster at `scheduler` (e.g. tcp://127.0.0.1:8786); the rest is cancelled when
-    one fails."""
+    scheduler: str | None,
+    workers: int = 1,
+    watchdog_s: float = TIMEOUT_S + GRACE_S,
+    connect_timeout_s: float = CONNECT_TIMEOUT_S,
+) -> Mapper:
+    """A Dask distributed cluster: the one at `scheduler` (e.g. tcp://127.0.0.1:8786; refused after
+    `connect_timeout_s` if it does not answer), else a local one of `workers` processes on 127.0.0.1 (no
+    dashboard listener) for the duration of the map. The rest is cancelled when one job fails."""
 
-    def mapper(fn: Callable[[Any], Any], items: list[Any]) -> Iterator[Any]:
-        client = connect(scheduler, connect_timeout_s)
+    def mapper(fn: Callable[[Any], Any], items: list[Any], /) -> Iterator[Any]:
+        cluster = None
+        address = scheduler
+        if address is None:
+            from distributed import LocalCluster
+
+            cluster = LocalCluster(  # type: ignore[no-untyped-call]
+                n_workers=workers,
+                threads_per_worker=1,
+                host="127.0.0.1",
+                dashboard_address=None,
+                processes=True,
+            )
+            address = cluster.scheduler_address
+        try:
+            yield from _on_cluster(connect(address, connect_timeout_s), fn, items)
+        finally:
+            if cluster is not None:
+                cluster.close()
+
+    def _on_cluster(client: Any, fn: Callable[[Any], Any], items: list[Any]) -> Iterator[Any]:
         try:
             futures = client.map(fn, items, pure=False)
             index = {f.key: i for i, f in enumerate(futures)}

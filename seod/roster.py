@@ -5,12 +5,15 @@
     edges: [edge0]
     plants: [plant]        # simulated vehicles on a bench: they publish sensor frames to vehicles
     routers: []            # Zenoh routers (fleet topology)
+    revoked: [ego9]        # ids whose certificates must no longer be accepted (seod.pki: revocation)
 
+A revoked id is dropped from every list at load, so it is in no access rule of any session (edge, vehicle,
+plant, router: the certificate still verifies, but it is allowed nothing) and no node starts as it.
 Every id is a certificate common name (seod.pki) and a key-expression chunk (seod.names). Each
 node's session gets an `access_control` block with `default_permission: deny`, naming peers by
 `cert_common_names`; a message is let through only where a rule below allows it:
 
-- edge E: queries from roster vehicles on `<p>/*/offload/*` and on `<p>/edge/E/health` come in; the
+- edge E: queries from vehicle V only on `<p>/V/offload/*` and on `<p>/edge/E/health` come in; the
   edge declares its queryables to vehicles; a reply (or error reply) goes to vehicle V only on
   `<p>/V/offload/*` and on E's health key. So V never receives anything for another vehicle's key; the
   edge itself refuses such a request before any work and counts it (seod.offload.server), because its
@@ -30,6 +33,7 @@ from typing import Any
 
 from seod import resources
 from seod.config import ConfigError, load_yaml
+from seod.keyspace import KeySpace
 from seod.names import NAME_RULE, name_problem
 from seod.pki import Role
 
@@ -44,6 +48,7 @@ class Roster:
     plants: tuple[str, ...] = ()
     routers: tuple[str, ...] = ()
     source: Path = field(default=Path("<memory>"), compare=False)
+    revoked: tuple[str, ...] = ()
 
     def role_of(self, name: str) -> str | None:
         for role, names in (
@@ -67,6 +72,8 @@ class Roster:
         return out
 
     def require(self, name: str, role: str) -> None:
+        if name in self.revoked:
+            raise ConfigError(self.source, "revoked", f"a list without {name!r} (this node's id is revoked)")
         if self.role_of(name) != role:
             raise ConfigError(self.source, f"{role}s", f"a list naming {name!r} (this node's id)")
 
@@ -75,10 +82,14 @@ def load_roster(path: Path | str = DEFAULT_ROSTER) -> Roster:
     path = Path(path)
     data = load_yaml(path)
     if not isinstance(data, dict):
-        raise ConfigError(path, "", "a mapping with key_prefix, vehicles, edges, plants, routers", data)
-    unknown = set(data) - {"key_prefix", "vehicles", "edges", "plants", "routers"}
+        raise ConfigError(
+            path, "", "a mapping with key_prefix, vehicles, edges, plants, routers, revoked", data
+        )
+    unknown = set(data) - {"key_prefix", "vehicles", "edges", "plants", "routers", "revoked"}
     if unknown:
-        raise ConfigError(path, sorted(unknown)[0], "one of key_prefix, vehicles, edges, plants, routers")
+        raise ConfigError(
+            path, sorted(unknown)[0], "one of key_prefix, vehicles, edges, plants, routers, revoked"
+        )
     prefix = data.get("key_prefix", "seo")
     if name_problem(prefix):
         raise ConfigError(path, "key_prefix", NAME_RULE, prefix)
@@ -95,7 +106,13 @@ def load_roster(path: Path | str = DEFAULT_ROSTER) -> Roster:
                 raise ConfigError(path, f"{key}[{i}]", f"an id used once (already in {seen[name]})", name)
             seen[name] = key
         lists[key] = tuple(names)
-    return Roster(prefix, lists["vehicles"], lists["edges"], lists["plants"], lists["routers"], path)
+    revoked = data.get("revoked") or []
+    if not isinstance(revoked, list) or any(name_problem(n) for n in revoked):
+        raise ConfigError(path, "revoked", f"a list of ids ({NAME_RULE})", revoked)
+    kept = {k: tuple(n for n in v if n not in revoked) for k, v in lists.items()}
+    return Roster(
+        prefix, kept["vehicles"], kept["edges"], kept["plants"], kept["routers"], path, tuple(revoked)
+    )
 
 
 # --- access control -----------------------------------------------------------------------------------
@@ -130,32 +147,35 @@ class _Acl:
 
 
 def edge_acl(roster: Roster, edge_id: str) -> dict[str, Any]:
-    p = roster.key_prefix
-    health, alive = f"{p}/edge/{edge_id}/health", f"{p}/edge/{edge_id}/alive"
-    served = [f"{p}/*/offload/**", health]  # `…/offload/<model>` and `…/offload/<model>/<edge>` (a fleet)
+    keys = KeySpace(roster.key_prefix)
+    health, alive = keys.health(edge_id), keys.alive(edge_id)
+    served = [keys.offload_any(), health]  # `…/offload/<model>` and `…/offload/<model>/<edge>` (a fleet)
     acl = _Acl()
-    acl.allow("vehicle-queries", ["query"], ["ingress"], served, "vehicles", roster.vehicles)
+    for v in roster.vehicles:  # issue 23: vehicle V's certificate may ask only on V's keys
+        acl.allow(f"queries-{v}", ["query"], ["ingress"], [keys.offload_of(v), health], f"vehicle-{v}", [v])
     acl.allow("serve", ["declare_queryable"], ["egress"], served, "vehicles", roster.vehicles)
     acl.allow("liveliness-watch", ["declare_liveliness_subscriber", "liveliness_query"], ["ingress"], [alive],
               "vehicles", roster.vehicles)  # fmt: skip
     acl.allow("liveliness", ["liveliness_token"], ["egress"], [alive], "vehicles", roster.vehicles)
     for v in roster.vehicles:
-        acl.allow(f"reply-{v}", ["reply"], ["egress"], [f"{p}/{v}/offload/**", health], f"vehicle-{v}", [v])
+        acl.allow(f"reply-{v}", ["reply"], ["egress"], [keys.offload_of(v), health], f"vehicle-{v}", [v])
     _router_hop(acl, roster)
     return acl.build()
 
 
 def vehicle_acl(roster: Roster, vehicle: str) -> dict[str, Any]:
-    p = roster.key_prefix
-    offload, health, alive = f"{p}/{vehicle}/offload/**", f"{p}/edge/*/health", f"{p}/edge/*/alive"
-    frames = [f"{p}/{vehicle}/sensor/*", f"{p}/{vehicle}/truth"]
+    keys = KeySpace(roster.key_prefix)
+    offload, health, alive = keys.offload_of(vehicle), keys.health_any(), keys.alive_any()
+    frames = keys.frames_of(vehicle)
     servers = (*roster.edges, *roster.routers)
     publishers = (*roster.plants, *roster.routers)
     acl = _Acl()
     acl.allow("queries", ["query"], ["egress"], [offload, health], "servers", servers)
     # An edge declares one queryable for every vehicle (`<p>/*/offload/<model>`): let the declaration
     # in (it only tells where to route), but replies only on this vehicle's own keys.
-    acl.allow("edge-declares", ["declare_queryable"], ["ingress"], [f"{p}/*/offload/**", health], "servers", servers)
+    acl.allow(
+        "edge-declares", ["declare_queryable"], ["ingress"], [keys.offload_any(), health], "servers", servers
+    )
     acl.allow("edge-replies", ["reply"], ["ingress"], [offload, health], "servers", servers)
     acl.allow("edges-alive", ["liveliness_token"], ["ingress"], [alive], "servers", servers)
     acl.allow("watch-edges", ["declare_liveliness_subscriber", "liveliness_query"], ["egress"], [alive],
@@ -166,10 +186,10 @@ def vehicle_acl(roster: Roster, vehicle: str) -> dict[str, Any]:
 
 
 def plant_acl(roster: Roster, plant: str) -> dict[str, Any]:
-    p = roster.key_prefix
+    keys = KeySpace(roster.key_prefix)
     acl = _Acl()
     for v in roster.vehicles:
-        frames = [f"{p}/{v}/sensor/*", f"{p}/{v}/truth"]
+        frames = keys.frames_of(v)
         acl.allow(f"subscribe-{v}", ["declare_subscriber"], ["ingress"], frames, f"vehicle-{v}", [v])
         acl.allow(f"frames-{v}", ["put"], ["egress"], frames, f"vehicle-{v}", [v])
     _router_hop(acl, roster)
@@ -178,36 +198,39 @@ def plant_acl(roster: Roster, plant: str) -> dict[str, Any]:
 
 def _router_hop(acl: _Acl, roster: Roster) -> None:
     """Behind a router every peer is the router: it enforces the per-identity rules (router_acl)."""
-    p = roster.key_prefix
     if roster.routers:
         acl.allow("router", ["query", "reply", "declare_queryable", "declare_subscriber", "put", "liveliness_token",
                              "declare_liveliness_subscriber", "liveliness_query"],
-                  ["ingress", "egress"], [f"{p}/**"], "routers", roster.routers)  # fmt: skip
+                  ["ingress", "egress"], [KeySpace(roster.key_prefix).everything()], "routers",
+                  roster.routers)  # fmt: skip
 
 
 def router_acl(roster: Roster) -> dict[str, Any]:
     """A Zenoh router between vehicles, edges and plants: each identity keeps to its key space."""
-    p = roster.key_prefix
+    keys = KeySpace(roster.key_prefix)
     acl = _Acl()
-    edge_keys = [f"{p}/*/offload/**", f"{p}/edge/*/health"]
-    alive = [f"{p}/edge/*/alive"]
+    edge_keys = [keys.offload_any(), keys.health_any()]
+    alive = [keys.alive_any()]
     watch = ["declare_liveliness_subscriber", "liveliness_query"]
     acl.allow("edges-serve", ["declare_queryable", "reply"], ["ingress"], edge_keys, "edges", roster.edges)
     acl.allow("edges-alive", ["liveliness_token"], ["ingress"], alive, "edges", roster.edges)
     acl.allow("to-edges", ["query", "declare_queryable"], ["egress"], edge_keys, "edges", roster.edges)
     acl.allow("watch-to-edges", watch, ["egress"], alive, "edges", roster.edges)
     # Edges declare one queryable for all vehicles: the declaration reaches every vehicle (routing only).
-    acl.allow("declare-to-vehicles", ["declare_queryable"], ["egress"], edge_keys, "vehicles", roster.vehicles)
+    acl.allow(
+        "declare-to-vehicles", ["declare_queryable"], ["egress"], edge_keys, "vehicles", roster.vehicles
+    )
     acl.allow("alive-to-vehicles", ["liveliness_token"], ["egress"], alive, "vehicles", roster.vehicles)
     acl.allow("vehicles-watch", watch, ["ingress"], alive, "vehicles", roster.vehicles)
-    acl.allow("plants-publish", ["put"], ["ingress"], [f"{p}/*/sensor/*", f"{p}/*/truth"], "plants", roster.plants)
+    acl.allow("plants-publish", ["put"], ["ingress"], keys.frames_any(), "plants", roster.plants)
     for v in roster.vehicles:
-        own = [f"{p}/{v}/offload/**", f"{p}/edge/*/health"]
-        frames = [f"{p}/{v}/sensor/*", f"{p}/{v}/truth"]
+        own = [keys.offload_of(v), keys.health_any()]
+        frames = keys.frames_of(v)
         acl.allow(f"{v}-queries", ["query"], ["ingress"], own, f"vehicle-{v}", [v])
         acl.allow(f"{v}-replies", ["reply"], ["egress"], own, f"vehicle-{v}", [v])
         acl.allow(f"{v}-subscribe", ["declare_subscriber"], ["ingress"], frames, f"vehicle-{v}", [v])
         acl.allow(f"{v}-frames", ["put"], ["egress"], frames, f"vehicle-{v}", [v])
-    acl.allow("subs-to-plants", ["declare_subscriber"], ["egress"], [f"{p}/*/sensor/*", f"{p}/*/truth"],
-              "plants", roster.plants)  # fmt: skip
+    acl.allow(
+        "subs-to-plants", ["declare_subscriber"], ["egress"], keys.frames_any(), "plants", roster.plants
+    )
     return acl.build()

@@ -23,7 +23,9 @@ pytestmark = pytest.mark.integration
 
 PRELUDE = """
 import sys, time
-from seod_experiments import evaluation as ev, executors
+from seod_experiments import executors
+from seod_experiments.grid import EvaluationGrid
+from seod_experiments.runs import run_grid
 from seod.config import load_config
 
 def report(fn):
@@ -61,11 +63,11 @@ def test_config_error_pickles_with_its_fields() -> None:
 @pytest.mark.parametrize("backend", ["serial", "process"])
 def test_a_drive_that_fails_in_a_worker_stops_the_run_with_its_error(backend: str) -> None:
     """The hang of issue 20, below the CLI (whose pre-check now refuses --obstacles 3 before any drive)."""
-    mapper = "ev.serial_map" if backend == "serial" else "ev.process_map(2)"
+    mapper = "executors.serial_map" if backend == "serial" else "executors.process_map(2)"
     out = run_script(f"""
-        protocol = ev.Protocol(taus_ms=[20.0], controls=["filtered"], obstacles=[0, 3], methods=["gating"],
+        protocol = EvaluationGrid(taus_ms=[20.0], controls=["filtered"], obstacles=[0, 3], methods=["gating"],
                                expirations=["path"], runs=2)
-        report(lambda: ev.run_protocol(protocol, load_config(), {mapper}))
+        report(lambda: run_grid(protocol, load_config(), {mapper}))
     """)
     assert out.startswith("failed usage=True type=ConfigError"), out
     assert "3 obstacles" in out and "straight_3.yaml" in out
@@ -133,11 +135,11 @@ def test_a_failing_drive_on_dask_stops_the_run() -> None:
         """
         from distributed import LocalCluster
 
-        protocol = ev.Protocol(taus_ms=[20.0], controls=["filtered"], obstacles=[3], methods=["gating"],
+        protocol = EvaluationGrid(taus_ms=[20.0], controls=["filtered"], obstacles=[3], methods=["gating"],
                                expirations=["path"], runs=1)
         with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",
                           dashboard_address=None) as cluster:
-            report(lambda: ev.run_protocol(protocol, load_config(), ev.dask_map(cluster.scheduler_address)))
+            report(lambda: run_grid(protocol, load_config(), executors.dask_map(cluster.scheduler_address)))
         """,
         timeout_s=300.0,
     )

@@ -1,4 +1,4 @@
-"""seo-eval fleet: how many vehicles an edge carries — the virtual fleet of seod.offload.fleet_sim.
+"""seo-eval fleet: how many vehicles an edge carries — the virtual fleet of seod_experiments.fleet_sim.
 
 seo-eval fleet [--vehicles 1 8 64 256] [--edges 1 4] [--duration-s 10] [--drives 8] [--seed 0]
                [--backend serial|process|dask] [--workers N] [--scheduler tcp://127.0.0.1:8786]
@@ -15,27 +15,24 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from seod_experiments import executors
+from seod_experiments import executors, fleet_sweep
+from seod_experiments.executors import Mapper, dask_map, default_workers, process_map, serial_map
 from seod_tools import cli
 
 from seod.config import load_config
-from seod.offload import fleet_sim
 from seod.resources import portable_name
-
-Mapper = Callable[[Callable[[Any], Any], list[Any]], Iterable[Any]]
 
 
 def parser() -> argparse.ArgumentParser:
     p = cli.parser("seo-eval fleet", "Capacity of a fleet of edges in virtual time (SEO.md §7).")
     cli.add_config(p)
-    p.set_defaults(config=fleet_sim.FLEET_CONFIG)  # the fleet's vehicles drive the in-process simulator
+    p.set_defaults(config=fleet_sweep.FLEET_CONFIG)  # the fleet's vehicles drive the in-process simulator
     p.add_argument(
         "--vehicles",
         type=cli.positive_int,
@@ -55,7 +52,7 @@ def parser() -> argparse.ArgumentParser:
         default=8,
         help="closed-loop drives the vehicles replay (default 8)",
     )
-    p.add_argument("--seed", type=cli.non_negative_int, default=0, help="first seed")
+    p.add_argument("--seed", type=int, default=0, help="first seed")
     p.add_argument(
         "--backend",
         choices=("serial", "process", "dask"),
@@ -65,43 +62,28 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--workers",
         type=cli.positive_int,
-        default=max(1, min(len(os.sched_getaffinity(0)), 8)),
+        default=default_workers(),
         help="worker processes",
     )
-    p.add_argument("--scheduler", default=None, help="Dask scheduler address (with --backend dask)")
-    p.add_argument("--out", type=Path, default=None, help="also write fleet_sweep.json and a plot here")
+    p.add_argument("--scheduler", default=None, help="Dask scheduler address, needed with --backend dask (default: none)")
+    p.add_argument("--out", type=Path, default=None, help="also write fleet_sweep.json and a plot here (default: none, print only)")
     p.add_argument("--json", action="store_true", help="print the rows as JSON (default: a table)")
     return p
 
 
-def _process_map(workers: int) -> Mapper:
-    """seod_experiments.executors: a failing cell stops the sweep with its error (issue 20)."""
-    inner = executors.process_map(workers)
-    return lambda fn, items: inner(executors.Guarded(fn, None), items)
+def _mapper(args: argparse.Namespace) -> Mapper:
+    """The cells on the chosen executor, each Guarded: a cell that fails stops the sweep (issue 20)."""
+    if args.backend == "dask":
+        inner = dask_map(args.scheduler, args.workers)
+    elif args.backend == "process" and args.workers > 1:
+        inner = process_map(args.workers)
+    else:
+        inner = serial_map
 
-
-def _dask_map(workers: int, scheduler: str | None) -> Mapper:
-    def mapper(fn: Callable[[Any], Any], items: list[Any]) -> Iterable[Any]:
-        from distributed import LocalCluster
-
-        job = executors.Guarded(fn, None)
-        if scheduler is not None:
-            yield from executors.dask_map(scheduler)(job, items)
-            return
-        with LocalCluster(  # type: ignore[no-untyped-call]
-            n_workers=workers, threads_per_worker=1, host="127.0.0.1", dashboard_address=None, processes=True
-        ) as cluster:  # loopback only, no dashboard listener
-            yield from executors.dask_map(cluster.scheduler_address)(job, items)
+    def mapper(fn: Any, items: list[Any], /) -> Any:
+        return inner(executors.Guarded(fn, None), items)
 
     return mapper
-
-
-def _mapper(args: argparse.Namespace) -> Mapper | None:
-    if args.backend == "dask":
-        return _dask_map(args.workers, args.scheduler)
-    if args.backend == "process" and args.workers > 1:
-        return _process_map(args.workers)
-    return None
 
 
 def table(rows: Sequence[dict[str, Any]]) -> str:
@@ -158,7 +140,7 @@ def run_fleet(args: argparse.Namespace) -> int:
     load_config(args.config)  # fail early, with the config's own error
     start = time.perf_counter()
     try:
-        results = fleet_sim.sweep(
+        results = fleet_sweep.sweep(
             args.vehicles,
             args.edges,
             duration_s=args.duration_s,

@@ -30,14 +30,14 @@ def parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--force", action="store_true", help="replace --out if it exists")
     p.add_argument(
-        "--ref", type=cli.existing_file, default=None, help="reference decision log to compare with"
+        "--ref", type=cli.existing_file, default=None, help="reference decision log to compare with (default: none, no comparison)"
     )
     return p
 
 
 def meta_problem(recording: Path) -> str | None:
     """What is wrong with the recording's meta.yaml (missing, not YAML, not a seod recording), or None."""
-    from seod_drivers.recording import META, RecordingError, RecordingReader
+    from seod_drivers.recording import RecordingError, RecordingReader
 
     try:
         meta = RecordingReader(recording).meta()
@@ -45,7 +45,7 @@ def meta_problem(recording: Path) -> str | None:
         return str(exc)
     expected = "seod-recording/1"
     if meta.get("format") != expected:
-        return f"{recording / META}: format: expected {expected!r}, got {meta.get('format')!r}"
+        return f"{recording / 'meta.yaml'}: format: expected {expected!r}, got {meta.get('format')!r}"
     return None
 
 
