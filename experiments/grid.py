@@ -71,6 +71,13 @@ class RunSpec:
     def scenario_file(self) -> str:
         return self.scenario or f"straight_{self.obstacles}"
 
+    def __str__(self) -> str:
+        obstacles = f"{self.obstacles} obstacles" if isinstance(self.obstacles, int) else str(self.obstacles)
+        return (
+            f"drive τ = {self.tau_ms:g} ms, {self.control}, {obstacles}, {self.method}, {self.expiration}, "
+            f"seed {self.seed}" + ("" if self.world == "sim" else f", {self.world}")
+        )
+
 
 @dataclass(frozen=True)
 class EvaluationGrid:

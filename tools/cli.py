@@ -20,6 +20,7 @@ import argparse
 import logging
 import math
 import os
+import re
 import sys
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -148,6 +149,27 @@ def positive_int(text: str) -> int:
     return value
 
 
+def non_negative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
+    return value
+
+
+def zenoh_endpoint(text: str) -> str:
+    """PROTOCOL/ADDRESS:PORT, checked here rather than by Zenoh (whose errors name its Rust sources)."""
+    from seod.endpoints import EndpointError, parse_locator
+
+    try:
+        parse_locator(text)
+    except EndpointError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
 def existing_file(text: str) -> Path:
     path = Path(text).expanduser()
     if not path.is_file():
@@ -216,6 +238,7 @@ def add_zenoh(p: argparse.ArgumentParser, default: Path) -> None:
     p.add_argument(
         "--zenoh-listen",
         action="append",
+        type=zenoh_endpoint,
         metavar="ENDPOINT",
         help="listen here instead of the config's endpoints (repeatable), e.g. tls/127.0.0.1:7450 "
         "(default: the Zenoh config's endpoints)",
@@ -281,8 +304,12 @@ def setup_logging(verbose: int = 0, quiet: int = 0) -> None:
         logging.getLogger(chatty).setLevel(logging.DEBUG if verbose else max(level, logging.WARNING))
 
 
+_RUST_SOURCE = re.compile(r" at /\S+?\.rs:\d+(:\d+)?\.?")
+
+
 def fail(prog: str, message: str) -> None:
-    print(f"{prog}: error: {message}", file=sys.stderr)
+    # Zenoh's errors carry the Rust source location of their origin: of no use to a user (issue 20).
+    print(f"{prog}: error: {_RUST_SOURCE.sub('', message)}", file=sys.stderr)
 
 
 def run(

@@ -13,9 +13,11 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from seod_experiments import executors
 from seod_experiments.closed_loop import OUTCOMES
 from seod_experiments.executors import Mapper, dask_map, default_workers, process_map, serial_map
 from seod_experiments.grid import (
@@ -86,7 +88,9 @@ def _protocol_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--tau-ms", type=cli.positive_float, nargs="+", default=list(TAUS_MS), help="tick periods τ (ms)"
     )
-    p.add_argument("--seed", type=int, default=0, help="first seed; every cell runs the same seeds")
+    p.add_argument(
+        "--seed", type=_non_negative_int, default=0, help="first seed (>= 0); every cell runs the same seeds"
+    )
     p.add_argument(
         "--backend", choices=("process", "dask", "serial"), default="process", help="where drives run"
     )
@@ -107,7 +111,17 @@ def _protocol_parser() -> argparse.ArgumentParser:
         help="scenario files (or shipped names) in place of the straight_N grid of --obstacles: the "
         "obstacle column is each file's name; a layout with no way through is refused (default: none)",
     )
+    _add_timeout(p)
     return p
+
+
+def _add_timeout(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--drive-timeout-s",
+        type=cli.positive_float,
+        default=executors.TIMEOUT_S,
+        help=f"a drive without a result after this long stops the run, exit 1 (default {executors.TIMEOUT_S:g})",
+    )
 
 
 def world_options(args: argparse.Namespace, base: Config) -> dict[str, Any]:
@@ -116,10 +130,17 @@ def world_options(args: argparse.Namespace, base: Config) -> dict[str, Any]:
     from seod_sim.scenario import load_scenario
     from seod_sim.worlds import check_config, world_scenario
 
+    from seod.config import ConfigError
+
     files = args.scenario or [f"straight_{n}" for n in args.obstacles]
     scenarios: dict[str, str] = {}
     for f in files:
-        scenario = load_scenario(f)
+        try:
+            scenario = load_scenario(f)
+        except ConfigError as exc:
+            if args.scenario is not None:
+                raise
+            raise cli.UsageError(f"argument --obstacles: no scenario for {f[9:]} obstacles ({exc})") from None
         check_config(args.world, base, world_scenario(args.world, scenario))
         if args.scenario is not None:
             if scenario.name in scenarios:
@@ -138,22 +159,45 @@ def _sensor_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--runs", type=cli.positive_int, default=None, help="also average over this many filtered gating runs (default: none, the fixed window only)"
     )
-    p.add_argument("--seed", type=int, default=0, help="first seed of those runs")
+    p.add_argument("--seed", type=_non_negative_int, default=0, help="first seed (>= 0) of those runs")
     p.add_argument("--json", action="store_true", help="print strict JSON (default: a table)")
+    _add_timeout(p)
     return p
 
 
 def _mapper(args: argparse.Namespace) -> Mapper:
+    watchdog_s = args.drive_timeout_s + executors.GRACE_S
     if args.backend == "dask":
         if not args.scheduler:
-            raise cli.UsageError("--backend dask needs --scheduler ADDR")
+            raise cli.UsageError("argument --backend: dask needs --scheduler ADDR")
         import distributed  # noqa: F401  (its logging config applies at import: quiet it after, unless -v)
 
         cli.setup_logging(args.verbose, args.quiet)
-        return dask_map(args.scheduler)
+        return dask_map(args.scheduler, watchdog_s=watchdog_s)
+    if args.scheduler:
+        raise cli.UsageError(f"argument --scheduler: only with --backend dask (not {args.backend})")
     if args.backend == "process" and args.workers > 1:
-        return process_map(args.workers)
+        return process_map(args.workers, watchdog_s)
     return serial_map
+
+
+def _drives(
+    protocol: EvaluationGrid,
+    base: Config,
+    mapper: Mapper,
+    timeout_s: float,
+    progress: Callable[[int], None] | None = None,
+) -> list[Any]:
+    """The protocol's drives; a drive that fails stops the run: its config error is the user's (exit 2),
+    anything else, a timeout included, fails the job (exit 1)."""
+    try:
+        return run_grid(protocol, base, mapper, progress, timeout_s)
+    except executors.BackendUnavailable as exc:
+        raise cli.UsageError(str(exc)) from None
+    except executors.TaskFailed as exc:
+        if exc.usage:
+            raise cli.UsageError(str(exc)) from None
+        raise cli.JobFailed(f"{exc} (the run stops at the first failed drive)") from None
 
 
 def run_protocol(args: argparse.Namespace) -> int:
@@ -173,9 +217,12 @@ def run_protocol(args: argparse.Namespace) -> int:
         **world_options(args, base),
     )
     check_cells(base, protocol)
+    mapper = _mapper(args)
+    if args.out.exists() and not args.out.is_dir():
+        raise cli.UsageError(f"argument --out: {args.out} exists and is not a directory")
     start = time.perf_counter()
     with cli.progress(total=len(protocol.specs()), desc="seo-eval", unit="run") as bar:
-        results = run_grid(protocol, base, _mapper(args), bar.update)
+        results = _drives(protocol, base, mapper, args.drive_timeout_s, bar.update)
     wall = time.perf_counter() - start
     cells = summarise(results)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -213,7 +260,8 @@ def run_sensor_gating(args: argparse.Namespace) -> int:
             runs=args.runs,
             seed=args.seed,
         )
-        results = run_grid(protocol, load_config(args.config), process_map(default_workers()))
+        mapper = process_map(default_workers(), args.drive_timeout_s + executors.GRACE_S)
+        results = _drives(protocol, load_config(args.config), mapper, args.drive_timeout_s)
         run_windows = [d for r in results for d in r.window_delta_max]
     rows = sensor_gating_table(config, args.window, run_windows)
     if args.json:

@@ -21,7 +21,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from seod_experiments import fleet_sweep
+from seod_experiments import executors, fleet_sweep
 from seod_experiments.executors import Mapper, dask_map, default_workers, process_map, serial_map
 from seod_tools import cli
 
@@ -72,11 +72,18 @@ def parser() -> argparse.ArgumentParser:
 
 
 def _mapper(args: argparse.Namespace) -> Mapper:
+    """The cells on the chosen executor, each Guarded: a cell that fails stops the sweep (issue 20)."""
     if args.backend == "dask":
-        return dask_map(args.scheduler, args.workers)
-    if args.backend == "process" and args.workers > 1:
-        return process_map(args.workers)
-    return serial_map
+        inner = dask_map(args.scheduler, args.workers)
+    elif args.backend == "process" and args.workers > 1:
+        inner = process_map(args.workers)
+    else:
+        inner = serial_map
+
+    def mapper(fn: Any, items: list[Any], /) -> Any:
+        return inner(executors.Guarded(fn, None), items)
+
+    return mapper
 
 
 def table(rows: Sequence[dict[str, Any]]) -> str:
@@ -145,6 +152,12 @@ def run_fleet(args: argparse.Namespace) -> int:
     except ValueError as exc:  # a config the fleet cannot drive
         print(f"seo-eval fleet: {exc}", file=sys.stderr)
         return 2
+    except executors.BackendUnavailable as exc:
+        raise cli.UsageError(str(exc)) from None
+    except executors.TaskFailed as exc:  # a cell that raised in a worker
+        if exc.usage or exc.error_type in ("ConfigError", "ValueError"):
+            raise cli.UsageError(str(exc)) from None
+        raise cli.JobFailed(str(exc)) from None
     wall = time.perf_counter() - start
     rows = [r.row() for r in results]
     if args.out is not None:

@@ -86,6 +86,28 @@ def wait_ready(sock: socket.socket, problem: Callable[[], str | None], timeout_s
     raise TimeoutError(f"seod did not report READY within {timeout_s:g} s")
 
 
+def child_error(log_path: Path) -> str | None:
+    """The last `PROG: error: …` line a child wrote to its log (the cause of its exit), if any."""
+    try:
+        lines = log_path.read_text(encoding="utf-8", errors="replace").splitlines()
+    except OSError:
+        return None
+    errors = [line.split(": error: ", 1)[1] for line in lines if ": error: " in line]
+    return errors[-1] if errors else None
+
+
+def start_failure(exc: Exception, death: tuple[str, int] | None, logs: Path) -> Exception:
+    """Why the main job could not start, with the dead child's own error line (issue 20: `[Errno 97]`
+    for SocketCAN without vcan0); exit 2 when the child's was (a config, a bus it cannot open)."""
+    if death is None:
+        return cli.JobFailed(f"{exc}; see {logs / 'seod.log'}" if "see " not in str(exc) else str(exc))
+    name, code = death
+    log_path = logs / f"{name}.log"
+    cause = child_error(log_path)
+    message = f"{name} exited with code {code}: {cause} (see {log_path})" if cause else str(exc)
+    return cli.UsageError(message) if code == cli.EXIT_USAGE else cli.JobFailed(message)
+
+
 def parser() -> argparse.ArgumentParser:
     p = cli.parser("seo-run", __doc__.split("\n\n")[0])
     cli.add_config(p)
@@ -94,7 +116,9 @@ def parser() -> argparse.ArgumentParser:
     )
     cli.add_duration(p, "safety net for the whole drive (s; default 40)")
     p.set_defaults(duration_s=40.0)
-    p.add_argument("--seed", type=int, default=None, help="scenario seed for the plant (default: the scenario's)")
+    p.add_argument(
+        "--seed", type=cli.non_negative_int, default=None, help="scenario seed for the plant (default: the scenario's)"
+    )
     p.add_argument(
         "--world",
         choices=("sim", "highway-env"),
@@ -180,13 +204,8 @@ def run_main_job(args: argparse.Namespace) -> int:
             )  # fmt: skip
             try:
                 wait_ready(notify, child_failure, timeout_s=60.0)
-            except (
-                RuntimeError,
-                TimeoutError,
-            ) as exc:  # a child died or seod hung at start-up: its log says why
-                raise cli.JobFailed(
-                    f"{exc}; see {logs / 'seod.log'}" if "see " not in str(exc) else str(exc)
-                ) from None
+            except (RuntimeError, TimeoutError) as exc:  # a child died or seod hung at start-up: relay why
+                raise start_failure(exc, group.first_death(may_finish=["seo-plant"]), logs) from None
             notify.close()  # nothing reads it from now on; seod drops further messages
             plant_args = [
                 bin_path("seo-plant"),
