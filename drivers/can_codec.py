@@ -14,7 +14,7 @@ import logging
 import math
 import typing
 from collections import Counter
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -28,6 +28,7 @@ from seod.drivers import ActuatorCommand, RadarObject, RadarScan
 
 DEFAULT_DBC = resources.dbc()
 RADAR_STATUS, RADAR_OBJECT, EGO_SPEED, ACTUATOR = "RadarStatus", "RadarObject", "EgoSpeed", "ActuatorCommand"
+SECURED_RADAR = ("SecuredRadarStatus", "SecuredRadarObject", "SecuredEgoSpeed")
 FRAME_ERROR_KINDS = (
     "unknown_id",  # an id the DBC does not know
     "bad_frame",  # extended id, remote or error frame where a data frame was expected
@@ -37,10 +38,20 @@ FRAME_ERROR_KINDS = (
     "decode_error",  # cantools could not decode
     "unexpected_object",  # an object frame outside a scan
     "incomplete_scan",  # a scan cut short by the next status frame
-    "counter_skip",  # rolling counter jumped: frames were lost (counted, frame still used)
+    "counter_skip",  # rolling counter jumped: frames were lost or injected (the scan is not used)
     "bus_error",  # the bus raised on receive or send
     "invalid_command",  # a non-finite actuator command (sent as straight + full brake instead)
+    # SecOC (seod_drivers.secoc, seod_drivers.can_secoc): refused authenticated frames
+    "forged",  # the MAC does not verify: forged or altered
+    "replayed",  # a freshness value already used, or of an earlier epoch
+    "reordered",  # older than the newest accepted frame of its ID
+    "stale",  # older than can.secoc.max_delay_ms by the sender's clock: delayed
+    "unsynced",  # no freshness sync yet with its sender (start-up, restart): asked for one
+    "malformed",  # a secured or freshness frame of the wrong length
+    "unauthenticated",  # a plain frame of a message that must come secured
 )
+# A check that fails on a radar frame invalidates the scan the frame belongs to (the fail-safe).
+Gate = Callable[[can.Message], "can.Message | None"]
 
 log = logging.getLogger(__name__)
 
@@ -189,48 +200,75 @@ class _PendingScan:
     meas: int
     expected: int
     objects: list[RadarObject]
+    invalid: str | None = None  # why the scan will not be used
+    frames: int = 1
 
 
 class RadarScanDecoder:
     """Assembles radar frames into `RadarScan`s. `feed(msg, timestamp)` returns a scan when one is
     complete (its timestamp is the one given with its last frame); bad frames raise nothing — they
     are counted in `errors`, logged and dropped. Frames of other DBC messages (e.g. the actuator
-    command on the same bus) are ignored."""
+    command on the same bus) are ignored.
+
+    The fail-safe: any radar frame that fails a check (checksum, DLC, range, rolling counter, SecOC
+    …) invalidates the scan it belongs to — the scan in progress, or the next one when it falls
+    between scans (an EgoSpeed frame) — and that scan is dropped with a log line naming the frame
+    and the reason. `invalid` stays true from then until a scan completes intact, so a stream of bad
+    frames reads as stale, never as an empty road. `gate` (SecOC: `SecOcNode.receive`) sees every
+    frame first and returns the plain frame, None (consumed) or raises FrameError."""
 
     RADAR_MESSAGES = (RADAR_STATUS, RADAR_OBJECT, EGO_SPEED)
 
-    def __init__(self, codec: CanCodec, errors: ErrorCounts | None = None) -> None:
+    def __init__(self, codec: CanCodec, errors: ErrorCounts | None = None, gate: Gate | None = None) -> None:
         self.codec = codec
         self.errors = errors or ErrorCounts()
+        self.gate = gate
         self.ego_speed_mps: float | None = None
         self.scans_before_ego_speed = 0
+        self.scans_dropped = 0
+        self.invalid = False
         self.frames = 0
         self._pending: _PendingScan | None = None
+        self._taint: str | None = None
         self._counters: dict[str, int] = {}
+        self._radar_ids = {
+            m.frame_id for m in codec.db.messages if m.name in self.RADAR_MESSAGES or m.name in SECURED_RADAR
+        }
 
     def feed(self, msg: can.Message, timestamp: float) -> RadarScan | None:
         self.frames += 1
+        radar = msg.arbitration_id in self._radar_ids
         try:
+            if self.gate is not None:
+                gated = self.gate(msg)
+                if gated is None:
+                    return None
+                msg = gated
             name, sig = self.codec.decode(msg)
         except FrameError as exc:
             self.errors.add(exc.kind, exc.detail)
+            if radar:
+                self._fail(f"{exc.kind}: {exc.detail}")
             return None
         if name not in self.RADAR_MESSAGES:
             return None
-        if "Counter" in sig:
-            self._check_counter(name, int(sig["Counter"]))
         if name == EGO_SPEED:
+            self._check_counter(name, int(sig["Counter"]), next_scan=True)
             self.ego_speed_mps = sig["Speed"]
             return None
         if name == RADAR_STATUS:
             if self._pending is not None:
                 p = self._pending
                 self.errors.add("incomplete_scan", f"scan {p.meas}: {len(p.objects)} of {p.expected} objects")
-            self._pending = _PendingScan(int(sig["MeasCounter"]), int(sig["NofObjects"]), [])
+                self._drop(p, p.invalid or f"incomplete_scan: {len(p.objects)} of {p.expected} RadarObject frames")
+            self._pending = _PendingScan(int(sig["MeasCounter"]), int(sig["NofObjects"]), [], self._taint)
+            self._taint = None
+            self._check_counter(name, int(sig["Counter"]))
             return self._complete(timestamp)
         if self._pending is None:
             self.errors.add("unexpected_object", f"object {int(sig['ObjectID'])} outside a scan")
             return None
+        self._pending.frames += 1
         self._pending.objects.append(
             RadarObject(
                 int(sig["ObjectID"]), sig["DistLong"], sig["DistLat"], sig["VrelLong"], sig["VrelLat"]
@@ -238,11 +276,31 @@ class RadarScanDecoder:
         )
         return self._complete(timestamp)
 
+    def _fail(self, why: str, next_scan: bool = False) -> None:
+        """A radar frame failed a check: the scan it belongs to is not used."""
+        self.invalid = True
+        if self._pending is not None and not next_scan:
+            self._pending.invalid = self._pending.invalid or why
+        else:
+            self._taint = self._taint or why
+
+    def _drop(self, p: _PendingScan, why: str) -> None:
+        self.scans_dropped += 1
+        self.invalid = True
+        if self.scans_dropped <= 5 or self.scans_dropped % 100 == 0:
+            log.warning(
+                "radar scan %d dropped (#%d; RadarStatus + %d RadarObject frames): %s",
+                p.meas, self.scans_dropped, len(p.objects), why,
+            )  # fmt: skip
+
     def _complete(self, timestamp: float) -> RadarScan | None:
         p = self._pending
         if p is None or len(p.objects) < p.expected:
             return None
         self._pending = None
+        if p.invalid is not None:
+            self._drop(p, p.invalid)
+            return None
         if self.ego_speed_mps is None:
             # x without v is no critical state: dropped. Not an error — a receiver that joins the bus
             # between an EgoSpeed frame and its scan sees exactly this once — but counted, and a radar
@@ -251,21 +309,25 @@ class RadarScanDecoder:
             if self.scans_before_ego_speed == 1:
                 log.info("radar scan %d dropped: no EgoSpeed frame received yet", p.meas)
             return None
+        self.invalid = False
         return RadarScan(timestamp, p.meas, tuple(p.objects), self.ego_speed_mps)
 
-    def _check_counter(self, name: str, counter: int) -> None:
+    def _check_counter(self, name: str, counter: int, next_scan: bool = False) -> None:
         last = self._counters.get(name)
         if last is not None and counter != (last + 1) % 16:
-            self.errors.add("counter_skip", f"{name}: counter {last} -> {counter}")
+            detail = f"{name}: counter {last} -> {counter}"
+            self.errors.add("counter_skip", detail)
+            self._fail(f"counter_skip: {detail}", next_scan)
         self._counters[name] = counter
 
 
 class ActuatorCodec:
     """Actuator commands ↔ ActuatorCommand frames, with a rolling counter on the way out."""
 
-    def __init__(self, codec: CanCodec, errors: ErrorCounts | None = None) -> None:
+    def __init__(self, codec: CanCodec, errors: ErrorCounts | None = None, gate: Gate | None = None) -> None:
         self.codec = codec
         self.errors = errors or ErrorCounts()
+        self.gate = gate
         self._counter = 0
         self._last_rx: int | None = None
 
@@ -291,6 +353,11 @@ class ActuatorCodec:
     def decode(self, msg: can.Message) -> ActuatorCommand | None:
         """The command in `msg`, or None (counted) when the frame is bad or not a command."""
         try:
+            if self.gate is not None:
+                gated = self.gate(msg)
+                if gated is None:
+                    return None
+                msg = gated
             name, sig = self.codec.decode(msg)
         except FrameError as exc:
             self.errors.add(exc.kind, exc.detail)

@@ -4,9 +4,16 @@ Registered as driver ``can_radar``. Options (``pipelines[].driver_options``): ``
 (default: runtime.stale_after_ms). `read()` drains the frames already received (never waits) and
 returns the scans they complete, stamped with the driver clock's time of reception. Bad frames (bad
 checksum, wrong DLC, unknown id, out-of-range value …) are counted per kind in `status().errors`,
-logged and dropped; a bus error is counted as ``bus_error`` and the loop goes on. `status().stale`
-turns true when no complete scan arrived for `stale_after`; seod then trips the fail-safe (δmax = 0,
-SEO.md §5), so ``stale_after_ms`` may only make the loop's own `runtime.stale_after_ms` stricter.
+logged and dropped; a bus error is counted as ``bus_error`` and the loop goes on. A radar frame that
+fails a check invalidates its scan (`RadarScanDecoder`), and `status().stale` is true from then
+until an intact scan arrives — as it is when no complete scan arrived for `stale_after`; seod then
+trips the fail-safe (δmax = 0, SEO.md §5), so ``stale_after_ms`` may only make the loop's own
+`runtime.stale_after_ms` stricter.
+
+With ``can.secoc: true`` the radar and ego-speed frames must come secured (``SecuredRadarStatus``
+…, seod_drivers.can_secoc): a forged, replayed, reordered, delayed or plain frame is refused, counted
+by kind and invalidates its scan, so a stream that fails authentication is stale, never an empty
+road. The driver asks the plant (or radar) for a freshness sync at start-up and after a restart.
 """
 
 from __future__ import annotations
@@ -16,6 +23,7 @@ import logging
 import can
 from seod_drivers.can_bus import SharedBus, drain, shared_bus
 from seod_drivers.can_codec import CanCodec, ErrorCounts, RadarScanDecoder
+from seod_drivers.can_secoc import SecOcNode, node_for
 
 from seod.clock import Clock
 from seod.drivers import DriverContext, DriverStatus, RadarScan
@@ -31,12 +39,14 @@ class CanRadarSource:
         clock: Clock,
         stale_after_s: float,
         owner: SharedBus | None = None,
+        secoc: SecOcNode | None = None,
     ) -> None:
         self.bus = bus
         self.clock = clock
         self.stale_after_s = stale_after_s
         self.errors = ErrorCounts(log)
-        self.decoder = RadarScanDecoder(codec, self.errors)
+        self.secoc = secoc
+        self.decoder = RadarScanDecoder(codec, self.errors, secoc.receive if secoc is not None else None)
         self.last_scan: RadarScan | None = None
         self._last_time: float | None = None
         self._owner = owner
@@ -55,6 +65,12 @@ class CanRadarSource:
             return []
         errors_before = sum(self.errors.counts.values())
         scans = [s for s in (self.decoder.feed(m, now) for m in frames) if s is not None]
+        if self.secoc is not None:
+            for msg in self.secoc.outgoing():  # freshness requests
+                try:
+                    self.bus.send(msg, timeout=0.005)
+                except (can.CanError, OSError) as exc:
+                    self.errors.add("bus_error", f"send: {exc}")
         if sum(self.errors.counts.values()) != errors_before:
             self._last_error = now
         if scans:
@@ -64,8 +80,14 @@ class CanRadarSource:
 
     def status(self) -> DriverStatus:
         now = self.clock.now()
-        stale = self._last_time is None or now - self._last_time > self.stale_after_s
-        detail = self._bus_detail or ("no radar scan yet" if self._last_time is None else "")
+        stale = self._last_time is None or now - self._last_time > self.stale_after_s or self.decoder.invalid
+        detail = self._bus_detail
+        if not detail and self.decoder.invalid:
+            detail = "the newest radar scan failed its checks"
+        if not detail and self.secoc is not None and not self.secoc.synced:
+            detail = "SecOC: waiting for the radar's freshness sync"
+        if not detail and self._last_time is None:
+            detail = "no radar scan yet"
         return DriverStatus(self._last_time, stale, self.errors.as_dict(), detail, self._last_error)
 
     def close(self) -> None:
@@ -75,8 +97,13 @@ class CanRadarSource:
 
 
 def create(context: DriverContext) -> CanRadarSource:
+    from seod.offload.session import pki_dir
+
     cfg = context.config
-    owner = shared_bus(context.shared, cfg.can)
     stale_ms = float(context.options.get("stale_after_ms", cfg.runtime.stale_after_ms))
     codec = CanCodec(cfg.can.dbc)
-    return CanRadarSource(owner.acquire(), codec, context.clock, stale_ms / 1000.0, owner)
+    secoc = node_for(codec, cfg.can, pki_dir(cfg), ("SEOD",), context.clock.now, send=False)
+    if secoc is not None:
+        log.info("radar frames authenticated (SecOC, CAN FD): %s", ", ".join(sorted(f"{s}->{r}" for s, r in secoc.receivers)))
+    owner = shared_bus(context.shared, cfg.can)
+    return CanRadarSource(owner.acquire(), codec, context.clock, stale_ms / 1000.0, owner, secoc)

@@ -379,6 +379,15 @@ class CanConfig:
         default="seod", metadata=meta(doc="vcan0 / a virtual channel name / ws://127.0.0.1:PORT/ for remote")
     )
     dbc: Path | None = field(default=None, metadata=meta(doc="default: config/seod.dbc"))
+    secoc: bool = field(
+        default=False, metadata=meta(doc="authenticate the actuator command and the radar frames (SecOC on CAN FD)")
+    )
+    secoc_keys: Path | None = field(
+        default=None, metadata=meta(doc="SecOC pair keys (seo-pki secoc); default: the PKI directory's secoc/")
+    )
+    secoc_max_delay_ms: float = field(
+        default=50.0, metadata=meta(check=positive, doc="an authenticated frame older than this is refused as stale")
+    )
 
 
 @dataclass(frozen=True)

@@ -69,6 +69,19 @@ def parser() -> argparse.ArgumentParser:
         help="who drives before the first command and after a timeout (default: autopilot)",
     )
     p.add_argument("--exit-at-end", action="store_true", help="stop when the episode ends")
+    p.add_argument(
+        "--radar",
+        choices=["seod", "ars408"],
+        default=None,
+        help="radar protocol: seod (config/seod.dbc) or an emulated Continental ARS 408-21 "
+        "(config/ars408.dbc; its options from the config's ars408_radar pipeline); default: the config's",
+    )
+    p.add_argument(
+        "--stop-brake",
+        type=cli.positive_float,
+        default=0.5,
+        help="controlled stop after --command-timeout-ms: this fraction of full braking (default 0.5)",
+    )
     return p
 
 
@@ -101,6 +114,9 @@ def plant(args: argparse.Namespace) -> int:
         interface=args.can_interface or config.can.interface,
         channel=args.can_channel or config.can.channel,
         dbc=config.can.dbc,
+        secoc=config.can.secoc,
+        secoc_keys=config.can.secoc_keys,
+        secoc_max_delay_ms=config.can.secoc_max_delay_ms,
     )
     tau_s = (args.tau_ms or config.runtime.tau_ms) / 1000.0
     try:
@@ -117,16 +133,27 @@ def plant(args: argparse.Namespace) -> int:
                 raise cli.UsageError(str(exc)) from None
             publisher = ZenohFramePublisher(session, vehicle, config.offload.key_prefix)
         from seod_drivers.can_codec import CanCodec
+        from seod_sim.plant import radar_protocol, secoc_node
 
+        codec = CanCodec(can_cfg.dbc)
+        try:
+            radar = radar_protocol(config, args.radar)
+            clock = MonotonicClock()
+            secoc = secoc_node(config, codec, clock, radar)
+        except ValueError as exc:
+            raise cli.UsageError(str(exc)) from None
         plant = Plant(
             Simulator(scenario, seed=args.seed),
             bus,
             publisher,
-            MonotonicClock(),
+            clock,
             tau_s,
-            CanCodec(can_cfg.dbc),
+            codec,
             args.command_timeout_ms / 1000.0,
             args.until_command,
+            radar,
+            secoc,
+            min(args.stop_brake, 1.0),
         )
 
         def stop(signum: int, frame: FrameType | None) -> None:
