@@ -79,6 +79,9 @@ class CanCodec:
         self.db = db
         self._by_id = {m.frame_id: m for m in self.db.messages}
         self._by_name = {m.name: m for m in self.db.messages}
+        # SecOC's own frames (Secured*, Freshness*) have no checksum of their own: the MAC covers them
+        self._checksummed = {m.name: {"Checksum"} for m in self.db.messages if any(s.name == "Checksum" for s in m.signals)}
+        self._checksummed = {k: v for k, v in self._checksummed.items() if not k.startswith("Secured")}
 
     def frame_id(self, name: str) -> int:
         return int(self._by_name[name].frame_id)
@@ -96,7 +99,8 @@ class CanCodec:
             hi = sig.maximum if sig.maximum is not None else math.inf
             values[sig.name] = min(max(v, lo), hi)
         data = bytearray(message.encode(values, scaling=True, strict=True))
-        data[7] = checksum(message.frame_id, data)
+        if name in self._checksummed:
+            data[7] = checksum(message.frame_id, data)
         return can.Message(
             timestamp=timestamp,
             arbitration_id=message.frame_id,
@@ -114,7 +118,7 @@ class CanCodec:
         data = bytes(msg.data)
         if len(data) != message.length:
             raise FrameError("bad_dlc", f"{message.name}: {len(data)} bytes, expected {message.length}")
-        if data[7] != checksum(message.frame_id, data):
+        if "Checksum" in self._checksummed.get(message.name, ()) and data[7] != checksum(message.frame_id, data):
             raise FrameError(
                 "bad_checksum", f"{message.name}: 0x{data[7]:02x} != 0x{checksum(message.frame_id, data):02x}"
             )

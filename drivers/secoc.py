@@ -222,6 +222,7 @@ class SecOcReceiver:
         self._last.clear()
         self._seen.clear()
         self._nonce = None
+        self._request_time = None  # the next need for a sync may ask at once
         self._want_sync = False
         self._stale_run = 0
         self.syncs += 1
