@@ -62,6 +62,7 @@ ground_truth:                         # the plant's status (collisions, end of r
 can:                    # radar object frames in, actuator commands out (SEO.md §8; config/seod.dbc)
   interface: remote     # socketcan (vcan0: config/vcan.yaml) | virtual (in-process) | remote (python-can-remote hub)
   channel: ws://127.0.0.1:54701/   # vcan0 | a virtual channel name | ws://127.0.0.1:PORT/ for remote
+  secoc: true          # actuator command and radar frames authenticated (SecOC-style, CAN FD; keys: seo-pki secoc)
 
 scenario: scenarios/straight_2.yaml   # the simulator's world (sim_* drivers, seo-plant): SEO.md §9
 

@@ -144,6 +144,8 @@ class Ars408Decoder:
         self.ids = Ars408Ids(self.ids_db, options.sensor_id)
         self.ego_speed_mps: float | None = None
         self.radar_state: dict[str, float] | None = None
+        self.state_ok: bool | None = None  # the sensor's RadarState matches the options (None: not seen yet)
+        self.states = 0
         self.cycles_dropped = 0
         self.invalid = False
         self._cycle: _Cycle | None = None
@@ -188,10 +190,14 @@ class Ars408Decoder:
 
     def _check_state(self, sig: dict[str, float]) -> None:
         self.radar_state = sig
+        self.states += 1
         o = self.options
-        if int(sig["RadarState_OutputTypeCfg"]) != 1 or bool(sig["RadarState_SendQualityCfg"]) != o.send_quality or bool(
-            sig["RadarState_SendExtInfoCfg"]
-        ) != o.send_ext_info:
+        self.state_ok = (
+            int(sig["RadarState_OutputTypeCfg"]) == 1
+            and bool(sig["RadarState_SendQualityCfg"]) == o.send_quality
+            and bool(sig["RadarState_SendExtInfoCfg"]) == o.send_ext_info
+        )
+        if not self.state_ok:
             self.errors.add(
                 "config_mismatch",
                 f"RadarState: output type {int(sig['RadarState_OutputTypeCfg'])}, quality "

@@ -50,13 +50,13 @@ class Ars408Emulator:
         yaw = math.radians(options.mount_yaw_deg)
         self._cos, self._sin = math.cos(yaw), math.sin(yaw)
 
-    def on_frame(self, msg: can.Message) -> None:
-        """Apply a RadarCfg addressed to this sensor (other frames are ignored); FrameError if bad."""
-        if msg.arbitration_id != self.ids.id_of[RADAR_CFG]:
-            return
+    def on_frame(self, msg: can.Message) -> bool:
+        """Apply a RadarCfg addressed to this sensor: True if `msg` was one; FrameError if it is bad."""
+        if msg.arbitration_id != self.ids.id_of[RADAR_CFG] or msg.is_fd:
+            return False
         decoded = decode(self.ids, msg)
         if decoded is None:
-            return
+            return False
         _, s = decoded
         if s["RadarCfg_OutputType_valid"]:
             self.output_type = int(s["RadarCfg_OutputType"])
@@ -68,6 +68,7 @@ class Ars408Emulator:
             self.max_distance_m = s["RadarCfg_MaxDistance"]
         self.configs += 1
         self._last_state = None  # the sensor reports its new state at once
+        return True
 
     def _frame(self, name: str, signals: dict[str, float], timestamp: float) -> can.Message:
         m = self.db.get_message_by_name(name)

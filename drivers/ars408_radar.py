@@ -3,8 +3,8 @@
 Registered as driver ``ars408_radar``; options (``pipelines[].driver_options``): `Ars408Options`
 (sensor ID, mounting position and yaw, minimum probability of existence, quality / extended
 information, range). At start-up the driver sends ``RadarCfg`` (object mode, quality, extended
-information, max distance) unless ``configure: false``, and checks ``RadarState`` against it
-(``config_mismatch``). `read()` drains the bus and returns the complete, intact cycles in the car's
+information, max distance) unless ``configure: false``, checks ``RadarState`` against it
+(``config_mismatch``) and sends it again after each RadarState (~1 Hz) that disagrees. `read()` drains the bus and returns the complete, intact cycles in the car's
 frame (seod_drivers.ars408_codec); a cycle that is incomplete or fails a check is not used and
 `status().stale` is true until an intact one arrives — the fail-safe of SEO.md §5.
 
@@ -48,6 +48,7 @@ class Ars408RadarSource:
         self._owner = owner
         self._bus_detail = ""
         self._last_error: float | None = None
+        self._state_seen = 0
         if options.configure:
             self.configure()
 
@@ -69,6 +70,9 @@ class Ars408RadarSource:
             return []
         errors_before = sum(self.errors.counts.values())
         scans = [s for s in (self.decoder.feed(m, now) for m in frames) if s is not None]
+        if self.options.configure and self.decoder.state_ok is False and self.decoder.states != self._state_seen:
+            self._state_seen = self.decoder.states
+            self.configure()  # the sensor reports another configuration (RadarState, ~1 Hz): send ours again
         if sum(self.errors.counts.values()) != errors_before:
             self._last_error = now
         if scans:
@@ -95,6 +99,13 @@ def create(context: DriverContext) -> Ars408RadarSource:
     name = context.pipeline.name if context.pipeline is not None else "radar"
     options = Ars408Options.parse(context.options, f"pipelines[{name}].driver_options")
     stale_ms = options.stale_after_ms if options.stale_after_ms is not None else cfg.runtime.stale_after_ms
+    if options.sensor_id == 0 and not cfg.can.secoc and cfg.actuator.driver == "can_actuator":
+        # 0x200 is both the sensor's RadarCfg and seod's plain ActuatorCommand: the radar would take
+        # every steering command for a reconfiguration.
+        raise ValueError(
+            f"pipelines[{name}].driver_options.sensor_id: 0 shares ID 0x200 (RadarCfg) with the plain "
+            "ActuatorCommand; set can.secoc: true (SecuredActuatorCommand, 0x110) or a sensor_id of 1..7"
+        )
     log.warning(NO_SECOC_WARNING)
     owner = shared_bus(context.shared, cfg.can)
     return Ars408RadarSource(owner.acquire(), options, context.clock, float(stale_ms) / 1000.0, owner)

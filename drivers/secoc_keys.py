@@ -71,3 +71,12 @@ def load(directory: Path | str, pairs: Iterable[Pair]) -> dict[Pair, bytes]:
             raise SecOcKeyError(f"{path}: expected {2 * KEY_BYTES} hex digits")
         keys[pair] = key
     return keys
+
+
+def provision(pki_dir: Path | str, dbc: Path | str | None = None, keys_dir: Path | str | None = None) -> list[str]:
+    """`ensure` the key of every pair of the DBC's Secured messages in `keys_dir` (default PKI/secoc)."""
+    from seod_drivers.can_codec import CanCodec
+    from seod_drivers.can_secoc import pairs_of
+
+    target = Path(keys_dir) if keys_dir is not None else Path(pki_dir) / SUBDIR
+    return ensure(target, pairs_of(CanCodec(dbc)))

@@ -122,7 +122,8 @@ class Plant:
             self.errors.add("bus_error", f"receive: {exc}")
             return
         for msg in frames:
-            self._radar_receives(msg)
+            if self._radar_receives(msg):
+                continue
             command = self.actuator.decode(msg)
             if command is not None:
                 self.last_command = command
@@ -130,13 +131,16 @@ class Plant:
                 self._timed_out = False
                 self.stats.commands += 1
 
-    def _radar_receives(self, msg: can.Message) -> None:
+    def _radar_receives(self, msg: can.Message) -> bool:
+        """Frames for the radar (an ARS 408's RadarCfg): True when the radar took `msg`."""
         on_frame = getattr(self.radar, "on_frame", None)
-        if on_frame is not None:
-            try:
-                on_frame(msg)
-            except FrameError as exc:
-                self.errors.add(exc.kind, exc.detail)
+        if on_frame is None:
+            return False
+        try:
+            return bool(on_frame(msg))
+        except FrameError as exc:
+            self.errors.add(exc.kind, exc.detail)
+            return True
 
     def _radar_frames(self, scan: RadarScan | None) -> list[can.Message]:
         """This tick's frames: SecOC's freshness requests and answers, then the radar scan."""

@@ -4,6 +4,7 @@
     seo-pki issue DIR ego1 --role vehicle         # DIR/ego1.pem (CN = ego1), DIR/ego1.key
     seo-pki dev DIR [--roster config/fleet.yaml]  # the CA and every roster node's certificate, if missing
     seo-pki show DIR/ego1.pem                     # name, role, validity (JSON)
+    seo-pki secoc DIR [--dbc config/seod.dbc]     # SecOC pair keys DIR/secoc/<sender>-<receiver>.key, if missing
 
 Private keys are written 0600 in a 0700 directory and never overwritten; keep them out of version
 control (out/ is ignored). Exit codes: 0 done, 2 a usage or PKI error (one line on stderr).
@@ -15,6 +16,7 @@ import argparse
 import json
 from pathlib import Path
 
+from seod_drivers.secoc_keys import provision as secoc_keys
 from seod_tools import cli
 
 from seod.pki import ROLES, PkiError, ensure, init_ca, inspect, issue
@@ -36,6 +38,9 @@ def parser() -> argparse.ArgumentParser:
     p_dev = sub.add_parser("dev", help="a development PKI for every node of the roster (idempotent)")
     p_dev.add_argument("dir", type=Path, help="the PKI directory")
     p_dev.add_argument("--roster", type=cli.existing_file, default=DEFAULT_ROSTER, help="fleet roster (YAML)")
+    p_secoc = sub.add_parser("secoc", help="SecOC keys (AES-128, one per sender/receiver pair of the DBC), if missing")
+    p_secoc.add_argument("dir", type=Path, help="the PKI directory (keys go to DIR/secoc/, mode 0600)")
+    p_secoc.add_argument("--dbc", type=cli.existing_file, default=None, help="CAN database (default: seod.dbc)")
     p_show = sub.add_parser("show", help="print a certificate's name, role and validity as JSON")
     p_show.add_argument("certificate", type=cli.existing_file, help="a NAME.pem file")
     return p
@@ -52,6 +57,8 @@ def run_pki(args: argparse.Namespace) -> int:
         elif args.command == "dev":
             issued = ensure(args.dir, load_roster(args.roster).nodes())
             print(f"seo-pki: {args.dir}: issued {', '.join(issued) if issued else 'nothing (all present)'}")
+        elif args.command == "secoc":
+            print(f"seo-pki: {args.dir / 'secoc'}: created {', '.join(secoc_keys(args.dir, args.dbc)) or 'nothing (all present)'}")
         else:
             info = inspect(args.certificate)
             print(json.dumps({

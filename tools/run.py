@@ -58,6 +58,12 @@ def ensure_dev_pki(config: Config) -> None:
     issued = pki.ensure(directory, roster_of(config).nodes())
     if issued:
         print(f"seo-run: development PKI in {directory}: issued {', '.join(issued)} (keys 0600)")
+    if config.can.secoc:  # SecOC pair keys beside it (seo-pki secoc)
+        from seod_drivers.secoc_keys import provision
+
+        created = provision(directory, config.can.dbc, config.can.secoc_keys)
+        if created:
+            print(f"seo-run: SecOC keys: created {', '.join(created)} (0600)")
 
 
 def wait_ready(sock: socket.socket, proc_alive: object, timeout_s: float) -> None:
