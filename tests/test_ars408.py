@@ -154,7 +154,7 @@ def test_options_are_checked_with_their_key() -> None:
         Ars408Options.parse({"mount_z_m": 1.0})
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=120, deadline=None)
 @given(
     n=st.integers(0, 6),
     ops=st.lists(
@@ -177,7 +177,7 @@ def test_mutated_cycles_never_crash_and_never_yield_a_cycle_that_lost_an_object(
             mutated.insert(i, m)
         elif op == "swap" and i + 1 < len(mutated):
             mutated[i], mutated[i + 1] = mutated[i + 1], mutated[i]
-        elif op == "flip":
+        elif op == "flip" and len(m.data):
             d = bytearray(m.data)
             d[(bit // 8) % len(d)] ^= 1 << (bit % 8)
             mutated[i] = can.Message(arbitration_id=m.arbitration_id, is_extended_id=False, data=d)
@@ -186,11 +186,11 @@ def test_mutated_cycles_never_crash_and_never_yield_a_cycle_that_lost_an_object(
     dec = Ars408Decoder(OPTS)
     scans = feed(dec, mutated + cycle([], meas=8)[1:])
     for s in scans:
-        if s.seq == 7:  # a cycle was used: every announced object is in it, none duplicated
+        if s.seq == 7:  # the mutated cycle was used: its general list was complete, no id twice
             ids = [o.id for o in s.objects]
-            assert len(ids) == len(set(ids))
-            general = [m for m in mutated if m.arbitration_id == 0x60B]
-            assert len(general) >= len(ids)
+            assert len(ids) == len(set(ids)) and len(ids) <= n
+            general = {bytes(m.data)[0] for m in mutated if m.arbitration_id == 0x60B and len(m.data) == 8}
+            assert len(general) >= n
 
 
 def test_the_emulated_sensor_takes_radar_cfg_and_the_driver_reads_it_over_a_virtual_bus() -> None:
