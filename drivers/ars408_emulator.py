@@ -130,7 +130,7 @@ def radar_cfg(options: Ars408Options, db: Any = None) -> can.Message:
     db = db or load_db(options.dbc)
     ids = Ars408Ids(db, options.sensor_id)
     m = db.get_message_by_name(RADAR_CFG)
-    values = {s.name: 0 for s in m.signals}
+    values: dict[str, float] = {s.name: 0 for s in m.signals}
     values.update({
         "RadarCfg_OutputType_valid": 1, "RadarCfg_OutputType": 1,
         "RadarCfg_SendQuality_valid": 1, "RadarCfg_SendQuality": int(options.send_quality),

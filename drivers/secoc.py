@@ -10,8 +10,8 @@ The freshness value is (epoch, counter). The *epoch* is drawn at random when a s
 would share a value — strictly increasing, and it tells the receiver how old a frame is. The
 receiver learns a sender's epoch and time only from an authenticated **freshness sync**: it sends a
 FreshnessRequest with a fresh 64-bit nonce; the sender answers FreshnessSync = nonce ‖ epoch ‖
-counter ‖ MAC. A sync is believed only for the receiver's own outstanding nonce and within
-`max_delay_ms` of the request, so an old sync cannot be replayed. Hence:
+counter ‖ MAC. A sync is believed only for one of the receiver's outstanding nonces and within
+`sync_timeout_ms` of that request, so an old sync cannot be replayed. Hence:
 
 - a restarted **sender** has a new epoch: its frames verify but are ``unsynced`` until the receiver,
   seeing them, asks and is answered (one round trip); frames of the old epoch are then ``replayed``;
@@ -60,14 +60,15 @@ class SecOcReject(ValueError):
 
 @dataclass(frozen=True)
 class SecOcOptions:
-    """Receiver timing (driver_options ``secoc:`` of can_radar / can_actuator, and seo-plant)."""
+    """Receiver timing (`can.secoc_max_delay_ms` sets the first)."""
 
-    max_delay_ms: float = 50.0  # a frame older than this by the sender's clock is stale
-    request_interval_ms: float = 20.0  # at most one FreshnessRequest per interval while unsynced
+    max_delay_ms: float = 100.0  # a frame older than this by the sender's clock is stale
+    request_interval_ms: float = 50.0  # at most one FreshnessRequest per interval while unsynced
+    sync_timeout_ms: float = 500.0  # an answer later than this after its request is refused
     stale_resync: int = 3  # this many stale frames in a row: ask for a new sync (clock drift)
 
     def __post_init__(self) -> None:
-        for name in ("max_delay_ms", "request_interval_ms"):
+        for name in ("max_delay_ms", "request_interval_ms", "sync_timeout_ms"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and 0 < v < 10_000):
                 raise ValueError(f"secoc.{name}: expected a number in (0, 10000) ms, got {v!r}")
@@ -139,7 +140,7 @@ class SecOcReceiver:
         self._seen: dict[int, deque[int]] = {}
         self._old_epochs: deque[int] = deque(maxlen=16)
         self._unknown_epochs: set[int] = set()
-        self._nonce: bytes | None = None
+        self._nonces: dict[bytes, float] = {}  # outstanding requests: nonce → time sent
         self._request_time: float | None = None
         self._want_sync = True
         self._stale_run = 0
@@ -192,9 +193,11 @@ class SecOcReceiver:
         interval = self.options.request_interval_ms / 1000.0
         if self._request_time is not None and now - self._request_time < interval:
             return None
-        self._nonce = secrets.token_bytes(NONCE_BYTES)
+        nonce = secrets.token_bytes(NONCE_BYTES)
+        self._nonces = {n: t for n, t in self._nonces.items() if now - t <= self.options.sync_timeout_ms / 1000.0}
+        self._nonces[nonce] = now
         self._request_time = now
-        return self._nonce
+        return nonce
 
     def on_sync(self, sync_id: int, data: bytes) -> None:
         """Take a FreshnessSync; `SecOcReject` when it is not the answer to the outstanding request."""
@@ -203,13 +206,12 @@ class SecOcReceiver:
         body, tag = data[:-MAC_BYTES], data[-MAC_BYTES:]
         if not hmac.compare_digest(mac(self.key, sync_id, body), tag):
             raise SecOcReject("forged", f"sync 0x{sync_id:x}: MAC does not verify")
-        nonce = body[:NONCE_BYTES]
-        if self._nonce is None or not hmac.compare_digest(nonce, self._nonce):
-            raise SecOcReject("replayed", f"sync 0x{sync_id:x}: not an answer to this receiver's request")
-        assert self._request_time is not None
-        rtt = self.clock() - self._request_time
-        if rtt > self.options.max_delay_ms / 1000.0:
-            self._nonce = None  # ask again
+        nonce = bytes(body[:NONCE_BYTES])
+        sent = self._nonces.pop(nonce, None)  # nonces are 64 random bits: a dict lookup leaks nothing useful
+        if sent is None:
+            raise SecOcReject("replayed", f"sync 0x{sync_id:x}: not an answer to an outstanding request")
+        rtt = self.clock() - sent
+        if rtt > self.options.sync_timeout_ms / 1000.0:
             raise SecOcReject("stale", f"sync 0x{sync_id:x}: answered after {rtt * 1000:.1f} ms")
         epoch, counter = _FV.unpack_from(body, NONCE_BYTES)
         if self.epoch is not None and self.epoch != epoch:
@@ -217,11 +219,14 @@ class SecOcReceiver:
         self._old_epochs.extend(e for e in self._unknown_epochs if e != epoch)
         self._unknown_epochs.clear()
         self.epoch = epoch
-        self._offset = counter - self._now_units()
+        # Measured from the request, not the answer: the sender's counter was read after `sent`, so
+        # this over-estimates its clock — an answer held back by an attacker makes frames look older
+        # (stale: the fail-safe), never younger.
+        self._offset = counter - sent / COUNTER_UNIT_S
         self._floor = counter
         self._last.clear()
         self._seen.clear()
-        self._nonce = None
+        self._nonces.clear()  # answers to the other outstanding requests are refused from now on
         self._request_time = None  # the next need for a sync may ask at once
         self._want_sync = False
         self._stale_run = 0

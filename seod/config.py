@@ -386,7 +386,7 @@ class CanConfig:
         default=None, metadata=meta(doc="SecOC pair keys (seo-pki secoc); default: the PKI directory's secoc/")
     )
     secoc_max_delay_ms: float = field(
-        default=50.0, metadata=meta(check=positive, doc="an authenticated frame older than this is refused as stale")
+        default=100.0, metadata=meta(check=positive, doc="an authenticated frame older than this is refused as stale")
     )
 
 

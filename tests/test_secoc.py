@@ -85,7 +85,7 @@ def test_forged_altered_replayed_reordered_stale_are_refused_by_kind() -> None:
     assert kind(rx, b) == "replayed"
     clock.advance(0.010)
     late = tx.protect(DATA_ID, PDU)
-    clock.advance(0.200)  # held back 200 ms > max_delay 50 ms
+    clock.advance(0.150)  # held back 150 ms > max_delay 100 ms
     assert kind(rx, late) == "stale"
     clock.advance(0.001)
     assert rx.verify(DATA_ID, tx.protect(DATA_ID, PDU)) == PDU  # the link goes on
@@ -95,7 +95,7 @@ def test_a_delay_within_the_window_is_accepted() -> None:
     clock = VirtualClock(1.0)
     tx, rx = linked(clock)
     frame = tx.protect(DATA_ID, PDU)
-    clock.advance(0.040)
+    clock.advance(0.090)
     assert rx.verify(DATA_ID, frame) == PDU
 
 
@@ -113,7 +113,7 @@ def test_nothing_is_accepted_before_a_sync_and_a_sync_is_only_believed_for_our_n
     with pytest.raises(SecOcReject) as err:
         rx.on_sync(SYNC_ID, bytes(answer))
     assert err.value.kind == "forged"
-    clock.advance(0.2)  # the real answer arrives too late
+    clock.advance(0.6)  # the real answer arrives too late
     late = tx.answer(SYNC_ID, nonce)
     with pytest.raises(SecOcReject) as err:
         rx.on_sync(SYNC_ID, late)
@@ -244,3 +244,16 @@ def test_a_node_protects_what_it_sends_and_refuses_plain_frames_of_secured_messa
     got = vehicle.receive(secured)
     assert isinstance(got, can.Message) and bytes(got.data) == bytes(plain.data)
     assert codec.decode(got)[0] == ACTUATOR
+
+
+def test_a_held_back_sync_answer_makes_frames_look_older_never_younger() -> None:
+    clock = VirtualClock(1.0)
+    tx, rx = SecOcSender(KEY, clock.now), SecOcReceiver(KEY, clock.now)
+    nonce = rx.request()
+    assert nonce is not None
+    answer = tx.answer(SYNC_ID, nonce)  # answered at once ...
+    frame = tx.protect(DATA_ID, PDU)
+    clock.advance(0.3)  # ... but the answer and the frames after it are delivered 300 ms late
+    rx.on_sync(SYNC_ID, answer)
+    assert kind(rx, frame) == "stale"
+    assert rx.verify(DATA_ID, tx.protect(DATA_ID, PDU)) == PDU  # a timely frame still passes
