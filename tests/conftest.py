@@ -10,6 +10,7 @@ from pathlib import Path
 import can
 import pytest
 import yaml
+from seod_drivers import secoc_keys
 from seod_drivers.can_bus import open_bus
 from seod_drivers.can_hub import CanHub
 
@@ -58,6 +59,7 @@ def test_pki(tmp_path_factory: pytest.TempPathFactory) -> Iterator[TestPki]:
     roster_path.write_text(yaml.safe_dump(TEST_FLEET))
     roster = load_roster(roster_path)
     pki.ensure(directory, roster.nodes())
+    secoc_keys.provision(directory)  # the SecOC pair keys (can.secoc in default.yaml), as seo-run does
     patch = pytest.MonkeyPatch()
     patch.setenv(PKI_ENV, str(directory))
     patch.setenv(ROSTER_ENV, str(roster_path))

@@ -8,8 +8,10 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -143,10 +145,14 @@ def test_non_loopback_endpoints_are_refused() -> None:
 
 
 def start_plant(hub: CanHub, zport: int, *extra: str) -> subprocess.Popen[str]:
+    plain = Path(tempfile.mkdtemp()) / "plain_can.yaml"  # these tests speak the plain (unauthenticated) protocol
+    plain.write_text("extends: default.yaml\ncan: {secoc: false}\n")
     cmd = [
         sys.executable,
         "-m",
         "seod_tools.plant",
+        "--config",
+        str(plain),
         "--scenario",
         "straight_2",
         "--seed",
@@ -241,6 +247,8 @@ def test_plant_brakes_when_commands_stop(hub: CanHub) -> None:
         "--no-zenoh",
         "--command-timeout-ms",
         "100",
+        "--stop-brake",
+        "1",
     )
     try:
         bus = open_bus(CanConfig(interface="remote", channel=hub.url))
