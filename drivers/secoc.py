@@ -169,10 +169,10 @@ class SecOcReceiver:
             raise SecOcReject("unsynced", f"id 0x{can_id:x}: epoch {epoch:08x} not synchronised")
         last = self._last.get(can_id, self._floor)
         if counter <= last:
-            recent = self._seen.get(can_id, ())
+            recent = self._seen.get(can_id)
             # a counter among the recent ones, or older than all of them, is a replay; one that falls
             # between recent counters but was never seen arrived out of order
-            seen = counter <= self._floor or counter in recent or (bool(recent) and counter < recent[0])
+            seen = counter <= self._floor or (recent is not None and (counter in recent or counter < recent[0]))
             kind = "replayed" if seen else "reordered"
             raise SecOcReject(kind, f"id 0x{can_id:x}: counter {counter} <= {last}")
         now = self._now_units()
