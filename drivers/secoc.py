@@ -170,9 +170,11 @@ class SecOcReceiver:
         last = self._last.get(can_id, self._floor)
         if counter <= last:
             recent = self._seen.get(can_id)
-            # a counter among the recent ones, or older than all of them, is a replay; one that falls
-            # between recent counters but was never seen arrived out of order
-            seen = counter <= self._floor or (recent is not None and (counter in recent or counter < recent[0]))
+            # a counter among the recent ones (or older than a full history of them) is a replay; a
+            # newer one never seen arrived out of order
+            seen = counter <= self._floor or (
+                recent is not None and (counter in recent or (len(recent) == recent.maxlen and counter < recent[0]))
+            )
             kind = "replayed" if seen else "reordered"
             raise SecOcReject(kind, f"id 0x{can_id:x}: counter {counter} <= {last}")
         now = self._now_units()
@@ -184,7 +186,7 @@ class SecOcReceiver:
             raise SecOcReject("stale", f"id 0x{can_id:x}: {age * COUNTER_UNIT_S * 1000:.1f} ms old")
         self._stale_run = 0
         self._last[can_id] = counter
-        self._seen.setdefault(can_id, deque(maxlen=64)).append(counter)
+        self._seen.setdefault(can_id, deque(maxlen=256)).append(counter)
         self._offset = max(self._offset, counter - now)
         return bytes(body[:PDU_BYTES])
 
