@@ -290,11 +290,13 @@ ATTACKER = textwrap.dedent(
     bus = can.Bus(interface="remote", channel=sys.argv[1])
     print("listening", flush=True)
     deadline = time.monotonic() + 20
-    seen = None
+    seen, n = None, 0
     while seen is None and time.monotonic() < deadline:
         m = bus.recv(0.5)
         if m is not None and m.arbitration_id == 0x110 and m.is_fd:
-            seen = m
+            n += 1
+            if n == 25:  # well after the freshness sync
+                seen = m
     assert seen is not None, "no secured command on the hub"
     time.sleep(0.3)
     bus.send(seen)  # replayed
@@ -335,7 +337,7 @@ def test_across_processes_on_the_hub_a_plant_process_refuses_replayed_and_forged
         attacker = subprocess.Popen([sys.executable, "-c", ATTACKER, url], stdout=subprocess.PIPE, text=True)
         assert attacker.stdout is not None and "listening" in attacker.stdout.readline()
         act = create_driver("can_actuator", DriverContext(config, clock))
-        t_end = time.monotonic() + 3.0
+        t_end = time.monotonic() + 4.0
         while time.monotonic() < t_end:
             act.send(ActuatorCommand(0.0, 0.2, 0.0))  # type: ignore[union-attr]
             time.sleep(TAU)
