@@ -17,6 +17,7 @@ bus load, and the bench's own attacks.
    `rejected_forged`, `rejected_replayed` count what it refused.
 
     python bench/can_auth.py [--ticks 450] [--out bench/results/can_auth.json]
+    python bench/can_auth.py --readme README.md --from bench/results/can_auth.json   # the README's figures
 
 Last line: one JSON object.
 """
@@ -188,11 +189,47 @@ def attacks(key_dir: Path) -> dict[str, int]:
     return {"accepted": accepted, "rejected_forged": counts.get("forged", 0), "rejected_replayed": counts.get("replayed", 0)}
 
 
+MARK_BEGIN, MARK_END = "<!-- can_auth -->", "<!-- /can_auth -->"
+
+
+def readme_block(r: dict[str, object], source: str) -> str:
+    return (
+        f"Measured (`python bench/can_auth.py --out {source}`, figures from that file): a MAC costs "
+        f"{r['mac_p50_us']} µs to generate and {r['verify_p50_us']} µs to verify per frame at p50 "
+        f"(p99 {r['mac_p99_us']} / {r['verify_p99_us']} µs); seod's tick work authenticated ÷ unauthenticated, "
+        f"interleaved in one run: **{r['tick_work_ratio']}** (goal ≤ 1.1; p50 {r['tick_p50_ms']} vs "
+        f"{r['tick_plain_p50_ms']} ms, of which the CAN drivers {r['can_drivers_p50_ms']} vs "
+        f"{r['can_drivers_plain_p50_ms']} ms); bus load at τ = 20 ms ({r['frames_per_tick']} frames per tick): "
+        f"**{r['bus_load_fd_pct']} %** of an FD bus with a 2 Mbit/s data phase (500 kbit/s arbitration), "
+        f"{r['bus_load_classic_pct']} % if every bit went at 500 kbit/s, against "
+        f"{r['bus_load_plain_classic_pct']} % for the unauthenticated classic frames; the bench's own "
+        f"attacks: {r['rejected_forged']}/{r['attack_frames']} forged and {r['rejected_replayed']}/"
+        f"{r['attack_frames']} replayed frames refused, {r['accepted_authentic']}/{r['attack_frames']} "
+        f"authentic ones accepted. ({r.get('note', '')})"
+    )
+
+
+def write_readme(readme: Path, source: Path) -> None:
+    r = json.loads(source.read_text())
+    text = readme.read_text()
+    head, rest = text.split(MARK_BEGIN, 1)
+    _, tail = rest.split(MARK_END, 1)
+    readme.write_text(f"{head}{MARK_BEGIN}\n{readme_block(r, str(source))}\n{MARK_END}{tail}")
+
+
 def main(argv: list[str] | None = None) -> dict[str, object]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--ticks", type=int, default=450, help="ticks of the interleaved drives (default 450)")
     parser.add_argument("--out", type=Path, default=None, help="also write the JSON result here")
+    parser.add_argument("--note", default="", help="a note stored with the result (machine, load)")
+    parser.add_argument("--readme", type=Path, default=None, help="write the figures of --from into this README")
+    parser.add_argument("--from", dest="source", type=Path, default=None, help="a committed result file")
     args = parser.parse_args(argv)
+    if args.readme is not None:
+        if args.source is None:
+            parser.error("--readme needs --from RESULT.json")
+        write_readme(args.readme, args.source)
+        return {}
     logging.basicConfig(level=logging.ERROR)
     mac = mac_timing()
     with tempfile.TemporaryDirectory() as tmp:
@@ -237,6 +274,7 @@ def main(argv: list[str] | None = None) -> dict[str, object]:
         "accepted_authentic": attack["accepted"],
         "rejected_forged": attack["rejected_forged"],
         "rejected_replayed": attack["rejected_replayed"],
+        "note": args.note,
     }
     print(f"MAC per 24-byte frame: generate p50 {mac['mac_p50_us']} µs / p99 {mac['mac_p99_us']} µs, "
           f"verify p50 {mac['verify_p50_us']} µs / p99 {mac['verify_p99_us']} µs")  # fmt: skip

@@ -54,7 +54,8 @@ def open_bus(config: CanConfig) -> can.BusABC:
     """A python-can bus for `config`. Raises ValueError for an unsupported interface, can.CanError
     (or OSError) when the bus cannot be opened."""
     if config.interface == "socketcan":
-        return can.Bus(interface="socketcan", channel=config.channel, receive_own_messages=False)
+        # CAN FD on the socket when the frames are authenticated (SecuredActuatorCommand … are FD)
+        return can.Bus(interface="socketcan", channel=config.channel, receive_own_messages=False, fd=config.secoc)
     if config.interface == "virtual":
         return can.Bus(interface="virtual", channel=config.channel, receive_own_messages=False)
     if config.interface == "remote":
