@@ -50,6 +50,14 @@ class Ars408Emulator:
         yaw = math.radians(options.mount_yaw_deg)
         self._cos, self._sin = math.cos(yaw), math.sin(yaw)
 
+    @staticmethod
+    def configured(options: Ars408Options) -> Ars408Emulator:
+        """A sensor already set up as `options` ask (what RadarCfg from the driver would do)."""
+        emu = Ars408Emulator(options)
+        emu.send_quality, emu.send_ext_info = options.send_quality, options.send_ext_info
+        emu.max_distance_m = float(options.max_distance_m)
+        return emu
+
     def on_frame(self, msg: can.Message) -> bool:
         """Apply a RadarCfg addressed to this sensor: True if `msg` was one; FrameError if it is bad."""
         if msg.arbitration_id != self.ids.id_of[RADAR_CFG] or msg.is_fd:

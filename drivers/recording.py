@@ -46,6 +46,7 @@ from typing import Any
 
 import can
 import numpy as np
+from seod_drivers.ars408_codec import Ars408Decoder, Ars408Options
 from seod_drivers.can_codec import ActuatorCodec, CanCodec, ErrorCounts, RadarScanDecoder
 from seod_drivers.frame_codec import truth_from_meta, truth_meta
 
@@ -422,7 +423,17 @@ class RecordingReader:
     def radar(self) -> ReadResult:
         """Radar scans decoded from can.log, each stamped with the time of its last frame."""
         msgs, damage = self.can_messages()
-        decoder = RadarScanDecoder(self.codec, ErrorCounts())
+        decoder: RadarScanDecoder | Ars408Decoder = RadarScanDecoder(self.codec, ErrorCounts())
+        try:  # which radar protocol can.log holds (meta.yaml's own damage is reported where it is read)
+            radar = self.meta().get("radar") if (self.dir / META).exists() else None
+        except RecordingError:
+            radar = None
+        if isinstance(radar, dict) and radar.get("protocol") == "ars408":  # seo-record --radar ars408
+            options = radar.get("options")
+            try:
+                decoder = Ars408Decoder(Ars408Options.parse(options if isinstance(options, dict) else {}), ErrorCounts())
+            except (TypeError, ValueError) as exc:
+                raise RecordingError(f"{self.dir / META}: radar.options: {exc}") from None
         result = ReadResult(damage=damage)
         for m in msgs:
             scan = decoder.feed(m, m.timestamp)

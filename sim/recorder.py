@@ -14,6 +14,7 @@ drive's own time (one tick of `dt` per `dt` of wall time), as the buses of a veh
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.metadata
 import platform
 import threading
@@ -23,6 +24,8 @@ from pathlib import Path
 from typing import Any, Literal
 
 import yaml
+from seod_drivers.ars408_codec import Ars408Options
+from seod_drivers.ars408_emulator import Ars408Emulator
 from seod_drivers.can_codec import ActuatorCodec, CanCodec, RadarScanEncoder
 from seod_drivers.recording import CAN_LOG, META, SENSORS_MCAP, RecordingWriter, asdict_scenario
 from seod_sim.autopilot import GroundTruthPolicy
@@ -65,7 +68,10 @@ def record_scenario(
     *,
     pace: Pace = "asap",
     stop: threading.Event | None = None,
+    ars408: Ars408Options | None = None,
 ) -> RecordSummary:
+    """`ars408`: the radar is an ARS 408-21 with these options (its frames, config/ars408.dbc, in
+    can.log; meta.yaml names the protocol and the options so the replay decodes it the same way)."""
     if pace not in PACES:
         raise ValueError(f"pace {pace!r}: expected one of {', '.join(PACES)}")
     out = Path(out_dir)
@@ -73,7 +79,9 @@ def record_scenario(
     policy = GroundTruthPolicy.for_simulator(sim)
     codec = CanCodec(dbc)
     actuator = ActuatorCodec(codec)
-    radar = RadarScanEncoder(codec)
+    radar: RadarScanEncoder | Ars408Emulator = RadarScanEncoder(codec)
+    if ars408 is not None:
+        radar = Ars408Emulator.configured(ars408)
     truth = sim.ground_truth()
     ticks = 0
     interrupted = False
@@ -93,7 +101,7 @@ def record_scenario(
             step = sim.step(command, dt)
             truth = step.truth
             if step.radar is not None:
-                for frame in radar.encode(step.radar, timestamp=step.radar.timestamp):
+                for frame in radar.encode(step.radar, step.radar.timestamp):
                     writer.write_can(frame)
             for sensor_frame in (step.camera, step.lidar, truth):
                 if sensor_frame is not None:
@@ -131,6 +139,8 @@ def record_scenario(
         },
         "dbc": portable_name(codec.path),
     }
+    if ars408 is not None:
+        meta["radar"] = {"protocol": "ars408", "options": dataclasses.asdict(ars408)}
     tmp = out / (META + ".tmp")
     tmp.write_text(yaml.safe_dump(meta, sort_keys=False), encoding="utf-8")
     tmp.replace(out / META)

@@ -255,3 +255,23 @@ def test_the_closed_loop_runs_over_the_ars408_protocol(tmp_path) -> None:
         radar.close()
         act.close()
         plant_bus.shutdown()
+
+
+def test_a_recording_with_the_ars408_protocol_replays_the_same_scans(tmp_path) -> None:
+    from seod_drivers.recording import RecordingReader
+    from seod_sim.recorder import record_scenario
+
+    scenario = load_scenario("straight_2")
+    record_scenario(scenario, tmp_path / "plain", seed=3, max_time_s=2.0)
+    record_scenario(scenario, tmp_path / "ars", seed=3, max_time_s=2.0, ars408=Ars408Options())
+    log = (tmp_path / "ars" / "can.log").read_text()
+    assert " 60B#" in log and " 300#" in log  # Obj_1_General, SpeedInformation (candump ids)
+    plain = RecordingReader(tmp_path / "plain").radar().frames
+    ars = RecordingReader(tmp_path / "ars").radar().frames
+    assert len(ars) == len(plain) > 50
+    for (_, a), (_, b) in zip(ars, plain, strict=True):
+        near = [o for o in b.objects if 0 <= o.x_m - 3.7 <= 190]
+        assert len(a.objects) == len(near)
+        for oa, ob in zip(sorted(a.objects, key=lambda o: o.id), sorted(near, key=lambda o: o.id), strict=True):
+            assert abs(oa.x_m - ob.x_m) <= 0.15 and abs(oa.y_m - ob.y_m) <= 0.15
+        assert abs(a.ego_speed_mps - b.ego_speed_mps) <= 0.02

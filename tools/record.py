@@ -59,6 +59,14 @@ def parser() -> argparse.ArgumentParser:
         default="asap",
         help="asap: as fast as the simulator runs (default); realtime: at the drive's own pace",
     )
+    p.add_argument(
+        "--radar",
+        choices=("seod", "ars408"),
+        default="seod",
+        help="radar protocol in can.log: seod (config/seod.dbc, default) or a Continental ARS 408-21 "
+        "(config/ars408.dbc; options from --config's ars408_radar pipeline)",
+    )
+    cli.add_config(p)
     return p
 
 
@@ -78,8 +86,20 @@ def record(args: argparse.Namespace, stop: threading.Event) -> int:
         if not args.force:
             raise cli.UsageError(f"--out {out} is not empty; pass --force to replace its contents")
         shutil.rmtree(out)
+    ars408 = None
+    if args.radar == "ars408":
+        from seod_drivers.ars408_codec import Ars408Options
+
+        from seod.config import load_config
+
+        config = load_config(args.config)
+        radar = next((p for p in config.pipelines if p.driver == "ars408_radar"), None)
+        try:
+            ars408 = Ars408Options.parse(radar.driver_options if radar is not None else {})
+        except ValueError as exc:
+            raise cli.UsageError(str(exc)) from None
     summary = record_scenario(
-        scenario, out, args.seed, args.tau_ms / 1000.0, args.duration_s, pace=args.pace, stop=stop
+        scenario, out, args.seed, args.tau_ms / 1000.0, args.duration_s, pace=args.pace, stop=stop, ars408=ars408
     )
     print(
         json.dumps(
