@@ -1060,7 +1060,7 @@ class ConfigFiles(Boundary):
         self.module.load_yaml = self.real_load_yaml
 
 
-from tests.fuzz.can_boundaries import CAN_BOUNDARIES  # noqa: E402 - they subclass Boundary, defined above
+from .can_boundaries import CAN_BOUNDARIES  # noqa: E402 - they subclass Boundary, defined above
 
 BOUNDARIES: dict[str, type[Boundary]] = {
     b.name: b

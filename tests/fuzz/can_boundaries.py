@@ -16,7 +16,7 @@ from typing import Any
 
 import can
 
-from tests.fuzz.boundaries import Boundary, _quiet, mutate_bytes
+from .boundaries import Boundary, _quiet, mutate_bytes
 
 KEY_SEED = 21
 
