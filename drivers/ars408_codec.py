@@ -25,6 +25,7 @@ import math
 import typing
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import can
@@ -33,6 +34,7 @@ import cantools.database
 from seod_drivers.can_codec import ErrorCounts, FrameError
 
 from seod import resources
+from seod.config import meta
 from seod.drivers import RadarObject, RadarScan
 
 log = logging.getLogger(__name__)
@@ -49,46 +51,61 @@ def default_dbc() -> str:
     return str(resources.config_dir() / "ars408.dbc")
 
 
+def _sensor_id(v: Any) -> str | None:
+    return None if isinstance(v, int) and 0 <= v <= 7 else "an integer 0..7"
+
+
+def _finite(v: Any) -> str | None:
+    return None if math.isfinite(v) else "a finite number"
+
+
+def _probability(v: Any) -> str | None:
+    return None if 0 <= v <= 1 else "a number in [0, 1]"
+
+
+def _range(v: Any) -> str | None:
+    return None if 90 <= v <= 1000 else "90..1000 m"
+
+
+def _positive(v: Any) -> str | None:
+    return None if v > 0 and math.isfinite(v) else "a finite number > 0"
+
+
 @dataclass(frozen=True)
 class Ars408Options:
     """``driver_options`` of the ``ars408_radar`` driver (and the sensor seo-plant emulates)."""
 
-    sensor_id: int = 0  # 0..7: message IDs + 0x10·sensor_id
-    mount_x_m: float = 3.7  # sensor position in the car's frame (x forward, y left), m
-    mount_y_m: float = 0.0
-    mount_yaw_deg: float = 0.0  # sensor boresight, left positive
-    min_prob_of_exist: float = 0.75  # drop objects of a lower existence class
-    accept_predicted: bool = True  # MeasState "predicted" (no detection this cycle) is kept
-    send_quality: bool = True  # RadarCfg_SendQuality: Obj_2_Quality per object (needed for the checks above)
-    send_ext_info: bool = False  # RadarCfg_SendExtInfo: Obj_3_Extended per object
-    max_distance_m: float = 196.0  # RadarCfg_MaxDistance (standard range 196 m)
-    configure: bool = True  # send RadarCfg at start-up
-    stale_after_ms: float | None = None  # default: runtime.stale_after_ms
-    dbc: str | None = None
+    sensor_id: int = field(default=0, metadata=meta(check=_sensor_id, doc="0..7: message IDs + 0x10·sensor_id"))
+    mount_x_m: float = field(default=3.7, metadata=meta(check=_finite, doc="sensor position in the car's frame, x forward (m)"))
+    mount_y_m: float = field(default=0.0, metadata=meta(check=_finite, doc="sensor position, y left (m)"))
+    mount_yaw_deg: float = field(default=0.0, metadata=meta(check=_finite, doc="sensor boresight, left positive (°)"))
+    min_prob_of_exist: float = field(
+        default=0.75, metadata=meta(check=_probability, doc="drop objects of a lower existence class (Obj_2_Quality)")
+    )
+    accept_predicted: bool = field(default=True, metadata=meta(doc="keep objects in MeasState 'predicted'"))
+    send_quality: bool = field(default=True, metadata=meta(doc="RadarCfg_SendQuality: Obj_2_Quality per object"))
+    send_ext_info: bool = field(default=False, metadata=meta(doc="RadarCfg_SendExtInfo: Obj_3_Extended per object"))
+    max_distance_m: float = field(default=196.0, metadata=meta(check=_range, doc="RadarCfg_MaxDistance"))
+    configure: bool = field(default=True, metadata=meta(doc="send RadarCfg at start-up (and while RadarState disagrees)"))
+    stale_after_ms: float | None = field(
+        default=None, metadata=meta(check=_positive, doc="default: runtime.stale_after_ms")
+    )
+    dbc: str | None = field(default=None, metadata=meta(doc="default: config/ars408.dbc"))
+
+    def __post_init__(self) -> None:
+        if self.min_prob_of_exist > 0 and not self.send_quality:
+            raise ValueError(
+                "ars408_radar: min_prob_of_exist > 0 needs send_quality: true (the probability is in Obj_2_Quality)"
+            )
 
     @staticmethod
-    def parse(raw: Mapping[str, Any], where: str = "driver_options") -> Ars408Options:
-        fields = Ars408Options.__dataclass_fields__
-        unknown = set(raw) - set(fields)
-        if unknown:
-            raise ValueError(f"{where}: unknown key(s) {', '.join(sorted(unknown))}; expected {', '.join(fields)}")
-        opts = Ars408Options(**dict(raw))
-        problems = []
-        if not (isinstance(opts.sensor_id, int) and 0 <= opts.sensor_id <= 7):
-            problems.append(f"sensor_id: expected an integer 0..7, got {opts.sensor_id!r}")
-        for name in ("mount_x_m", "mount_y_m", "mount_yaw_deg"):
-            v = getattr(opts, name)
-            if not (isinstance(v, int | float) and math.isfinite(v)):
-                problems.append(f"{name}: expected a finite number, got {v!r}")
-        if not (isinstance(opts.min_prob_of_exist, int | float) and 0 <= opts.min_prob_of_exist <= 1):
-            problems.append(f"min_prob_of_exist: expected a number in [0, 1], got {opts.min_prob_of_exist!r}")
-        if opts.min_prob_of_exist > 0 and not opts.send_quality:
-            problems.append("min_prob_of_exist > 0 needs send_quality: true (the probability is in Obj_2_Quality)")
-        if not (isinstance(opts.max_distance_m, int | float) and 90 <= opts.max_distance_m <= 1000):
-            problems.append(f"max_distance_m: expected 90..1000 m, got {opts.max_distance_m!r}")
-        if problems:
-            raise ValueError(f"{where}: " + "; ".join(problems))
-        return opts
+    def parse(raw: Mapping[str, Any], where: str = "driver_options", file: str = "<options>") -> Ars408Options:
+        """`raw` as options; ValueError (ConfigError: file, key, what was expected) if they don't fit."""
+        from seod.config.loader import build
+
+        if not isinstance(raw, Mapping):
+            raise ValueError(f"{file}: {where}: expected a mapping, got {type(raw).__name__}")
+        return build(Ars408Options, dict(raw), file=Path(file), key=where)
 
 
 def load_db(path: str | None = None) -> cantools.database.can.Database:

@@ -24,7 +24,7 @@ from seod_drivers.can_bus import SharedBus, drain, shared_bus
 from seod_drivers.can_codec import ErrorCounts
 
 from seod.clock import Clock
-from seod.drivers import DriverContext, DriverStatus, RadarScan
+from seod.drivers import DriverContext, DriverKind, DriverSpec, DriverStatus, RadarScan
 
 log = logging.getLogger(__name__)
 NO_SECOC_WARNING = (
@@ -94,10 +94,9 @@ class Ars408RadarSource:
             self._owner = None
 
 
-def create(context: DriverContext) -> Ars408RadarSource:
+def create(context: DriverContext, options: Ars408Options) -> Ars408RadarSource:
     cfg = context.config
     name = context.pipeline.name if context.pipeline is not None else "radar"
-    options = Ars408Options.parse(context.options, f"pipelines[{name}].driver_options")
     stale_ms = options.stale_after_ms if options.stale_after_ms is not None else cfg.runtime.stale_after_ms
     if options.sensor_id == 0 and not cfg.can.secoc and cfg.actuator.driver == "can_actuator":
         # 0x200 is both the sensor's RadarCfg and seod's plain ActuatorCommand: the radar would take
@@ -109,3 +108,6 @@ def create(context: DriverContext) -> Ars408RadarSource:
     log.warning(NO_SECOC_WARNING)
     owner = shared_bus(context.shared, cfg.can)
     return Ars408RadarSource(owner.acquire(), options, context.clock, float(stale_ms) / 1000.0, owner)
+
+
+DRIVER = DriverSpec(DriverKind.CAN, Ars408Options, create)

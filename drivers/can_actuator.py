@@ -19,7 +19,7 @@ from seod_drivers.can_codec import ActuatorCodec, CanCodec, ErrorCounts, FrameEr
 from seod_drivers.can_secoc import SecOcNode, node_for
 
 from seod.clock import Clock
-from seod.drivers import ActuatorCommand, DriverContext, DriverStatus
+from seod.drivers import ActuatorCommand, DriverContext, DriverKind, DriverSpec, DriverStatus, NoOptions
 
 log = logging.getLogger(__name__)
 
@@ -87,7 +87,7 @@ class CanActuatorSink:
             self._owner = None
 
 
-def create(context: DriverContext) -> CanActuatorSink:
+def create(context: DriverContext, _options: NoOptions) -> CanActuatorSink:
     from seod.offload.session import pki_dir
 
     cfg = context.config
@@ -98,3 +98,6 @@ def create(context: DriverContext) -> CanActuatorSink:
     if secoc is not None:
         log.info("actuator command authenticated (SecOC, CAN FD, SecuredActuatorCommand)")
     return CanActuatorSink(owner.acquire(), codec, context.clock, owner, secoc, secoc_bus)
+
+
+DRIVER = DriverSpec(DriverKind.CAN, NoOptions, create)

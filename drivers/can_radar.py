@@ -19,6 +19,7 @@ road. The driver asks the plant (or radar) for a freshness sync at start-up and 
 from __future__ import annotations
 
 import logging
+from dataclasses import dataclass, field
 
 import can
 from seod_drivers.can_bus import SharedBus, drain, shared_bus
@@ -26,7 +27,8 @@ from seod_drivers.can_codec import CanCodec, ErrorCounts, RadarScanDecoder
 from seod_drivers.can_secoc import SecOcNode, node_for
 
 from seod.clock import Clock
-from seod.drivers import DriverContext, DriverStatus, RadarScan
+from seod.config import meta
+from seod.drivers import DriverContext, DriverKind, DriverSpec, DriverStatus, RadarScan
 
 log = logging.getLogger(__name__)
 
@@ -96,14 +98,22 @@ class CanRadarSource:
             self._owner = None
 
 
-def create(context: DriverContext) -> CanRadarSource:
+@dataclass(frozen=True)
+class CanRadarOptions:
+    stale_after_ms: float | None = field(default=None, metadata=meta(doc="default: runtime.stale_after_ms"))
+
+
+def create(context: DriverContext, options: CanRadarOptions) -> CanRadarSource:
     from seod.offload.session import pki_dir
 
     cfg = context.config
-    stale_ms = float(context.options.get("stale_after_ms", cfg.runtime.stale_after_ms))
+    stale_ms = options.stale_after_ms if options.stale_after_ms is not None else cfg.runtime.stale_after_ms
     codec = CanCodec(cfg.can.dbc)
     secoc = node_for(codec, cfg.can, pki_dir(cfg), ("SEOD",), context.clock.now, send=False)
     if secoc is not None:
         log.info("radar frames authenticated (SecOC, CAN FD): %s", ", ".join(sorted(f"{s}->{r}" for s, r in secoc.receivers)))
     owner = shared_bus(context.shared, cfg.can)
     return CanRadarSource(owner.acquire(), codec, context.clock, stale_ms / 1000.0, owner, secoc)
+
+
+DRIVER = DriverSpec(DriverKind.CAN, CanRadarOptions, create)

@@ -1,50 +1,25 @@
-"""Typed configuration, loaded from YAML with errors that name the file, the key and what was expected.
-
-Every section is a frozen dataclass; `build()` turns parsed YAML into it, checking types, ranges
-(`meta(check=...)`) and unknown keys. Relative paths are resolved against the directory of the file
-that names them, so a config tree can be moved as a whole.
+"""The schema of a vehicle config: every section a frozen dataclass, each field typed, with its range
+check and description (`meta`). `Config` is the whole; its `with_*` methods make the variants
+experiments and tools run (another τ, another optimization, other driver options).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-import types
-import typing
-from collections.abc import Callable
+from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, TypeVar, get_args, get_origin
-
-import yaml
+from typing import Any, Literal
 
 from seod import resources
+from seod.config.loader import Check, meta
 from seod.names import name_problem
-
-T = TypeVar("T")
 
 DEFAULT_CONFIG = resources.default_config()
 
 
-class ConfigError(ValueError):
-    """A configuration value is missing, of the wrong type, out of range or unknown."""
-
-    def __init__(self, file: Path | str, key: str, expected: str, got: Any = dataclasses.MISSING) -> None:
-        self.file = str(file)
-        self.key = key or "<top level>"
-        self.expected = expected
-        tail = "" if got is dataclasses.MISSING else f", got {_show(got)}"
-        super().__init__(f"{self.file}: {self.key}: expected {expected}{tail}")
-
-
-def _show(value: Any) -> str:
-    text = repr(value)
-    return text if len(text) <= 60 else text[:57] + "..."
-
-
 # --- range checks attached to fields: each returns None when fine, else what was expected -------------
-
-Check = Callable[[Any], "str | None"]
 
 
 def _finite(value: Any) -> bool:
@@ -69,162 +44,6 @@ def in_range(low: float, high: float) -> Check:
 
 def non_empty(value: Any) -> str | None:
     return None if len(value) > 0 else "a non-empty list"
-
-
-def meta(*, check: Check | None = None, doc: str = "") -> dict[str, Any]:
-    """Field metadata: a range check and a one-line description."""
-    return {"check": check, "doc": doc}
-
-
-# --- the generic builder ------------------------------------------------------------------------------
-
-
-def load_yaml(path: Path) -> Any:
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError(path, "", "a readable YAML file", exc.strerror) from None
-    except UnicodeDecodeError as exc:  # found by make fuzz: a traceback, not a config error
-        raise ConfigError(path, "", "UTF-8 text", f"a byte that is not UTF-8 at offset {exc.start}") from None
-    try:
-        return yaml.safe_load(text)
-    except RecursionError:  # found by make fuzz: YAML nested thousands deep
-        raise ConfigError(path, "", "valid YAML", "nesting too deep") from None
-    except ValueError as exc:  # an integer of more than 4300 digits (int_max_str_digits)
-        raise ConfigError(path, "", "valid YAML", str(exc)[:100]) from None
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f"line {mark.line + 1}, column {mark.column + 1}" if mark is not None else "?"
-        raise ConfigError(
-            path, f"<syntax at {where}>", "valid YAML", getattr(exc, "problem", str(exc))
-        ) from None
-
-
-def build(cls: type[T], data: Any, *, file: Path, key: str = "") -> T:
-    """Build dataclass `cls` from parsed YAML `data`; `key` is the path of `data` inside `file`."""
-    return typing.cast(T, _convert(cls, data, file, key))
-
-
-def _join(key: str, name: str | int) -> str:
-    if isinstance(name, int):
-        return f"{key}[{name}]"
-    return f"{key}.{name}" if key else name
-
-
-def _type_name(tp: Any) -> str:
-    if tp is type(None):
-        return "null"
-    origin = get_origin(tp)
-    if origin is Literal:
-        return "one of " + ", ".join(repr(a) for a in get_args(tp))
-    if origin in (types.UnionType, typing.Union):
-        return " or ".join(_type_name(a) for a in get_args(tp))
-    if origin is list or origin is tuple:
-        return f"a list of {_type_name(get_args(tp)[0])}"
-    if origin is dict:
-        return f"a mapping of {_type_name(get_args(tp)[1])}"
-    if dataclasses.is_dataclass(tp):
-        return f"a mapping ({getattr(tp, '__name__', tp)})"
-    return {int: "an integer", float: "a number", str: "a string", bool: "true or false", Path: "a path"}.get(
-        tp, getattr(tp, "__name__", str(tp))
-    )
-
-
-def _convert(tp: Any, value: Any, file: Path, key: str) -> Any:
-    origin = get_origin(tp)
-    if tp is Any:
-        return value
-    if dataclasses.is_dataclass(tp) and isinstance(tp, type):
-        return _build_dataclass(tp, value, file, key)
-    if origin in (types.UnionType, typing.Union):
-        options = get_args(tp)
-        if value is None and type(None) in options:
-            return None
-        for option in options:
-            if option is type(None):
-                continue
-            try:
-                return _convert(option, value, file, key)
-            except ConfigError:
-                if len([o for o in options if o is not type(None)]) == 1:
-                    raise
-        raise ConfigError(file, key, _type_name(tp), value)
-    if origin is Literal:
-        if value in get_args(tp):
-            return value
-        raise ConfigError(file, key, _type_name(tp), value)
-    if origin in (list, tuple):
-        if not isinstance(value, list):
-            raise ConfigError(file, key, _type_name(tp), value)
-        items = [_convert(get_args(tp)[0], v, file, _join(key, i)) for i, v in enumerate(value)]
-        return tuple(items) if origin is tuple else items
-    if origin is dict:
-        if not isinstance(value, dict):
-            raise ConfigError(file, key, _type_name(tp), value)
-        value_type = get_args(tp)[1]
-        out: dict[str, Any] = {}
-        for k, v in value.items():
-            if not isinstance(k, str):
-                raise ConfigError(file, _join(key, str(k)), "a string key", k)
-            out[k] = _convert(value_type, v, file, _join(key, k))
-        return out
-    if tp is bool:
-        if isinstance(value, bool):
-            return value
-        raise ConfigError(file, key, "true or false", value)
-    if tp is int:
-        if isinstance(value, int) and not isinstance(value, bool):
-            return value
-        raise ConfigError(file, key, "an integer", value)
-    if tp is float:
-        if isinstance(value, (int, float)) and not isinstance(value, bool):
-            try:
-                number = float(value)
-            except OverflowError:  # found by make fuzz: an integer beyond a float's range
-                raise ConfigError(file, key, "a number in a float's range", "an integer too large") from None
-            if math.isnan(number):
-                raise ConfigError(file, key, "a number", value)
-            return number
-        raise ConfigError(file, key, "a number", value)
-    if tp is str:
-        if isinstance(value, str):
-            return value
-        raise ConfigError(file, key, "a string", value)
-    if tp is Path:
-        if isinstance(value, str) and value:
-            path = Path(value).expanduser()
-            return path if path.is_absolute() else (file.parent / path).resolve()
-        raise ConfigError(file, key, "a path", value)
-    raise TypeError(f"config type {tp!r} is not supported")  # a programming error, not a user's
-
-
-def _build_dataclass(cls: type, value: Any, file: Path, key: str) -> Any:
-    if value is None:
-        value = {}
-    if not isinstance(value, dict):
-        raise ConfigError(file, key, _type_name(cls), value)
-    hints = typing.get_type_hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
-    unknown = sorted(set(value) - set(fields), key=str)
-    if unknown:
-        raise ConfigError(
-            file, _join(key, str(unknown[0])), "one of the keys " + ", ".join(fields), "an unknown key"
-        )
-    kwargs: dict[str, Any] = {}
-    for name, f in fields.items():
-        sub = _join(key, name)
-        if name not in value:
-            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
-                raise ConfigError(file, sub, f"{_type_name(hints[name])} (the key is missing)")
-            continue
-        converted = _convert(hints[name], value[name], file, sub)
-        check: Check | None = f.metadata.get("check")
-        if check is not None and converted is not None:
-            problem = check(converted)
-            if problem is not None:
-                raise ConfigError(file, sub, problem, value[name])
-        kwargs[name] = converted
-    return cls(**kwargs)
 
 
 # --- the sections ---------------------------------------------------------------------------------------
@@ -500,16 +319,48 @@ class Config:
     )
     telemetry: TelemetryConfig = field(default_factory=TelemetryConfig)
     security: SecurityConfig = field(default_factory=SecurityConfig)
-    source: Path = field(default=Path("<memory>"), init=False, compare=False)
-    platform_profile: PlatformProfile = field(init=False, compare=False, repr=False)
-    sensor_sheets: SensorSheets = field(init=False, compare=False, repr=False)
+    # Derived at load (seod.config.load_config), never read from YAML: the file, and what it names.
+    source: Path = field(default=Path("<memory>"), compare=False, metadata=meta(derived=True))
+    platform_profile: PlatformProfile = field(
+        default_factory=lambda: PlatformProfile("", {}), compare=False, repr=False, metadata=meta(derived=True)
+    )
+    sensor_sheets: SensorSheets = field(
+        default_factory=lambda: SensorSheets({}), compare=False, repr=False, metadata=meta(derived=True)
+    )
 
     def replace(self, **changes: Any) -> Config:
         """A copy with `changes` (e.g. for an experiment's variant); derived fields carry over."""
-        copy = dataclasses.replace(self, **changes)
-        for name in ("source", "platform_profile", "sensor_sheets"):
-            _set(copy, name, getattr(self, name))
-        return copy
+        return dataclasses.replace(self, **changes)
+
+    def with_tau(self, tau_ms: float, *, scale_periods: bool = False) -> Config:
+        """τ = `tau_ms`; with `scale_periods` every pipeline's period scales with it (p = k·τ stays k·τ)."""
+        scale = tau_ms / self.runtime.tau_ms
+        pipelines = (
+            [dataclasses.replace(p, period_ms=p.period_ms * scale) for p in self.pipelines]
+            if scale_periods
+            else self.pipelines
+        )
+        return self.replace(runtime=dataclasses.replace(self.runtime, tau_ms=tau_ms), pipelines=pipelines)
+
+    def with_optimization(self, optimization: Optimization) -> Config:
+        """Every optimizable pipeline (Λ') under `optimization`; the critical ones unchanged."""
+        return self.replace(
+            pipelines=[
+                dataclasses.replace(p, optimization=optimization) if p.subset == "optimizable" else p
+                for p in self.pipelines
+            ]
+        )
+
+    def with_driver_options(self, options: Mapping[str, Any], *, pipelines: Collection[str] | None = None) -> Config:
+        """`options` merged into the driver options of the pipelines named (default: every pipeline)."""
+        return self.replace(
+            pipelines=[
+                dataclasses.replace(p, driver_options={**p.driver_options, **options})
+                if pipelines is None or p.name in pipelines
+                else p
+                for p in self.pipelines
+            ]
+        )
 
     def pipeline(self, name: str) -> PipelineConfig:
         for p in self.pipelines:
@@ -538,145 +389,4 @@ def period_ticks(period_ms: float, tau_ms: float) -> int:
         return int(nearest)
     return math.floor(ratio) + 1
 
-
-def _set(obj: Any, name: str, value: Any) -> None:
-    object.__setattr__(obj, name, value)  # frozen dataclass: fill the derived fields once, at load
-
-
-def load_config(path: Path | str = DEFAULT_CONFIG) -> Config:
-    """Read a vehicle config and the platform profile and sensor sheets it names; check references."""
-    path = Path(path).resolve()
-    config = build(Config, _load_with_base(path), file=path)
-    _set(config, "source", path)
-    platform = build(PlatformProfile, load_yaml(config.platform), file=config.platform)
-    sheets = build(SensorSheets, load_yaml(config.sensors), file=config.sensors)
-    _set(config, "platform_profile", platform)
-    _set(config, "sensor_sheets", sheets)
-    _check_references(config, path)
-    check_window(config)
-    _check_network(config, path)
-    return config
-
-
-def check_window(config: Config) -> None:
-    """Refuse a cap on δmax longer than the table certifies: max_window·τ ≤ horizon_m / v_max (the
-    least Δmax T gives a state it certified safe over its whole horizon, `certified_window_s`)."""
-    rt, safety = config.runtime, config.safety
-    certified = safety.horizon_m / safety.v_max_mps
-    try:
-        too_long = rt.max_window * rt.tau_s > certified * (1.0 + 1e-12)
-    except OverflowError:  # an integer beyond a float's range (found by make fuzz)
-        too_long = True
-    if too_long:
-        raise ConfigError(
-            config.source,
-            "runtime.max_window",
-            f"at most {math.floor(certified / rt.tau_s + 1e-9)} ticks of τ = {rt.tau_ms:g} ms: the table "
-            f"certifies Δmax up to safety.horizon_m / safety.v_max_mps = {certified:g} s",
-            rt.max_window,
-        )
-
-
-def _load_with_base(path: Path, depth: int = 0) -> Any:
-    """YAML of `path`; with `extends: BASE.yaml`, BASE deep-merged under it. BASE is the file of that
-    name beside `path`, else the shipped config of that name (so a site file anywhere can extend
-    `default.yaml`).
-
-    Mappings merge key by key; anything else (lists included) is replaced by the extending file.
-    """
-    data = load_yaml(path)
-    if not isinstance(data, dict) or "extends" not in data:
-        return data
-    base_name = data.pop("extends")
-    if not isinstance(base_name, str) or "/" in base_name or depth > 8:
-        raise ConfigError(path, "extends", "the name of a config file in the same directory", base_name)
-    base = path.parent / base_name
-    if not base.exists() and (resources.config_dir() / base_name).is_file():
-        base = resources.config_dir() / base_name
-    if not base.is_file():
-        raise ConfigError(
-            path, "extends", f"a config file beside it or a shipped one ({resources.config_dir()})", base_name
-        )
-    base_data = _load_with_base(base, depth + 1)
-    if base.parent.resolve() != path.parent.resolve():  # the base's relative paths stay the base's
-        base_data = _anchor_paths(Config, base_data, base.parent)
-    return _merge(base_data, data)
-
-
-def _anchor_paths(tp: Any, value: Any, directory: Path) -> Any:
-    """`value` (raw YAML of type `tp`) with its relative path values made absolute against `directory`."""
-    origin = get_origin(tp)
-    if tp is Path:
-        if isinstance(value, str) and value and not Path(value).expanduser().is_absolute():
-            return str((directory / value).resolve())
-        return value
-    if origin in (types.UnionType, typing.Union):
-        for option in get_args(tp):
-            if option is Path or dataclasses.is_dataclass(option) or get_origin(option) in (list, tuple):
-                value = _anchor_paths(option, value, directory)
-        return value
-    if origin in (list, tuple) and isinstance(value, list):
-        return [_anchor_paths(get_args(tp)[0], v, directory) for v in value]
-    if dataclasses.is_dataclass(tp) and isinstance(tp, type) and isinstance(value, dict):
-        hints = typing.get_type_hints(tp)
-        return {k: _anchor_paths(hints[k], v, directory) if k in hints else v for k, v in value.items()}
-    return value
-
-
-def _merge(base: Any, override: Any) -> Any:
-    if isinstance(base, dict) and isinstance(override, dict):
-        return {**base, **{k: _merge(base.get(k), v) for k, v in override.items()}}
-    return override
-
-
-def _check_references(config: Config, path: Path) -> None:
-    seen: set[str] = set()
-    for i, p in enumerate(config.pipelines):
-        key = f"pipelines[{i}]"
-        if p.name in seen:
-            raise ConfigError(path, f"{key}.name", "a pipeline name used once", p.name)
-        seen.add(p.name)
-        if p.sensor not in config.sensor_sheets.sensors:
-            raise ConfigError(
-                path,
-                f"{key}.sensor",
-                f"a sensor of {config.sensors.name}: {', '.join(config.sensor_sheets.sensors)}",
-                p.sensor,
-            )
-        if p.model is not None and p.power_entry not in config.platform_profile.models:
-            raise ConfigError(
-                path,
-                f"{key}.power",
-                f"a model entry of {config.platform.name}: {', '.join(config.platform_profile.models)}",
-                p.power_entry,
-            )
-        if p.subset == "critical" and p.optimization != "none":
-            raise ConfigError(path, f"{key}.optimization", "'none' for a critical pipeline", p.optimization)
-        if p.optimization != "none" and p.model is None:
-            raise ConfigError(path, f"{key}.model", f"a model file for optimization {p.optimization!r}")
-
-
-def _check_network(config: Config, path: Path) -> None:
-    """Endpoints parsed at load (seod.endpoints): loopback IP literals only, nothing string-matched."""
-    from seod.endpoints import EndpointError, parse_hub_url, require_loopback
-
-    if config.can.interface == "remote":
-        try:
-            parse_hub_url(config.can.channel)
-        except EndpointError as exc:
-            raise ConfigError(path, "can.channel", "ws://127.0.0.1:PORT/ (a loopback IP literal)", str(exc)) from None
-    refs = [(f"pipelines[{i}]", p.driver_options) for i, p in enumerate(config.pipelines)]
-    if config.ground_truth is not None:
-        refs.append(("ground_truth", config.ground_truth.driver_options))
-    for key, options in refs:
-        connect = options.get("connect")
-        if connect is not None and not isinstance(connect, (str, list)):  # found by make fuzz
-            raise ConfigError(path, f"{key}.driver_options.connect", "an endpoint or a list of endpoints", connect)
-        for endpoint in [connect] if isinstance(connect, str) else (connect or []):
-            try:
-                require_loopback(endpoint)
-            except EndpointError as exc:
-                raise ConfigError(
-                    path, f"{key}.driver_options.connect", "a loopback endpoint such as tls/127.0.0.1:7450", str(exc)
-                ) from None
 
