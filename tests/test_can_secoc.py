@@ -353,5 +353,5 @@ def test_across_processes_on_the_hub_a_plant_process_refuses_replayed_and_forged
                 p.communicate()
     summary = json.loads(stdout.strip().splitlines()[-1])
     errors = summary["errors"]
-    assert errors.get("replayed") == 1 and errors.get("forged") == 2, (errors, stderr[-2000:])
+    assert errors.get("replayed") == 1 and errors.get("forged") == 2, (summary, stderr[-3000:])
     assert summary["commands"] >= 20
