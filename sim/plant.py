@@ -202,7 +202,8 @@ def radar_protocol(config: Config, choice: str | None = None) -> RadarProtocol |
     if choice == "seod":
         return None
     raw = radar.driver_options if radar is not None and radar.driver == "ars408_radar" else {}
-    options = Ars408Options.parse(raw, f"pipelines[{radar.name if radar else 'radar'}].driver_options")
+    where = f"pipelines[{radar.name if radar else 'radar'}].driver_options"
+    options = Ars408Options.parse(raw, where, file=str(config.source))
     log.info("emulating a Continental ARS 408-21 (sensor ID %d; no SecOC on its frames)", options.sensor_id)
     return Ars408Emulator(options)
 
