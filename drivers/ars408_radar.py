@@ -47,7 +47,6 @@ class Ars408RadarSource:
         self._last_time: float | None = None
         self._owner = owner
         self._bus_detail = ""
-        self._last_error: float | None = None
         self._state_seen = 0
         if options.configure:
             self.configure()
@@ -66,15 +65,11 @@ class Ars408RadarSource:
         except (can.CanError, OSError) as exc:
             self.errors.add("bus_error", str(exc))
             self._bus_detail = f"bus error: {exc}"
-            self._last_error = now
             return []
-        errors_before = sum(self.errors.counts.values())
         scans = [s for s in (self.decoder.feed(m, now) for m in frames) if s is not None]
         if self.options.configure and self.decoder.state_ok is False and self.decoder.states != self._state_seen:
             self._state_seen = self.decoder.states
             self.configure()  # the sensor reports another configuration (RadarState, ~1 Hz): send ours again
-        if sum(self.errors.counts.values()) != errors_before:
-            self._last_error = now
         if scans:
             self.last_scan = scans[-1]
             self._last_time = now
@@ -86,7 +81,7 @@ class Ars408RadarSource:
         detail = self._bus_detail or ("the newest ARS 408 cycle failed its checks" if self.decoder.invalid else "")
         if not detail and self._last_time is None:
             detail = "no ARS 408 cycle yet"
-        return DriverStatus(self._last_time, stale, self.errors.as_dict(), detail, self._last_error)
+        return DriverStatus(self._last_time, stale, self.errors.as_dict(), detail)
 
     def close(self) -> None:
         if self._owner is not None:

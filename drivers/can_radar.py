@@ -53,7 +53,6 @@ class CanRadarSource:
         self._last_time: float | None = None
         self._owner = owner
         self._bus_detail = ""
-        self._last_error: float | None = None
 
     def read(self) -> list[RadarScan]:
         now = self.clock.now()
@@ -63,9 +62,7 @@ class CanRadarSource:
         except (can.CanError, OSError) as exc:
             self.errors.add("bus_error", str(exc))
             self._bus_detail = f"bus error: {exc}"
-            self._last_error = now
             return []
-        errors_before = sum(self.errors.counts.values())
         scans = [s for s in (self.decoder.feed(m, now) for m in frames) if s is not None]
         if self.secoc is not None:
             for msg in self.secoc.outgoing():  # freshness requests
@@ -73,8 +70,6 @@ class CanRadarSource:
                     self.bus.send(msg, timeout=0.005)
                 except (can.CanError, OSError) as exc:
                     self.errors.add("bus_error", f"send: {exc}")
-        if sum(self.errors.counts.values()) != errors_before:
-            self._last_error = now
         if scans:
             self.last_scan = scans[-1]
             self._last_time = now
@@ -90,7 +85,7 @@ class CanRadarSource:
             detail = "SecOC: waiting for the radar's freshness sync"
         if not detail and self._last_time is None:
             detail = "no radar scan yet"
-        return DriverStatus(self._last_time, stale, self.errors.as_dict(), detail, self._last_error)
+        return DriverStatus(self._last_time, stale, self.errors.as_dict(), detail)
 
     def close(self) -> None:
         if self._owner is not None:

@@ -11,7 +11,7 @@ in-process buses and replay/evaluation inject a virtual clock.
 from __future__ import annotations
 
 import logging
-import time
+import math
 from collections import deque
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
@@ -20,6 +20,7 @@ from typing import Any
 
 from seod import strict_json
 from seod.clock import Clock, Ratekeeper
+from seod.counted_log import due
 from seod.drivers import (
     ActuatorSink,
     CameraFrame,
@@ -46,7 +47,6 @@ class DaemonStats:
     collisions: int = 0
     off_road: int = 0
     finished: bool = False
-    source_errors: dict[str, dict[str, int]] = field(default_factory=dict)
     source_stale_ticks: dict[str, int] = field(default_factory=dict)  # ticks each Λ' sensor was stale
 
 
@@ -232,9 +232,7 @@ class Seod:
             if self.keeper.keep_time():
                 overruns = self.keeper.stats.overruns
                 self.telemetry.event(self.stats.ticks, f"overrun at tick {self.stats.ticks}")
-                if (
-                    overruns <= 5 or overruns % 100 == 0
-                ):  # rate-limited: a slow machine must not flood the log
+                if due(overruns, every=100):  # rate-limited: a slow machine must not flood the log
                     log.warning("tick %d overran τ (%d overruns so far)", self.stats.ticks, overruns)
         if self.notifier is not None:
             self.notifier.stopping()
@@ -296,8 +294,9 @@ def write_summary(path: Path, summary: Mapping[str, Any]) -> None:
     tmp.replace(path)
 
 
-def now_id() -> str:
-    return time.strftime("%Y%m%dT%H%M%S")
+
+def _pct(fraction: Any) -> str:
+    return f"{100.0 * fraction:.1f} %" if isinstance(fraction, (int, float)) and math.isfinite(fraction) else "—"
 
 
 def format_summary(summary: Mapping[str, Any]) -> str:
@@ -309,15 +308,19 @@ def format_summary(summary: Mapping[str, Any]) -> str:
         f"jitter p99 {summary.get('tick_jitter_p99_ms', 0.0):.2f} ms, "
         f"stale critical ticks {summary['stale_critical_ticks']}, filter interventions {summary['filter_interventions']}",
         f"offloads {summary['offloads']} (accepted {summary['accepted_offloads']}, fallbacks {summary['fallbacks']}"
-        + (f": {summary['fallback_reasons']}" if summary.get("fallback_reasons") else "")
+        + (
+            ": " + ", ".join(f"{k} {v}" for k, v in summary["fallback_reasons"].items())
+            if summary.get("fallback_reasons")
+            else ""
+        )
         + f"), collisions {summary.get('collisions', 0)}",
         f"{'model':<10}{'baseline J':>12}{'SEO J':>10}{'gain':>8}",
     ]
     for name, account in energy["per_model"].items():
         lines.append(
-            f"{name:<10}{account['baseline']:>12.3f}{account['seo']:>10.3f}{gains['per_model'][name]:>8.1%}"
+            f"{name:<10}{account['baseline']:>12.3f}{account['seo']:>10.3f}{_pct(gains['per_model'][name]):>8}"
         )
     lines.append(
-        f"{'combined':<10}{energy['baseline']:>12.3f}{energy['seo']:>10.3f}{gains['combined']:>8.1%}"
+        f"{'combined':<10}{energy['baseline']:>12.3f}{energy['seo']:>10.3f}{_pct(gains['combined']):>8}"
     )
     return "\n".join(lines)

@@ -31,7 +31,7 @@ from seod_drivers.can_codec import ActuatorCodec, CanCodec, ErrorCounts, FrameEr
 from seod_drivers.can_secoc import SecOcNode
 from seod_drivers.zenoh_frames import ZenohFramePublisher
 from seod_sim.autopilot import GroundTruthPolicy
-from seod_sim.world import Simulator
+from seod_sim.worlds import SimulatedWorld
 
 from seod.clock import Clock, Ratekeeper
 from seod.config import Config
@@ -65,7 +65,7 @@ class PlantStats:
 class Plant:
     def __init__(
         self,
-        sim: Simulator,
+        sim: SimulatedWorld,
         bus: can.BusABC,
         publisher: ZenohFramePublisher | None,
         clock: Clock,

@@ -87,7 +87,9 @@ def test_frames_cross_a_zenoh_session_unchanged(sessions: tuple[zenoh.Session, z
     publisher.close()
 
 
-def test_bad_payloads_are_counted_and_dropped(sessions: tuple[zenoh.Session, zenoh.Session, int]) -> None:
+def test_bad_payloads_are_counted_and_dropped(
+    sessions: tuple[zenoh.Session, zenoh.Session, int], caplog: pytest.LogCaptureFixture
+) -> None:
     pub_s, sub_s, _ = sessions
     key = sensor_key("ego1", "camera")
     src = ZenohFrameSource(sub_s, key, MonotonicClock(), 0.2)
@@ -101,6 +103,8 @@ def test_bad_payloads_are_counted_and_dropped(sessions: tuple[zenoh.Session, zen
         dataclasses.replace(frame, timestamp=0.0)
     ]
     assert src.status().errors == {"bad_payload": 2}
+    dropped = [r.getMessage() for r in caplog.records if "bad_payload" in r.getMessage()]
+    assert len(dropped) == 2 and all(m.startswith("dropped Zenoh frame (bad_payload, #") for m in dropped)
 
 
 def test_a_slow_reader_loses_the_oldest_frames_and_counts_them(
@@ -159,13 +163,12 @@ def start_plant(hub: CanHub, zport: int, *extra: str) -> subprocess.Popen[str]:
         "3",
         "--can-interface",
         "remote",
-        "--can-channel",
-        hub.url,
         "--zenoh-listen",
         f"tls/127.0.0.1:{zport}",
         *extra,
     ]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    env = {**os.environ, **hub.env("plant")}
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
         line = proc.stdout.readline()  # type: ignore[union-attr]
         assert line and json.loads(line)["event"] == "ready", proc.stderr.read()  # type: ignore[union-attr]
@@ -193,7 +196,7 @@ def test_plant_process_over_remote_can_and_zenoh(hub: CanHub, test_pki: Any) -> 
     try:
         # The session first (a TLS handshake): the bus buffers frames from the moment it opens.
         session = open_session(PEER_CONFIG, connect=[f"tls/127.0.0.1:{zport}"], security=test_pki.vehicle("ego1"))
-        bus = open_bus(CanConfig(interface="remote", channel=hub.url))
+        bus = hub.bus("seod")
         clock = MonotonicClock()
         radar = CanRadarSource(bus, CanCodec(), clock, 0.1)
         cam = ZenohFrameSource(session, sensor_key("ego1", "camera"), clock, 0.2)
@@ -251,7 +254,7 @@ def test_plant_brakes_when_commands_stop(hub: CanHub) -> None:
         "1",
     )
     try:
-        bus = open_bus(CanConfig(interface="remote", channel=hub.url))
+        bus = hub.bus("seod")
         act = ActuatorCodec(CanCodec())
         for _ in range(10):
             bus.send(act.encode(ActuatorCommand(throttle=0.1)))

@@ -3,6 +3,7 @@
 seo-eval --out DIR [--config F] [--runs N] [--obstacles 0 2 4] [--methods offloading gating]
          [--controls filtered unfiltered] [--expiration lipschitz path oracle] [--tau-ms 20 25]
          [--seed S] [--backend process|dask|serial] [--workers N] [--scheduler tcp://127.0.0.1:8786]
+         [--world sim|highway-env] [--scenario F [F …]]
 seo-eval sensor-gating [--config F] [--window W] [--tau-ms T] [--runs N] --json
 seo-eval fleet [--vehicles 1 8 64 256] [--edges 1 4] [--json]   (seod_tools.eval_fleet)
 """
@@ -13,6 +14,7 @@ import argparse
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 from seod_experiments.closed_loop import OUTCOMES
 from seod_experiments.executors import Mapper, dask_map, default_workers, process_map, serial_map
@@ -31,7 +33,6 @@ from seod_experiments.report import markdown_tables, results_document, summarise
 from seod_experiments.runs import check_variant, run_grid
 from seod_experiments.sensor_gating import sensor_gating_table
 from seod_tools import cli
-from tqdm import tqdm
 
 from seod import strict_json
 from seod.config import DEFAULT_CONFIG, Config, load_config
@@ -62,9 +63,10 @@ def _protocol_parser() -> argparse.ArgumentParser:
         epilog=CELL_OVERRIDES,
     )
     p.add_argument(
-        "--config", type=cli.existing_file, default=DEFAULT_CONFIG, help="base config of every cell"
+        "--config", type=cli.config_file, default=DEFAULT_CONFIG, help="base config of every cell"
     )
-    p.add_argument("--out", type=Path, required=True, help="output directory")
+    p.add_argument("--out", type=Path, required=True, help="output directory (refused if not empty, unless --force)")
+    cli.add_force(p, "write into a non-empty --out directory (replacing results.json, tables.md, the plots)")
     p.add_argument(
         "--runs", type=cli.positive_int, default=25, help="drives per cell, seeds S … S+N−1 (default 25)"
     )
@@ -89,8 +91,41 @@ def _protocol_parser() -> argparse.ArgumentParser:
         "--backend", choices=("process", "dask", "serial"), default="process", help="where drives run"
     )
     p.add_argument("--workers", type=cli.positive_int, default=default_workers(), help="worker processes")
-    p.add_argument("--scheduler", default=None, help="Dask scheduler address (with --backend dask)")
+    p.add_argument("--scheduler", default=None, help="Dask scheduler address, needed with --backend dask (default: none)")
+    p.add_argument(
+        "--world",
+        choices=("sim", "highway-env"),
+        default="sim",
+        help="who drives: sim (the project's simulator, default) or highway-env (its vehicle, road and "
+        "verdict; --config must be of its vehicle, e.g. config/highway_env.yaml)",
+    )
+    p.add_argument(
+        "--scenario",
+        nargs="+",
+        default=None,
+        metavar="F",
+        help="scenario files (or shipped names) in place of the straight_N grid of --obstacles: the "
+        "obstacle column is each file's name; a layout with no way through is refused (default: none)",
+    )
     return p
+
+
+def world_options(args: argparse.Namespace, base: Config) -> dict[str, Any]:
+    """--world and --scenario as EvaluationGrid fields, every file checked before the first drive: it
+    loads, has a way through (on the world's road too), and the config fits the world's vehicle."""
+    from seod_sim.scenario import load_scenario
+    from seod_sim.worlds import check_config, world_scenario
+
+    files = args.scenario or [f"straight_{n}" for n in args.obstacles]
+    scenarios: dict[str, str] = {}
+    for f in files:
+        scenario = load_scenario(f)
+        check_config(args.world, base, world_scenario(args.world, scenario))
+        if args.scenario is not None:
+            if scenario.name in scenarios:
+                raise cli.UsageError(f"--scenario: two files are named {scenario.name!r}")
+            scenarios[scenario.name] = str(scenario.source)
+    return {"world": args.world, "scenarios": scenarios}
 
 
 def _sensor_parser() -> argparse.ArgumentParser:
@@ -101,7 +136,7 @@ def _sensor_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--tau-ms", type=cli.positive_float, default=20.0, help="tick period τ (default 20)")
     p.add_argument(
-        "--runs", type=cli.positive_int, default=None, help="also average over this many filtered gating runs"
+        "--runs", type=cli.positive_int, default=None, help="also average over this many filtered gating runs (default: none, the fixed window only)"
     )
     p.add_argument("--seed", type=int, default=0, help="first seed of those runs")
     p.add_argument("--json", action="store_true", help="print strict JSON (default: a table)")
@@ -112,6 +147,9 @@ def _mapper(args: argparse.Namespace) -> Mapper:
     if args.backend == "dask":
         if not args.scheduler:
             raise cli.UsageError("--backend dask needs --scheduler ADDR")
+        import distributed  # noqa: F401  (its logging config applies at import: quiet it after, unless -v)
+
+        cli.setup_logging(args.verbose, args.quiet)
         return dask_map(args.scheduler)
     if args.backend == "process" and args.workers > 1:
         return process_map(args.workers)
@@ -119,6 +157,10 @@ def _mapper(args: argparse.Namespace) -> Mapper:
 
 
 def run_protocol(args: argparse.Namespace) -> int:
+    # Everything that can refuse the run does so before the first drive.
+    modules = ["matplotlib"] + (["distributed"] if args.backend == "dask" else [])
+    cli.require_extra("eval", modules, "seo-eval (plots, --backend dask)")
+    cli.refuse_existing(args.out, args.force, "--out")
     base = load_config(args.config)
     protocol = EvaluationGrid(
         taus_ms=args.tau_ms,
@@ -128,10 +170,11 @@ def run_protocol(args: argparse.Namespace) -> int:
         expirations=args.expiration,
         runs=args.runs,
         seed=args.seed,
+        **world_options(args, base),
     )
     check_cells(base, protocol)
     start = time.perf_counter()
-    with tqdm(total=len(protocol.specs()), desc="seo-eval", unit="run", file=sys.stderr) as bar:
+    with cli.progress(total=len(protocol.specs()), desc="seo-eval", unit="run") as bar:
         results = run_grid(protocol, base, _mapper(args), bar.update)
     wall = time.perf_counter() - start
     cells = summarise(results)
@@ -144,7 +187,7 @@ def run_protocol(args: argparse.Namespace) -> int:
     plots = plot(cells, args.out)
     print(tables)
     counts = {o: sum(c.outcomes[o] for c in cells) for o in OUTCOMES}
-    print(f"{len(results)} drives ({counts}), {wall:.1f} s wall")
+    print(f"{len(results)} drives ({cli.counts(counts)}), {wall:.1f} s wall")
     print(f"wrote {args.out / 'results.json'}, {args.out / 'tables.md'}, " + ", ".join(str(p) for p in plots))
     return 0
 

@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from seod_experiments import fleet_sweep
-from seod_experiments.executors import Mapper, dask_map, default_workers, process_map
+from seod_experiments.executors import Mapper, dask_map, default_workers, process_map, serial_map
 from seod_tools import cli
 
 from seod.config import load_config
@@ -65,18 +65,18 @@ def parser() -> argparse.ArgumentParser:
         default=default_workers(),
         help="worker processes",
     )
-    p.add_argument("--scheduler", default=None, help="Dask scheduler address (with --backend dask)")
-    p.add_argument("--out", type=Path, default=None, help="also write fleet_sweep.json and a plot here")
+    p.add_argument("--scheduler", default=None, help="Dask scheduler address, needed with --backend dask (default: none)")
+    p.add_argument("--out", type=Path, default=None, help="also write fleet_sweep.json and a plot here (default: none, print only)")
     p.add_argument("--json", action="store_true", help="print the rows as JSON (default: a table)")
     return p
 
 
-def _mapper(args: argparse.Namespace) -> Mapper | None:
+def _mapper(args: argparse.Namespace) -> Mapper:
     if args.backend == "dask":
         return dask_map(args.scheduler, args.workers)
     if args.backend == "process" and args.workers > 1:
         return process_map(args.workers)
-    return None
+    return serial_map
 
 
 def table(rows: Sequence[dict[str, Any]]) -> str:
