@@ -17,6 +17,7 @@ import time
 import uuid
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import can
 import pytest
@@ -286,8 +287,10 @@ def test_secured_fd_frames_survive_a_candump_log(tmp_path: Path, rig: Rig) -> No
 
 ATTACKER = textwrap.dedent(
     """
-    import os, sys, time, can
-    bus = can.Bus(interface="remote", channel=sys.argv[1])
+    import os, time, can
+    from seod.config import CanConfig
+    from seod_drivers.can_bus import open_bus
+    bus = open_bus(CanConfig(interface="remote"))  # the seod role's credential: it may send 0x110
     print("listening", flush=True)
     deadline = time.monotonic() + 20
     seen, n = None, 0
@@ -305,6 +308,7 @@ ATTACKER = textwrap.dedent(
     bus.send(forged)
     flipped = bytearray(seen.data); flipped[1] ^= 0x80
     bus.send(can.Message(arbitration_id=0x110, is_extended_id=False, is_fd=True, data=flipped))
+    time.sleep(0.5)
     bus.shutdown()
     print("attacked", flush=True)
     """
@@ -312,31 +316,28 @@ ATTACKER = textwrap.dedent(
 
 
 def test_across_processes_on_the_hub_a_plant_process_refuses_replayed_and_forged_frames(
-    tmp_path: Path, hub: object
+    tmp_path: Path, hub: Any, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    url = hub.url  # type: ignore[attr-defined]
+    """An attacker process holding seod's own hub credential (so the hub lets it send 0x110) replays,
+    forges and flips commands; the seo-plant process refuses each by SecOC and counts it."""
     key_dir = keys(tmp_path)
     cfg = tmp_path / "secoc.yaml"
-    cfg.write_text(
-        f"extends: default.yaml\ncan: {{interface: remote, channel: '{url}', secoc: true, secoc_keys: '{key_dir}'}}\n"
-    )
+    cfg.write_text(f"extends: default.yaml\ncan: {{interface: remote, secoc: true, secoc_keys: '{key_dir}'}}\n")
     plant = subprocess.Popen(
-        [sys.executable, "-m", "seod_tools.plant", "--config", str(cfg), "--no-zenoh", "--duration-s", "10",
+        [sys.executable, "-m", "seod_tools.plant", "--config", str(cfg), "--no-zenoh", "--duration-s", "12",
          "--until-command", "brake"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ, **hub.env("plant")},
     )  # fmt: skip
     attacker = None
     try:
         assert plant.stdout is not None and "ready" in plant.stdout.readline()
-        config = dataclasses.replace(
-            load_config(cfg), can=dataclasses.replace(load_config(cfg).can, channel=url)
-        )
+        for k, v in hub.env("seod").items():
+            monkeypatch.setenv(k, v)
         from seod.clock import MonotonicClock
 
-        clock = MonotonicClock()
-        attacker = subprocess.Popen([sys.executable, "-c", ATTACKER, url], stdout=subprocess.PIPE, text=True)
+        attacker = subprocess.Popen([sys.executable, "-c", ATTACKER], stdout=subprocess.PIPE, text=True)
         assert attacker.stdout is not None and "listening" in attacker.stdout.readline()
-        act = create_driver("can_actuator", DriverContext(config, clock))
+        act = create_driver("can_actuator", DriverContext(load_config(cfg), MonotonicClock()))
         t_end = time.monotonic() + 4.0
         while time.monotonic() < t_end:
             act.send(ActuatorCommand(0.0, 0.2, 0.0))  # type: ignore[union-attr]
