@@ -193,13 +193,18 @@ def test_units_name_only_flags_the_commands_accept() -> None:
     }
     probe = next(a for a in service.parser()._actions if a.dest == "command").choices["probe"]  # type: ignore[index]
     accepted["seo-service"] = {o for a in probe._actions for o in a.option_strings}
-    for unit in ("seod.service", "seo-edge.service"):
-        for line in (ROOT / "systemd" / unit).read_text().splitlines():
+    files = [ROOT / "systemd" / u for u in ("seod.service", "seo-edge.service")]
+    files += sorted((ROOT / "config").glob("**/*.yaml")) + sorted((ROOT / "config" / "zenoh").glob("*.json5"))
+    checked = 0
+    for path in files:
+        for line in path.read_text().splitlines():
             for cmd, flags in accepted.items():
-                match = re.search(rf"bin/{cmd} (.*)", line)
+                match = re.search(rf"(?:bin/|`){cmd} (.*)", line)
                 if match:
                     used = set(re.findall(r"(?<![\w-])--[a-z][a-z0-9-]*", match.group(1)))
-                    assert used <= flags, (unit, line, used - flags)
+                    assert used <= flags, (path.name, line, used - flags)
+                    checked += 1
+    assert checked >= 5
 
 
 # --- the probe against a real seo-edge on loopback ---------------------------------------------------
