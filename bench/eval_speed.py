@@ -88,7 +88,9 @@ def main() -> dict[str, object]:
         document = ev.results_document(protocol, base, cells, results)
         (args.out / "results.json").write_text(strict_json.dumps(document, indent=1, sort_keys=True) + "\n")
         (args.out / "tables.md").write_text(ev.markdown_tables(cells, [p.name for p in base.optimizable]))
-        ev.plot(cells, args.out)
+        from seod_experiments.plots import plot
+
+        plot(cells, args.out, results)
         print(f"wrote {args.out}/results.json, tables.md and plots")
     print(json.dumps(result))
     return result

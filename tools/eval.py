@@ -135,7 +135,9 @@ def run_protocol(args: argparse.Namespace) -> int:
     models = [p.name for p in base.optimizable]
     tables = ev.markdown_tables(cells, models)
     (args.out / "tables.md").write_text(tables)
-    plots = ev.plot(cells, args.out)
+    from seod_experiments.plots import plot
+
+    plots = plot(cells, args.out, results)
     print(tables)
     counts = {o: sum(c.outcomes[o] for c in cells) for o in OUTCOMES}
     print(f"{len(results)} drives ({cli.counts(counts)}), {wall:.1f} s wall")
