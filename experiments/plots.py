@@ -39,6 +39,12 @@ def plot(cells: Sequence[CellSummary], out: Path, results: Sequence[RunResult] =
     def run_gain(r: RunResult) -> float:
         return 100.0 * _mean(r.gain.values()) if r.gain else math.nan
 
+    def cell_gain(c: CellSummary) -> float:
+        return 100.0 * c.gain.get("average", math.nan)
+
+    def cell_delta(c: CellSummary) -> float:
+        return c.mean_delta_max
+
     def run_delta(r: RunResult) -> float:
         return _mean(r.window_delta_max) if r.window_delta_max else math.nan
 
@@ -57,10 +63,11 @@ def plot(cells: Sequence[CellSummary], out: Path, results: Sequence[RunResult] =
             for k, e in enumerate(expirations):
                 by = {(c.method, c.obstacles): c for c in sel if c.control == control and c.expiration == e}
                 xs = [i + width * (k - (len(expirations) - 1) / 2) for i in range(len(groups))]
-                for row, mean_of, run_value in (
-                    (0, lambda c: 100.0 * c.gain.get("average", math.nan), run_gain),
-                    (1, lambda c: c.mean_delta_max, run_delta),
-                ):
+                rows: list[tuple[int, Callable[[CellSummary], float], Callable[[RunResult], float]]] = [
+                    (0, cell_gain, run_gain),
+                    (1, cell_delta, run_delta),
+                ]
+                for row, mean_of, run_value in rows:
                     means = [mean_of(by[g]) if g in by else math.nan for g in groups]
                     lo_hi = [spread(by[g], run_value) if g in by else (math.nan, math.nan) for g in groups]
                     err = [
