@@ -1,5 +1,5 @@
 """The real fleet (seo-fleet: router, edges, seod daemons on mutual TLS) beside the virtual fleet's
-prediction for the same vehicles, drives and edges (seod.offload.fleet_sim, aligned drives).
+prediction for the same vehicles, drives and edges (seod_experiments.fleet_sim, aligned drives).
 
     .venv/bin/python bench/fleet.py [--duration-s 8] [--vehicles 1 2 4] [--edges 1 2] [--out DIR]
 
@@ -27,9 +27,11 @@ import time
 from pathlib import Path
 from typing import Any
 
+from seod_experiments.fleet_drives import offload_config, record_drives
+from seod_experiments.fleet_sim import FleetSpec, VirtualFleet
+
 from seod import resources
 from seod.config import load_config
-from seod.offload.fleet_sim import FleetSpec, VirtualFleet, offload_config, record_drives
 
 CONFIG = resources.shipped_config("inprocess.yaml")
 
@@ -43,7 +45,9 @@ def real_fleet(n: int, m: int, duration_s: float, out: Path) -> dict[str, Any]:
     wall = time.perf_counter() - start
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if done.returncode != 0:
-        raise SystemExit(f"bench/fleet.py: seo-fleet {n}×{m} failed ({done.returncode}):\n{done.stderr[-2000:]}")
+        raise SystemExit(
+            f"bench/fleet.py: seo-fleet {n}×{m} failed ({done.returncode}):\n{done.stderr[-2000:]}"
+        )
     report = json.loads((out / "fleet.json").read_text())
     vehicles = report["vehicles"]
     cpu_s = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
@@ -60,7 +64,12 @@ def real_fleet(n: int, m: int, duration_s: float, out: Path) -> dict[str, Any]:
 
 def predicted(config: Any, traces: list[Any], n: int, m: int, duration_s: float) -> dict[str, Any]:
     r = VirtualFleet(config, traces, FleetSpec(n, m, duration_s=duration_s, aligned=True)).run()
-    return {"acceptance": r.acceptance, "gain": r.gain, "late_outputs": r.late_outputs, "utilisation": r.utilisation}
+    return {
+        "acceptance": r.acceptance,
+        "gain": r.gain,
+        "late_outputs": r.late_outputs,
+        "utilisation": r.utilisation,
+    }
 
 
 def row(n: int, m: int, real: dict[str, Any], pred: dict[str, Any]) -> dict[str, Any]:

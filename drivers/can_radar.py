@@ -12,13 +12,15 @@ SEO.md §5), so ``stale_after_ms`` may only make the loop's own `runtime.stale_a
 from __future__ import annotations
 
 import logging
+from dataclasses import dataclass, field
 
 import can
 from seod_drivers.can_bus import SharedBus, drain, shared_bus
 from seod_drivers.can_codec import CanCodec, ErrorCounts, RadarScanDecoder
 
 from seod.clock import Clock
-from seod.drivers import DriverContext, DriverStatus, RadarScan
+from seod.config import meta
+from seod.drivers import DriverContext, DriverKind, DriverSpec, DriverStatus, RadarScan
 
 log = logging.getLogger(__name__)
 
@@ -41,7 +43,6 @@ class CanRadarSource:
         self._last_time: float | None = None
         self._owner = owner
         self._bus_detail = ""
-        self._last_error: float | None = None
 
     def read(self) -> list[RadarScan]:
         now = self.clock.now()
@@ -51,12 +52,8 @@ class CanRadarSource:
         except (can.CanError, OSError) as exc:
             self.errors.add("bus_error", str(exc))
             self._bus_detail = f"bus error: {exc}"
-            self._last_error = now
             return []
-        errors_before = sum(self.errors.counts.values())
         scans = [s for s in (self.decoder.feed(m, now) for m in frames) if s is not None]
-        if sum(self.errors.counts.values()) != errors_before:
-            self._last_error = now
         if scans:
             self.last_scan = scans[-1]
             self._last_time = now
@@ -66,7 +63,7 @@ class CanRadarSource:
         now = self.clock.now()
         stale = self._last_time is None or now - self._last_time > self.stale_after_s
         detail = self._bus_detail or ("no radar scan yet" if self._last_time is None else "")
-        return DriverStatus(self._last_time, stale, self.errors.as_dict(), detail, self._last_error)
+        return DriverStatus(self._last_time, stale, self.errors.as_dict(), detail)
 
     def close(self) -> None:
         if self._owner is not None:
@@ -74,9 +71,17 @@ class CanRadarSource:
             self._owner = None
 
 
-def create(context: DriverContext) -> CanRadarSource:
+@dataclass(frozen=True)
+class CanRadarOptions:
+    stale_after_ms: float | None = field(default=None, metadata=meta(doc="default: runtime.stale_after_ms"))
+
+
+def create(context: DriverContext, options: CanRadarOptions) -> CanRadarSource:
     cfg = context.config
     owner = shared_bus(context.shared, cfg.can)
-    stale_ms = float(context.options.get("stale_after_ms", cfg.runtime.stale_after_ms))
+    stale_ms = options.stale_after_ms if options.stale_after_ms is not None else cfg.runtime.stale_after_ms
     codec = CanCodec(cfg.can.dbc)
     return CanRadarSource(owner.acquire(), codec, context.clock, stale_ms / 1000.0, owner)
+
+
+DRIVER = DriverSpec(DriverKind.CAN, CanRadarOptions, create)

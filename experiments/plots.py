@@ -14,7 +14,10 @@ import math
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from seod_experiments.evaluation import EXPIRATIONS, Cell, CellSummary, RunResult, _mean
+from seod_experiments.grid import EXPIRATIONS, Cell
+from seod_experiments.report import CellSummary
+from seod_experiments.runs import RunResult
+from seod_experiments.runs import mean as _mean
 
 
 def plot(cells: Sequence[CellSummary], out: Path, results: Sequence[RunResult] = ()) -> list[Path]:
@@ -37,7 +40,7 @@ def plot(cells: Sequence[CellSummary], out: Path, results: Sequence[RunResult] =
         return (min(vals), max(vals)) if vals else (math.nan, math.nan)
 
     def run_gain(r: RunResult) -> float:
-        return 100.0 * _mean(r.gain.values()) if r.gain else math.nan
+        return 100.0 * r.gain.get("average", math.nan)
 
     def cell_gain(c: CellSummary) -> float:
         return 100.0 * c.gain.get("average", math.nan)

@@ -10,8 +10,11 @@ import pytest
 
 pytest.importorskip("matplotlib")
 
-from seod_experiments import evaluation as ev
+from seod_experiments.executors import serial_map
+from seod_experiments.grid import EvaluationGrid
 from seod_experiments.plots import plot
+from seod_experiments.report import summarise
+from seod_experiments.runs import run_grid
 
 from seod.config import DEFAULT_CONFIG, load_config
 
@@ -20,12 +23,12 @@ from seod.config import DEFAULT_CONFIG, load_config
 def figures(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     from matplotlib.figure import Figure
 
-    protocol = ev.Protocol(
+    protocol = EvaluationGrid(
         taus_ms=[20.0], controls=["filtered"], obstacles=[2], methods=["gating", "offloading"],
         expirations=["lipschitz", "path"], runs=2, seed=0,
     )  # fmt: skip
-    results = ev.run_protocol(protocol, load_config(DEFAULT_CONFIG), ev.serial_map)
-    cells = ev.summarise(results)
+    results = run_grid(protocol, load_config(DEFAULT_CONFIG), serial_map)
+    cells = summarise(results)
     saved: dict[str, Any] = {}
     original = Figure.savefig
 
