@@ -74,13 +74,15 @@ def test_install_creates_users_venv_site_config_pki_and_state(installed: Path) -
         assert (share / shipped).is_file(), shipped
     assert list((installed / "opt/seod/.venv/lib").glob("python3*/site-packages/seod-*.dist-info/**/LICENSE"))
     pki = installed / "etc/seod/pki"
-    for name, owner in (("ego1.key", "seod"), ("edge0.key", "seo-edge")):
-        st = (pki / name).stat()
-        assert stat.S_IMODE(st.st_mode) == 0o600 and st.st_uid == users[owner], name
-    for name in ("ca.pem", "ego1.pem", "edge0.pem"):
-        assert (pki / name).is_file()
-    assert not (pki / "ca.key").exists(), "the CA key is kept apart from the node keys"
-    assert stat.S_IMODE((installed / "etc/seod/ca").stat().st_mode) == 0o700
+    for name, owner in (("ego1", "seod"), ("edge0", "seo-edge")):
+        for path, mode in ((pki / name, 0o700), (pki / name / f"{name}.key", 0o600)):
+            st = path.stat()
+            assert stat.S_IMODE(st.st_mode) == mode and st.st_uid == users[owner], path
+        assert (pki / name / "ca.pem").is_file() and (pki / name / f"{name}.pem").is_file()
+    assert not list(pki.glob("**/ca.key")), "the CA key is kept apart from the node keys"
+    ca = installed / "etc/seod/ca"
+    assert stat.S_IMODE(ca.stat().st_mode) == 0o700 and (ca / "ca" / "ca.key").is_file()
+    assert not list(ca.glob("**/ego1.key")), "one copy of each node key"
     for state, owner in (("var/lib/seod", "seod"), ("var/lib/seo-edge", "seo-edge")):
         st = (installed / state).stat()
         assert stat.S_IMODE(st.st_mode) == 0o700 and st.st_uid == users[owner]
@@ -93,6 +95,11 @@ def test_the_installed_site_config_is_a_real_vehicle_on_the_shipped_default(inst
     assert (config.can.interface, config.can.channel) == ("socketcan", "can0")
     assert config.ground_truth is None and config.vehicle == "ego1"
     assert config.security.pki == Path("/etc/seod/pki") and config.security.remote_endpoints == []
+    # run by hand against the installed PKI, the loader finds the vehicle's files (seod.pki's layout)
+    from seod.pki import Identity, check_identity
+
+    assert check_identity(Identity.of(installed / "etc/seod/pki", "ego1"), "vehicle").name == "ego1"
+    assert check_identity(Identity.of(installed / "etc/seod/pki", "edge0"), "edge").name == "edge0"
     assert config.offload.zenoh is not None and "tls/127.0.0.1:7447" in config.offload.zenoh.read_text()
 
 
@@ -100,7 +107,7 @@ def _unit_paths(text: str) -> list[str]:
     paths = []
     for line in text.splitlines():
         key, _, value = line.partition("=")
-        if key in ("ExecStart", "ExecStartPost", "ExecReload") and value:
+        if key in ("ExecStart", "ExecStartPre", "ExecStartPost", "ExecReload") and value:
             paths.append(value.split()[0])
         elif key == "LoadCredential":
             paths.append(value.split(":", 1)[1])
@@ -116,14 +123,16 @@ def test_the_installed_units_paths_exist_and_verify_passes(installed: Path) -> N
     units = installed / "etc/systemd/system"
     for unit in ("seod.service", "seo-edge.service"):
         text = (units / unit).read_text()
-        paths = [p for p in _unit_paths(text) if p != "/bin/kill"]
+        # /bin/* is the base system's; /run/<unit> is the RuntimeDirectory systemd makes at start
+        paths = [p for p in _unit_paths(text) if not p.startswith(("/bin/", "/run/"))]
         assert paths and all((installed / p.lstrip("/")).exists() for p in paths), paths
     base = installed / "usr/lib/systemd/system"
     base.mkdir(parents=True, exist_ok=True)
     for target in BASE_UNITS:
         (base / target).write_text(f"[Unit]\nDescription={target}\n")
     (installed / "bin").mkdir(exist_ok=True)
-    shutil.copy2("/bin/kill", installed / "bin/kill")
+    for tool in ("kill", "ln"):
+        shutil.copy2(f"/bin/{tool}", installed / "bin" / tool)
     result = subprocess.run(
         ["systemd-analyze", "verify", f"--root={installed}", "seod.service", "seo-edge.service"],
         capture_output=True, text=True, env={**os.environ, "SYSTEMD_LOG_LEVEL": "warning"}, check=False, timeout=60,
@@ -159,13 +168,19 @@ def test_installed_units_keep_the_hardening_and_separate_users(installed: Path, 
     assert _exposure(path) <= 2.5
     lines = path.read_text().splitlines()
     user = "seod" if unit == "seod.service" else "seo-edge"
-    assert f"User={user}" in lines and "Environment=SEOD_PKI=%d" in lines and "LimitNOFILE=65536" in lines
-    assert sum(line.startswith("LoadCredential=") for line in lines) == 3
+    node = "ego1" if unit == "seod.service" else "edge0"
+    assert f"User={user}" in lines and f"Environment=SEOD_PKI=/run/{user}" in lines and "LimitNOFILE=65536" in lines
+    assert f"ExecStartPre=/bin/ln -sfn %d /run/{user}/{node}" in lines  # SEOD_PKI/<id> is the credentials
+    assert [line for line in lines if line.startswith("LoadCredential=")] == [
+        f"LoadCredential=ca.pem:/etc/seod/pki/{node}/ca.pem",
+        f"LoadCredential={node}.pem:/etc/seod/pki/{node}/{node}.pem",
+        f"LoadCredential={node}.key:/etc/seod/pki/{node}/{node}.key",
+    ]
 
 
 def test_reinstall_keeps_the_site_config_and_the_keys(installed: Path) -> None:
     site = installed / "etc/seod/site.yaml"
-    key = installed / "etc/seod/pki/ego1.key"
+    key = installed / "etc/seod/pki/ego1/ego1.key"
     site.write_text(site.read_text() + "# edited on site\n")
     before = key.read_bytes()
     run = subprocess.run(
@@ -180,7 +195,8 @@ def test_render_unit_moves_the_prefix_and_the_credential_ids() -> None:
     text = (ROOT / "systemd/seod.service").read_text()
     out = render_unit(text, Path("/srv/seod"), {"ego1": "truck-7", "edge0": "edge0"})
     assert "ExecStart=/srv/seod/.venv/bin/seod" in out and "/opt/seod/" not in out
-    assert "LoadCredential=truck-7.key:/etc/seod/pki/truck-7.key" in out.splitlines()
+    assert "LoadCredential=truck-7.key:/etc/seod/pki/truck-7/truck-7.key" in out.splitlines()
+    assert "ExecStartPre=/bin/ln -sfn %d /run/seod/truck-7" in out.splitlines()
 
 
 def test_units_name_only_flags_the_commands_accept() -> None:

@@ -8,9 +8,9 @@ touched:
 - PREFIX/.venv: a venv with the wheel installed (`pip install WHEEL`), PREFIX/README.md;
 - /etc/seod/site.yaml: the site config, `extends: default.yaml` (the shipped one) for a real vehicle:
   SocketCAN can0, no plant status, the edge over mutual TLS (never replaced once written);
-- /etc/seod/pki: ca.pem and each service's certificate and key (keys 0600, owned by their service's
-  user), copied from `pki_from` (the fleet's CA issued them) or, without it, issued by a new CA whose
-  key stays in /etc/seod/ca (root only, 0700) — existing files are kept;
+- /etc/seod/pki/NAME/: ca.pem and each service's certificate and key (directory 0700, key 0600, owned
+  by the service's user), copied from `pki_from`/NAME/ (the fleet's CA issued them) or, without it,
+  issued by a new CA whose key stays in /etc/seod/ca (root only) — existing files are kept;
 - /var/lib/seod, /var/lib/seo-edge: state, 0700, owned by the service users;
 - /etc/systemd/system/seod.service, seo-edge.service: the shipped units, with PREFIX and the ids.
 """
@@ -150,40 +150,51 @@ def _site_config(opts: InstallOptions) -> None:
 
 
 def _pki(opts: InstallOptions, users: dict[str, int]) -> None:
+    """/etc/seod/pki/NAME/{ca.pem, NAME.pem, NAME.key} per service (seod.pki's layout), the directory
+    0700 and the key 0600, both owned by that service's user."""
     target = under(opts.root, "/etc/seod/pki")
     target.mkdir(parents=True, exist_ok=True)
     target.chmod(0o755)
     nodes = {"seod": opts.vehicle, "seo-edge": opts.edge}
-    wanted = [target / "ca.pem"] + [target / f"{n}.{ext}" for n in nodes.values() for ext in ("pem", "key")]
-    if not all(p.is_file() for p in wanted):
-        source = opts.pki_from if opts.pki_from is not None else _new_ca(opts, nodes)
-        for path in wanted:
-            if not path.exists():
-                src = source / path.name
+    files = {unit: [f"{pki.CA_NAME}.pem", f"{name}.pem", f"{name}.key"] for unit, name in nodes.items()}
+    missing = [u for u, n in nodes.items() if not all((target / n / f).is_file() for f in files[u])]
+    if missing:
+        source = opts.pki_from if opts.pki_from is not None else _new_ca(opts, {u: nodes[u] for u in missing})
+        for unit in missing:
+            name = nodes[unit]
+            (target / name).mkdir(mode=0o700, exist_ok=True)
+            for f in files[unit]:
+                src = source / name / f
                 if not src.is_file():
-                    raise InstallError(f"--pki-from {source}: {path.name} is missing")
-                shutil.copyfile(src, path)
+                    raise InstallError(f"--pki-from {source}: {name}/{f} is missing")
+                shutil.copyfile(src, target / name / f)
+            if opts.pki_from is None:  # the new CA issued it: one copy of the key, not two
+                shutil.rmtree(source / name)
     for unit, name in nodes.items():
-        key = target / f"{name}.key"
-        os.chown(key, users[unit], users[unit])
-        key.chmod(0o600)
-        (target / f"{name}.pem").chmod(0o644)
-    (target / "ca.pem").chmod(0o644)
+        node = target / name
+        for path in (node, node / f"{name}.key", node / f"{name}.pem", node / f"{pki.CA_NAME}.pem"):
+            os.chown(path, users[unit], users[unit])
+        node.chmod(0o700)
+        (node / f"{name}.key").chmod(0o600)
+        (node / f"{name}.pem").chmod(0o644)
+        (node / f"{pki.CA_NAME}.pem").chmod(0o644)
     opts.done.append(
-        f"PKI {target}: ca.pem, {opts.vehicle}.key (owner seod, 0600), {opts.edge}.key (owner seo-edge, 0600)"
+        f"PKI {target}: {opts.vehicle}/ (owner seod, key 0600), {opts.edge}/ (owner seo-edge, key 0600)"
     )
 
 
 def _new_ca(opts: InstallOptions, nodes: dict[str, str]) -> Path:
-    """No fleet CA given: a CA of this host, its key in /etc/seod/ca (root, 0700), never beside node keys."""
+    """No fleet CA given: a CA of this host in /etc/seod/ca (root only; its key in ca/ca.key, never
+    beside a node key); it issues the missing identities, which are then moved to /etc/seod/pki."""
     ca_dir = under(opts.root, "/etc/seod/ca")
-    if not (ca_dir / "ca.pem").exists():
+    if not (ca_dir / f"{pki.CA_NAME}.pem").exists():
         pki.init_ca(ca_dir, common_name="seod site CA")
-        opts.done.append(f"new CA {ca_dir} (its key root-only; a fleet passes --pki-from instead)")
+        opts.done.append(f"new CA {ca_dir} (root only; a fleet passes --pki-from instead)")
     for unit, name in nodes.items():
-        if not (ca_dir / f"{name}.pem").exists():
-            sans = opts.edge_sans if unit == "seo-edge" else ()
-            pki.issue(ca_dir, name, role=SERVICES[unit], sans=sans)  # type: ignore[arg-type]
+        if (ca_dir / name).exists():
+            shutil.rmtree(ca_dir / name)  # an earlier, unfinished install
+        sans = opts.edge_sans if unit == "seo-edge" else ()
+        pki.issue(ca_dir, name, role=SERVICES[unit], sans=sans)  # type: ignore[arg-type]
     return ca_dir
 
 
@@ -193,9 +204,9 @@ def render_unit(text: str, prefix: Path, ids: dict[str, str]) -> str:
         text = text.replace(f"{DEFAULT_PREFIX}/", f"{prefix}/")
     out = []
     for line in text.splitlines():
-        if line.startswith("LoadCredential="):
+        if line.startswith(("LoadCredential=", "ExecStartPre=/bin/ln ")):
             for old, new in ids.items():
-                line = line.replace(f"{old}.pem", f"{new}.pem").replace(f"{old}.key", f"{new}.key")
+                line = re.sub(rf"(?<![\w-]){re.escape(old)}(?![\w-])", new, line)
         out.append(line)
     return "\n".join(out) + "\n"
 
