@@ -113,7 +113,7 @@ def write(
     document = results_document(protocol, base, cells, results)
     (out / "results.json").write_text(strict_json.dumps(document, indent=1, sort_keys=True) + "\n")
     (out / "tables.md").write_text(markdown_tables(cells, [p.name for p in base.optimizable]))
-    plot(cells, out)
+    plot(cells, out, results)
     print(f"wrote {out}/results.json, tables.md and plots")
 
 

@@ -231,7 +231,7 @@ def run_protocol(args: argparse.Namespace) -> int:
     models = [p.name for p in base.optimizable]
     tables = markdown_tables(cells, models)
     (args.out / "tables.md").write_text(tables)
-    plots = plot(cells, args.out)
+    plots = plot(cells, args.out, results)
     print(tables)
     counts = {o: sum(c.outcomes[o] for c in cells) for o in OUTCOMES}
     print(f"{len(results)} drives ({cli.counts(counts)}), {wall:.1f} s wall")
