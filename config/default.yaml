@@ -62,6 +62,7 @@ ground_truth:                         # the plant's status (collisions, end of r
 can:                    # radar object frames in, actuator commands out (SEO.md §8; config/seod.dbc)
   interface: remote     # socketcan (vcan0: config/vcan.yaml) | virtual (in-process) | remote (seod's CAN hub)
   channel: unix         # vcan0 | a virtual channel name | remote: unix (socket in seo-run's 0700 dir) or tcp/127.0.0.1:0
+  secoc: true           # actuator command and radar frames authenticated (SecOC-style, CAN FD; keys: seo-pki secoc)
 
 scenario: scenarios/straight_2.yaml   # the simulator's world (sim_* drivers, seo-plant): SEO.md §9
 

@@ -198,13 +198,17 @@ def read_keys(text: str) -> dict[str, bytes]:
     return {check_role(str(r)): parse_key(k, f"keys on stdin, role {r}") for r, k in roles.items()}
 
 
-async def serve(address: str, keys: Mapping[str, bytes], dbc: Path, ready: IO[str]) -> None:
-    """Bind `address`, report it on `ready`, serve until cancelled."""
+async def serve(address: str, keys: Mapping[str, bytes], dbc: Path | list[Path], ready: IO[str]) -> None:
+    """Bind `address`, report it on `ready`, serve until cancelled. Several DBCs (an ARS 408 beside
+    seod's frames) are merged: a role may send what any of them gives its nodes."""
     import cantools
 
-    db = cantools.database.load_file(str(dbc))
+    dbcs = dbc if isinstance(dbc, list) else [dbc]
+    db = cantools.database.load_file(str(dbcs[0]))
     if not isinstance(db, cantools.database.can.Database):
-        raise ValueError(f"{dbc}: not a CAN database")
+        raise ValueError(f"{dbcs[0]}: not a CAN database")
+    for extra in dbcs[1:]:
+        db.add_dbc_file(str(extra))
     hub = HubServer(keys, {r: allowed_ids(db, r) for r in keys}, {m.frame_id: m.name for m in db.messages})
     kind, host, port = parse_address(address)
     if kind == "unix":
@@ -229,14 +233,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--listen", required=True, help="unix:/DIR/hub.sock (DIR 0700) or tcp/127.0.0.1:PORT (0: any)"
     )
-    parser.add_argument("--dbc", type=Path, default=None, help="who sends what (default: config/seod.dbc)")
+    parser.add_argument(
+        "--dbc", type=Path, action="append", default=None, help="who sends what (repeatable; default: config/seod.dbc)"
+    )
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="can-hub %(levelname)s: %(message)s")
     from seod import resources
 
     try:
         keys = read_keys(sys.stdin.read(65536))
-        asyncio.run(serve(args.listen, keys, args.dbc or resources.dbc(), sys.stdout))
+        asyncio.run(serve(args.listen, keys, args.dbc or [resources.dbc()], sys.stdout))
     except KeyboardInterrupt:
         return 0
     except (ValueError, OSError) as exc:
@@ -253,7 +259,7 @@ class CanHub:
         listen: str = "unix",
         roles: tuple[str, ...] = tuple(ROLE_SENDERS),
         directory: Path | None = None,
-        dbc: Path | None = None,
+        dbc: Path | list[Path] | None = None,
         startup_timeout_s: float = 10.0,
         log_path: Path | None = None,
     ) -> None:
@@ -272,7 +278,8 @@ class CanHub:
     def command(self) -> list[str]:
         listen = f"unix:{self.directory / 'hub.sock'}" if self.listen == "unix" else self.listen
         cmd = [sys.executable, "-m", "seod_drivers.can_hub", "--listen", listen]
-        return cmd + (["--dbc", str(self.dbc)] if self.dbc else [])
+        dbcs = self.dbc if isinstance(self.dbc, list) else [self.dbc] if self.dbc else []
+        return cmd + [a for d in dbcs for a in ("--dbc", str(d))]
 
     def start(self) -> CanHub:
         with open(self.log_path, "ab") as err:

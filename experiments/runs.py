@@ -11,14 +11,15 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any
 
+from seod_experiments import executors
 from seod_experiments.closed_loop import Outcome, simulate
 from seod_experiments.executors import Mapper, serial_map
 from seod_experiments.grid import MAX_SIM_S, EvaluationGrid, RunSpec, variant
 
-from seod.config import Config, SafetyConfig, check_window
+from seod.config import Config, ConfigError, SafetyConfig, check_window
 from seod.detectors import OnnxDetector
 from seod.runtime import build_detectors
-from seod.safety.table import ExpirationTable, default_table
+from seod.safety.table import ExpirationTable, LutError, default_table
 
 
 @dataclass
@@ -41,6 +42,8 @@ class RunResult:
     offloads: int
     accepted_offloads: int
     fallbacks: int
+    own_verdict: dict[str, bool] = dataclasses.field(default_factory=dict)  # highway-env: our test too
+    clipped: dict[str, int] = dataclasses.field(default_factory=dict)  # highway-env: clipped commands
 
     def as_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -64,13 +67,14 @@ def run_one(spec: RunSpec, base: Config) -> RunResult:
     detectors, table = _shared(config)
     drive, loop = simulate(
         config,
-        f"straight_{spec.obstacles}",
+        spec.scenario_file,
         spec.seed,
         detectors=detectors,
         table=table,
         oracle=spec.expiration == "oracle",
         offload=spec.method == "offloading",
         max_time_s=MAX_SIM_S,
+        world=spec.world,
     )
     ledger = loop.ledger
     gain = {name: a.gain for name, a in ledger.accounts.items()}
@@ -97,6 +101,8 @@ def run_one(spec: RunSpec, base: Config) -> RunResult:
         offloads=int(summary["offloads"]),
         accepted_offloads=int(summary["accepted_offloads"]),
         fallbacks=int(summary["fallbacks"]),
+        own_verdict=drive.own_verdict,
+        clipped=drive.clipped,
     )
 
 
@@ -115,10 +121,14 @@ def run_grid(
     base: Config,
     mapper: Mapper = serial_map,
     progress: Callable[[int], None] | None = None,
+    timeout_s: float | None = executors.TIMEOUT_S,
 ) -> list[RunResult]:
-    """Every drive of the grid on `base`, in cell and seed order. None is dropped or replaced."""
+    """Every drive of the grid on `base`, in cell and seed order. None is dropped or replaced: the first
+    drive that raises or runs past `timeout_s` stops the run (executors.TaskFailed; `usage` for a
+    config error), on every executor."""
+    job = executors.Guarded(RunJob(base), timeout_s, (ConfigError, LutError))
     results: list[RunResult] = []
-    for result in mapper(RunJob(base), grid.specs()):
+    for result in mapper(job, grid.specs()):
         results.append(result)
         if progress is not None:
             progress(1)

@@ -8,8 +8,10 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -85,7 +87,9 @@ def test_frames_cross_a_zenoh_session_unchanged(sessions: tuple[zenoh.Session, z
     publisher.close()
 
 
-def test_bad_payloads_are_counted_and_dropped(sessions: tuple[zenoh.Session, zenoh.Session, int]) -> None:
+def test_bad_payloads_are_counted_and_dropped(
+    sessions: tuple[zenoh.Session, zenoh.Session, int], caplog: pytest.LogCaptureFixture
+) -> None:
     pub_s, sub_s, _ = sessions
     key = sensor_key("ego1", "camera")
     src = ZenohFrameSource(sub_s, key, MonotonicClock(), 0.2)
@@ -99,6 +103,8 @@ def test_bad_payloads_are_counted_and_dropped(sessions: tuple[zenoh.Session, zen
         dataclasses.replace(frame, timestamp=0.0)
     ]
     assert src.status().errors == {"bad_payload": 2}
+    dropped = [r.getMessage() for r in caplog.records if "bad_payload" in r.getMessage()]
+    assert len(dropped) == 2 and all(m.startswith("dropped Zenoh frame (bad_payload, #") for m in dropped)
 
 
 def test_a_slow_reader_loses_the_oldest_frames_and_counts_them(
@@ -143,10 +149,14 @@ def test_non_loopback_endpoints_are_refused() -> None:
 
 
 def start_plant(hub: CanHub, zport: int, *extra: str) -> subprocess.Popen[str]:
+    plain = Path(tempfile.mkdtemp()) / "plain_can.yaml"  # these tests speak the plain (unauthenticated) protocol
+    plain.write_text("extends: default.yaml\ncan: {secoc: false}\n")
     cmd = [
         sys.executable,
         "-m",
         "seod_tools.plant",
+        "--config",
+        str(plain),
         "--scenario",
         "straight_2",
         "--seed",
@@ -240,6 +250,8 @@ def test_plant_brakes_when_commands_stop(hub: CanHub) -> None:
         "--no-zenoh",
         "--command-timeout-ms",
         "100",
+        "--stop-brake",
+        "1",
     )
     try:
         bus = hub.bus("seod")

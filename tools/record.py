@@ -49,8 +49,15 @@ def parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--out", required=True, type=Path, help="output directory (new or empty)")
     p.add_argument("--force", action="store_true", help="--out may hold files: they are replaced")
-    p.add_argument("--seed", type=int, default=None, help="obstacle seed (default: the scenario's)")
+    p.add_argument("--seed", type=cli.non_negative_int, default=None, help="obstacle seed (default: the scenario's)")
     p.add_argument("--tau-ms", type=cli.positive_float, default=20.0, help="control tick τ (default 20 ms)")
+    p.add_argument(
+        "--world",
+        choices=("sim", "highway-env"),
+        default="sim",
+        help="sim: the project's simulator (default); highway-env: highway-env at τ (replay it with "
+        "--config config/highway_env.yaml)",
+    )
     cli.add_duration(p, "longest drive (s of simulated time; default 60)")
     p.set_defaults(duration_s=60.0)
     p.add_argument(
@@ -59,6 +66,14 @@ def parser() -> argparse.ArgumentParser:
         default="asap",
         help="asap: as fast as the simulator runs (default); realtime: at the drive's own pace",
     )
+    p.add_argument(
+        "--radar",
+        choices=("seod", "ars408"),
+        default="seod",
+        help="radar protocol in can.log: seod (config/seod.dbc, default) or a Continental ARS 408-21 "
+        "(config/ars408.dbc; options from --config's ars408_radar pipeline)",
+    )
+    cli.add_config(p)
     return p
 
 
@@ -78,8 +93,28 @@ def record(args: argparse.Namespace, stop: threading.Event) -> int:
         if not args.force:
             raise cli.UsageError(f"--out {out} is not empty; pass --force to replace its contents")
         shutil.rmtree(out)
+    ars408 = None
+    if args.radar == "ars408":
+        from seod_drivers.ars408_codec import Ars408Options
+
+        from seod.config import load_config
+
+        config = load_config(args.config)
+        radar = next((p for p in config.pipelines if p.driver == "ars408_radar"), None)
+        try:
+            ars408 = Ars408Options.parse(radar.driver_options if radar is not None else {})
+        except ValueError as exc:
+            raise cli.UsageError(str(exc)) from None
     summary = record_scenario(
-        scenario, out, args.seed, args.tau_ms / 1000.0, args.duration_s, pace=args.pace, stop=stop
+        scenario,
+        out,
+        args.seed,
+        args.tau_ms / 1000.0,
+        args.duration_s,
+        pace=args.pace,
+        stop=stop,
+        world=args.world,
+        ars408=ars408,
     )
     print(
         json.dumps(

@@ -35,14 +35,14 @@ from seod_tools.supervise import Supervisor, bin_path
 from seod import pki
 from seod.config import Config, load_config
 from seod.daemon import format_summary
-from seod.drivers import DriverKind, driver_kind
+from seod.drivers import DriverKind, is_kind
 from seod.offload.session import ZenohConfigError, load_zenoh_config, node_security, pki_dir, roster_of
 
 
 def plant_endpoint(config: Config) -> str | None:
     """Where seo-plant must listen: the endpoint the Zenoh frame drivers connect to."""
     for p in config.pipelines:
-        if driver_kind(p.driver) is DriverKind.ZENOH and "connect" in p.driver_options:
+        if is_kind(p.driver, DriverKind.ZENOH) and "connect" in p.driver_options:
             return str(p.driver_options["connect"])
     return None
 
@@ -56,6 +56,17 @@ def edge_endpoints(config: Config) -> list[str]:
     return [str(e) for e in endpoints] if isinstance(endpoints, list) else []
 
 
+def hub_dbcs(config: Config) -> list[Path] | Path | None:
+    """The DBCs the hub learns who sends what from: seod's, plus the ARS 408's when the radar is one."""
+    if any(p.driver == "ars408_radar" for p in config.pipelines):
+        from seod_drivers.ars408_codec import default_dbc
+
+        from seod import resources
+
+        return [config.can.dbc or resources.dbc(), Path(default_dbc())]
+    return config.can.dbc
+
+
 def ensure_dev_pki(config: Config) -> None:
     """A development PKI where the config points, on first use: the CA and the identities this run
     uses (the vehicle, its edge, the plant; no router)."""
@@ -67,6 +78,12 @@ def ensure_dev_pki(config: Config) -> None:
     issued = pki.ensure(directory, nodes)
     if issued:
         print(f"seo-run: development PKI in {directory}: issued {', '.join(issued)} (keys 0600)")
+    if config.can.secoc:  # SecOC pair keys beside it (seo-pki secoc)
+        from seod_drivers.secoc_keys import provision
+
+        created = provision(directory, config.can.dbc, config.can.secoc_keys)
+        if created:
+            print(f"seo-run: SecOC keys: created {', '.join(created)} (0600)")
 
 
 def wait_ready(sock: socket.socket, problem: Callable[[], str | None], timeout_s: float) -> None:
@@ -86,6 +103,28 @@ def wait_ready(sock: socket.socket, problem: Callable[[], str | None], timeout_s
     raise TimeoutError(f"seod did not report READY within {timeout_s:g} s")
 
 
+def child_error(log_path: Path) -> str | None:
+    """The last `PROG: error: …` line a child wrote to its log (the cause of its exit), if any."""
+    try:
+        lines = log_path.read_text(encoding="utf-8", errors="replace").splitlines()
+    except OSError:
+        return None
+    errors = [line.split(": error: ", 1)[1] for line in lines if ": error: " in line]
+    return errors[-1] if errors else None
+
+
+def start_failure(exc: Exception, death: tuple[str, int] | None, logs: Path) -> Exception:
+    """Why the main job could not start, with the dead child's own error line (issue 20: `[Errno 97]`
+    for SocketCAN without vcan0); exit 2 when the child's was (a config, a bus it cannot open)."""
+    if death is None:
+        return cli.JobFailed(f"{exc}; see {logs / 'seod.log'}" if "see " not in str(exc) else str(exc))
+    name, code = death
+    log_path = logs / f"{name}.log"
+    cause = child_error(log_path)
+    message = f"{name} exited with code {code}: {cause} (see {log_path})" if cause else str(exc)
+    return cli.UsageError(message) if code == cli.EXIT_USAGE else cli.JobFailed(message)
+
+
 def parser() -> argparse.ArgumentParser:
     p = cli.parser("seo-run", __doc__.split("\n\n")[0])
     cli.add_config(p)
@@ -94,7 +133,15 @@ def parser() -> argparse.ArgumentParser:
     )
     cli.add_duration(p, "safety net for the whole drive (s; default 40)")
     p.set_defaults(duration_s=40.0)
-    p.add_argument("--seed", type=int, default=None, help="scenario seed for the plant (default: the scenario's)")
+    p.add_argument(
+        "--seed", type=cli.non_negative_int, default=None, help="scenario seed for the plant (default: the scenario's)"
+    )
+    p.add_argument(
+        "--world",
+        choices=("sim", "highway-env"),
+        default="sim",
+        help="the plant's world: sim or highway-env, with --config config/highway_env.yaml (default: sim)",
+    )
     return p
 
 
@@ -105,6 +152,11 @@ def main(argv: list[str] | None = None) -> int:
 def run_main_job(args: argparse.Namespace) -> int:
     try:
         config = load_config(args.config)
+        if args.world != "sim":  # refuse a config of another vehicle before anything starts
+            from seod_sim.scenario import load_scenario
+            from seod_sim.worlds import check_config
+
+            check_config(args.world, config, load_scenario(config.scenario or "straight_0"))
         ensure_dev_pki(config)
         edge_listen = edge_endpoints(config)
     except (ZenohConfigError, pki.PkiError) as exc:
@@ -145,7 +197,7 @@ def run_main_job(args: argparse.Namespace) -> int:
                     config.can.channel,
                     ("seod", "plant"),
                     hub_dir,
-                    config.can.dbc,
+                    hub_dbcs(config),
                     log_path=logs / "can-hub.log",
                 )
                 try:
@@ -169,13 +221,8 @@ def run_main_job(args: argparse.Namespace) -> int:
             )  # fmt: skip
             try:
                 wait_ready(notify, child_failure, timeout_s=60.0)
-            except (
-                RuntimeError,
-                TimeoutError,
-            ) as exc:  # a child died or seod hung at start-up: its log says why
-                raise cli.JobFailed(
-                    f"{exc}; see {logs / 'seod.log'}" if "see " not in str(exc) else str(exc)
-                ) from None
+            except (RuntimeError, TimeoutError) as exc:  # a child died or seod hung at start-up: relay why
+                raise start_failure(exc, group.first_death(may_finish=["seo-plant"]), logs) from None
             notify.close()  # nothing reads it from now on; seod drops further messages
             plant_args = [
                 bin_path("seo-plant"),
@@ -186,6 +233,7 @@ def run_main_job(args: argparse.Namespace) -> int:
             ]
             if args.seed is not None:
                 plant_args += ["--seed", str(args.seed)]
+            plant_args += ["--world", args.world]
             endpoint = plant_endpoint(config)
             plant_args += ["--zenoh-listen", endpoint] if endpoint else ["--no-zenoh"]
             group.start("seo-plant", plant_args, env=can_env["plant"])

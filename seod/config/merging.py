@@ -30,9 +30,13 @@ def load_with_base(path: Path, depth: int = 0) -> Any:
     if not isinstance(base_name, str) or "/" in base_name or depth > 8:
         raise ConfigError(path, "extends", "the name of a config file in the same directory", base_name)
     base = path.parent / base_name
-    if not base.exists() and (resources.config_dir() / base_name).is_file():
-        base = resources.config_dir() / base_name
-    if not base.is_file():
+    try:
+        if not base.exists() and (resources.config_dir() / base_name).is_file():
+            base = resources.config_dir() / base_name
+        found = base.is_file()
+    except (OSError, ValueError):  # found by make fuzz: a name too long for the file system (errno 36)
+        raise ConfigError(path, "extends", "a file name the file system accepts", base_name) from None
+    if not found:
         raise ConfigError(
             path, "extends", f"a config file beside it or a shipped one ({resources.config_dir()})", base_name
         )
