@@ -190,9 +190,13 @@ def test_seo_run_hands_each_role_its_own_file_and_stops_when_the_hub_dies(tmp_pa
         os.kill(by_name["seod_drivers.can_hub"], signal.SIGKILL)
         _, err = proc.communicate(timeout=30)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
+        if proc.poll() is None:  # Ctrl-C: seo-run stops its children (a SIGKILL would orphan them)
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.communicate(timeout=30)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.communicate()
     assert proc.returncode == 1
     assert "can-hub exited with code -9" in err, err[-2000:]
 
