@@ -49,7 +49,8 @@ def parser() -> argparse.ArgumentParser:
     )
     for sp in (p_init, p_issue):
         sp.add_argument("--ca-passphrase-file", type=cli.existing_file, default=None,
-                        help="the CA key's passphrase (first line of FILE): encrypts it at init, unlocks it at issue")  # fmt: skip
+                        help="the CA key's passphrase (first line of FILE): encrypts it at init, unlocks it at issue "
+                        "(default: none, the key unencrypted)")  # fmt: skip
     p_dev = sub.add_parser("dev", help="a development PKI for what one topology runs (idempotent)")
     p_dev.add_argument("dir", type=Path, help="the PKI directory")
     p_dev.add_argument(
