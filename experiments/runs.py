@@ -11,14 +11,15 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any
 
+from seod_experiments import executors
 from seod_experiments.closed_loop import Outcome, simulate
 from seod_experiments.executors import Mapper, serial_map
 from seod_experiments.grid import MAX_SIM_S, EvaluationGrid, RunSpec, variant
 
-from seod.config import Config, SafetyConfig, check_window
+from seod.config import Config, ConfigError, SafetyConfig, check_window
 from seod.detectors import OnnxDetector
 from seod.runtime import build_detectors
-from seod.safety.table import ExpirationTable, default_table
+from seod.safety.table import ExpirationTable, LutError, default_table
 
 
 @dataclass
@@ -120,10 +121,14 @@ def run_grid(
     base: Config,
     mapper: Mapper = serial_map,
     progress: Callable[[int], None] | None = None,
+    timeout_s: float | None = executors.TIMEOUT_S,
 ) -> list[RunResult]:
-    """Every drive of the grid on `base`, in cell and seed order. None is dropped or replaced."""
+    """Every drive of the grid on `base`, in cell and seed order. None is dropped or replaced: the first
+    drive that raises or runs past `timeout_s` stops the run (executors.TaskFailed; `usage` for a
+    config error), on every executor."""
+    job = executors.Guarded(RunJob(base), timeout_s, (ConfigError, LutError))
     results: list[RunResult] = []
-    for result in mapper(RunJob(base), grid.specs()):
+    for result in mapper(job, grid.specs()):
         results.append(result)
         if progress is not None:
             progress(1)

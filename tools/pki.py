@@ -4,6 +4,7 @@
     seo-pki issue DIR ego1 --role vehicle         # DIR/ego1/: ego1.pem (CN ego1, URI seod:vehicle:ego1), ego1.key, ca.pem
     seo-pki dev DIR [--config C | --fleet]        # the CA and the certificates seo-run (or seo-fleet) uses
     seo-pki show DIR/ego1/ego1.pem                # name, role, validity (JSON)
+    seo-pki secoc DIR [--dbc config/seod.dbc]     # SecOC pair keys DIR/secoc/<sender>-<receiver>.key, if missing
 
 `issue` refuses a role other than the one the roster (`--roster`, default config/fleet.yaml) gives the
 id, and a revoked id; validity is at most 397 days for a node (and never past the CA), 3650 for the CA.
@@ -19,6 +20,7 @@ import argparse
 import json
 from pathlib import Path
 
+from seod_drivers.secoc_keys import provision as secoc_keys
 from seod_tools import cli
 
 from seod.config import DEFAULT_CONFIG, ConfigError, load_config
@@ -62,6 +64,9 @@ def parser() -> argparse.ArgumentParser:
     p_dev.add_argument(
         "--roster", type=cli.existing_file, default=None, help="fleet roster (default: the config's)"
     )
+    p_secoc = sub.add_parser("secoc", help="SecOC keys (AES-128, one per sender/receiver pair of the DBC), if missing")
+    p_secoc.add_argument("dir", type=Path, help="the PKI directory (keys go to DIR/secoc/, mode 0600)")
+    p_secoc.add_argument("--dbc", type=cli.existing_file, default=None, help="CAN database (default: seod.dbc)")
     p_show = sub.add_parser("show", help="print a certificate's name, role and validity as JSON")
     p_show.add_argument("certificate", type=cli.existing_file, help="a NAME.pem file")
     return p
@@ -105,6 +110,8 @@ def run_pki(args: argparse.Namespace) -> int:
             nodes = roster.nodes() if args.fleet else run_nodes(args.config, roster)
             issued = ensure(args.dir, nodes)
             print(f"seo-pki: {args.dir}: issued {', '.join(issued) if issued else 'nothing (all present)'}")
+        elif args.command == "secoc":
+            print(f"seo-pki: {args.dir / 'secoc'}: created {', '.join(secoc_keys(args.dir, args.dbc)) or 'nothing (all present)'}")
         else:
             info = inspect(args.certificate)
             print(json.dumps({
