@@ -58,39 +58,42 @@ def table_offset_limit(cfg: SafetyConfig) -> float:
 
 def never_unsafe(r: float, xi: float, beta: float, cfg: SafetyConfig) -> bool:
     """Whether holding β forever never enters h < 0: the whole path (a circle, or a line for β = 0)
-    stays at least r_min(π) = max_ξ r_min(ξ) from the obstacle. Closed form, O(1).
+    stays more than L = r_min(π)·(1 + 10⁻⁹) (r_min(π) = max_ξ r_min(ξ)) from the obstacle. Closed
+    form, O(1), two sines.
 
-    Obstacle at the origin, vehicle at p = r·(cos ξ, sin ξ), heading 0, travelling in direction β.
-    A circle of radius R = l_r/|sin β| around c = p + (l_r/sin β)·(−sin β, cos β) comes within
-    |‖c‖ − R| of the origin; a line within its perpendicular distance if it approaches, else r.
+    Obstacle at the origin, vehicle at p = r·(cos ξ, sin ξ), heading 0, travelling in direction β;
+    write S = sin(ξ − β). A line comes within r if it recedes (cos(ξ − β) ≥ 0), else within r·|S|.
+    A circle of radius R = |k|, k = l_r/sin β, around c = p + k·(−sin β, cos β) has
+    ‖c‖² = r² + k² + 2·k·r·S and comes within |‖c‖ − R| of the origin, so it stays beyond L iff
+    ‖c‖ > R + L or ‖c‖ < R − L. Divided by 2·R (with u = |sin β|/(2·l_r) = 1/(2·R)) and without a
+    square root: W := u·r² + sgn(sin β)·r·S > L + u·L², or R > L and W < u·L² − L.
     """
     if not (r > 0.0 and math.isfinite(r) and math.isfinite(xi) and math.isfinite(beta)):
         return False
-    px, py = r * math.cos(xi), r * math.sin(xi)
+    limit = r_min(math.pi, cfg) * (1.0 + 1e-9)
+    sd = math.sin(xi - beta)
     sb = math.sin(beta)
     if abs(sb) < 1e-12:
-        dx, dy = math.cos(beta), math.sin(beta)
-        closest = r if px * dx + py * dy >= 0.0 else abs(px * dy - py * dx)
-    else:
-        k = cfg.l_r_m / sb
-        cx, cy = px - k * sb, py + k * math.cos(beta)
-        closest = abs(math.hypot(cx, cy) - abs(k))
-    return closest > r_min(math.pi, cfg) * (1.0 + 1e-9)
+        closest = r if math.cos(xi - beta) >= 0.0 else abs(r * sd)
+        return closest > limit
+    u = abs(sb) / (2.0 * cfg.l_r_m)
+    w = u * r * r + (r * sd if sb > 0.0 else -r * sd)
+    return w > limit + u * limit * limit or (u * limit < 0.5 and w < u * limit * limit - limit)
 
 
 def never_unsafe_np(r: Array, xi: Array, beta: Array, cfg: SafetyConfig) -> npt.NDArray[np.bool_]:
-    """Vectorised `never_unsafe`."""
+    """Vectorised `never_unsafe` (the same arithmetic)."""
     r, xi, beta = (np.asarray(a, dtype=np.float64) for a in np.broadcast_arrays(r, xi, beta))
+    limit = r_min(math.pi, cfg) * (1.0 + 1e-9)
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        px, py = r * np.cos(xi), r * np.sin(xi)
+        sd = np.sin(xi - beta)
         sb = np.sin(beta)
-        dx, dy = np.cos(beta), np.sin(beta)
-        line = np.where(px * dx + py * dy >= 0.0, r, np.abs(px * dy - py * dx))
-        k = cfg.l_r_m / np.where(np.abs(sb) < 1e-12, 1.0, sb)
-        circle = np.abs(np.hypot(px - k * sb, py + k * np.cos(beta)) - np.abs(k))
-        closest = np.where(np.abs(sb) < 1e-12, line, circle)
+        line = np.where(np.cos(xi - beta) >= 0.0, r, np.abs(r * sd)) > limit
+        u = np.abs(sb) / (2.0 * cfg.l_r_m)
+        w = u * r * r + np.where(sb > 0.0, r * sd, -r * sd)
+        circle = (w > limit + u * limit * limit) | ((u * limit < 0.5) & (w < u * limit * limit - limit))
         ok = np.isfinite(r) & (r > 0.0) & np.isfinite(xi) & np.isfinite(beta)
-    return ok & (closest > r_min(math.pi, cfg) * (1.0 + 1e-9))
+    return ok & np.where(np.abs(sb) < 1e-12, line, circle)
 
 
 def beyond_horizon_arclength(r: float, xi: float, beta: float, cfg: SafetyConfig) -> float:

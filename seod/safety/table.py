@@ -29,6 +29,7 @@ import hashlib
 import json
 import math
 import zipfile
+from array import array
 from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
@@ -41,20 +42,20 @@ from seod.config import SafetyConfig
 from seod.safety.expiration import (
     Method,
     band_of,
-    beyond_horizon_arclength,
     beyond_horizon_arclength_np,
     certified_arclength,
     lipschitz_bound,
     table_offset_limit,
-    time_from_arclength,
     time_from_arclength_np,
 )
-from seod.safety.model import Array, beta_max, r_min_np, wrap_angle_np
+from seod.safety.model import Array, beta_max, r_min, r_min_np, wrap_angle_np
 
 FORMAT = "seod-lut/1"
 # The safety parameters a table is bound to: a mismatch with the configured filter is an error.
 BOUND_KEYS = ("sigma", "r_bar_m", "l_r_m", "delta_f_max_rad", "v_max_mps", "method", "bands_m", "horizon_m")
 _CHUNK = 40_000
+_INF = math.inf  # module constants: one lookup each in the probe
+_PI = math.pi
 
 
 class LutError(ValueError):
@@ -307,7 +308,14 @@ def load_table(path: Path | str, cfg: SafetyConfig, method: Method | None = None
 
 
 class ExpirationTable:
-    """A loaded table T. `delta_max` is the per-tick probe: plain float arithmetic, O(1) per obstacle."""
+    """A loaded table T. `delta_max` is the per-tick probe: plain float arithmetic, O(1) per obstacle.
+
+    The probe is written for the interpreter: every constant is an attribute read once, the
+    beyond-horizon bound (`beyond_horizon_arclength`, with its closed-form never-unsafe test) and the
+    speed bound (`time_from_arclength`) are inlined with the same arithmetic, and no call is made for
+    a state inside the table. The vectorised `cell_values_np` / `delta_max_np` are the reference the
+    tests compare it with.
+    """
 
     def __init__(
         self, path: Path, cfg: SafetyConfig, method: Method, grid: Grid, values: Array, meta: dict[str, Any]
@@ -318,7 +326,8 @@ class ExpirationTable:
         self.grid = grid
         self.values = values
         self.meta = meta
-        self._flat: list[float] = values.astype(np.float64).ravel().tolist()
+        # float32 in one contiguous buffer: one cache line per probe (a list of floats costs two misses).
+        self._flat = array("f", np.ascontiguousarray(values, dtype=np.float32).tobytes())
         self._sigma = cfg.sigma
         self._one_minus_sigma = 1.0 - cfg.sigma
         self._r_bar = cfg.r_bar_m
@@ -333,6 +342,13 @@ class ExpirationTable:
         self._n_b = grid.n_beta
         self._is_path = method == "path"
         self._v_max = cfg.v_max_mps
+        self._a_max = cfg.a_max_mps2
+        self._horizon = cfg.horizon_m
+        self._r_min_pi = r_min(math.pi, cfg)
+        self._never_limit = self._r_min_pi * (1.0 + 1e-9)  # as in `never_unsafe`
+        # Arc length (path) or time at v_max (lipschitz) per unit of beyond-horizon arc length.
+        self._beyond_scale = 1.0 if self._is_path else 1.0 / cfg.v_max_mps
+        self._half_curvature = 1.0 / (2.0 * cfg.l_r_m)
 
     def cell_value(self, r: float, xi: float, beta: float) -> float:
         """The stored bound for one obstacle: arc length (path) or time at v_max (lipschitz).
@@ -341,11 +357,9 @@ class ExpirationTable:
         to the actuator limit) and for bad input. Beyond the horizon: `beyond_horizon_arclength` (as a
         time at v_max for lipschitz), inf only where no crossing is possible at all.
         """
-        if not (
-            r >= 0.0 and r < math.inf and -math.inf < xi < math.inf and -self._b_lim <= beta <= self._b_lim
-        ):
+        if not (r >= 0.0 and r < _INF and -_INF < xi < _INF and -self._b_lim <= beta <= self._b_lim):
             return 0.0
-        if xi > math.pi or xi < -math.pi:
+        if xi > _PI or xi < -_PI:
             xi = math.atan2(math.sin(xi), math.cos(xi))
         if xi < 0.0:
             xi, beta = -xi, -beta
@@ -353,23 +367,34 @@ class ExpirationTable:
         if d < 0.0:
             return 0.0
         band = d * self._inv_dd  # may overflow to inf for a huge (finite) r: beyond the horizon too
-        if not band < self._n_d:
-            return self._beyond(r, xi, beta)
-        i = int(band)
-        j = int(xi * self._inv_dxi)
-        if j >= self._n_xi:
-            j = self._n_xi - 1
-        k = int((beta + self._b_max) * self._inv_db)
-        if k >= self._n_b:
-            k = self._n_b - 1
-        elif k < 0:
-            k = 0
-        value = self._flat[(i * self._n_xi + j) * self._n_b + k]
-        return self._beyond(r, xi, beta) if value == math.inf else value
-
-    def _beyond(self, r: float, xi: float, beta: float) -> float:
-        s = beyond_horizon_arclength(r, xi, beta, self.cfg)
-        return s if self._is_path else s / self._v_max
+        if band < self._n_d:
+            j = int(xi * self._inv_dxi)
+            if j >= self._n_xi:
+                j = self._n_xi - 1
+            k = int((beta + self._b_max) * self._inv_db)
+            if k >= self._n_b:
+                k = self._n_b - 1
+            elif k < 0:
+                k = 0
+            value = self._flat[(int(band) * self._n_xi + j) * self._n_b + k]
+            if value != _INF:
+                return value
+        # Beyond the horizon: inlined `beyond_horizon_arclength` with `never_unsafe`'s arithmetic
+        # (r > 0 finite, ξ ∈ [0, π], β finite here).
+        sd = math.sin(xi - beta)
+        sb = math.sin(beta)
+        limit = self._never_limit
+        if -1e-12 < sb < 1e-12:
+            never = (r if math.cos(xi - beta) >= 0.0 else abs(r * sd)) > limit
+        else:
+            u = (sb if sb > 0.0 else -sb) * self._half_curvature
+            w = u * r * r + (r * sd if sb > 0.0 else -r * sd)
+            ul2 = u * limit * limit
+            never = w > limit + ul2 or (u * limit < 0.5 and w < ul2 - limit)
+        if never:
+            return _INF
+        s = r - self._r_min_pi
+        return (s if s > self._horizon else self._horizon) * self._beyond_scale
 
     def delta_max(self, obstacles: Iterable[tuple[float, float]], beta: float, v: float) -> float:
         """Δmax in seconds for control (v, β) held constant: min over obstacles (r, ξ) of T.
@@ -379,18 +404,29 @@ class ExpirationTable:
         """
         if not (0.0 <= v < math.inf):
             return 0.0
-        best = math.inf
+        best = _INF
+        cell_value = self.cell_value
         for r, xi in obstacles:
-            value = self.cell_value(r, xi, beta)
+            value = cell_value(r, xi, beta)
             if value < best:
-                best = value
-                if best <= 0.0:
+                if value <= 0.0:
                     return 0.0
-        if best == math.inf:
+                best = value
+        if best == _INF:
             return best
-        if self._is_path:
-            return time_from_arclength(best, v, self.cfg)
-        return best if v <= self._v_max else best * self._v_max / v
+        vmax = self._v_max
+        if not self._is_path:
+            return best if v <= vmax else best * vmax / v
+        # Inlined `time_from_arclength` (best > 0 finite here).
+        if v >= vmax:
+            return best / v
+        a = self._a_max
+        if a <= 0.0:
+            return best / v if v > 0.0 else math.inf
+        s_ramp = (vmax * vmax - v * v) / (2.0 * a)
+        if best <= s_ramp:
+            return 2.0 * best / (v + math.sqrt(v * v + 2.0 * a * best))
+        return (vmax - v) / a + (best - s_ramp) / vmax
 
     def cell_values_np(self, r: Array, xi: Array, beta: Array) -> Array:
         """Vectorised `cell_value`."""
