@@ -1,14 +1,22 @@
 """Work per daemon step, in one process on a virtual clock: the in-process simulator drives, the real
 detectors, controller, Ψ and table run, and every tick is logged to a Rerun file.
 
-Baseline, measured in the same run: the same drive with no telemetry, so the ratio is what Rerun
-logging costs per tick. Last line: one JSON object.
+Three variants of the same drive, interleaved (`--rounds` times each, so a change in the machine's load
+hits all of them alike): no telemetry (the baseline), Rerun written on the loop thread (`threaded=False`,
+the old way) and Rerun handed to the writer thread (the default). Per step: wall time (what the tick
+takes) and the loop thread's CPU time (`time.thread_time`: the work itself, blind to other processes;
+the writer thread's CPU is not in it, the wait for the GIL is in the wall time). `ratio_p50_to_bare` is
+the writer-thread variant's wall p50 over the baseline's. `--pace` sleeps out each tick's τ after the
+step, as the daemon does (the writer works in the slack); without it steps run back to back and the
+writer competes with the loop for the GIL. Last line: one JSON object (also `--json-out FILE`).
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import logging
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -20,47 +28,95 @@ from seod.clock import VirtualClock
 from seod.config import load_config
 from seod.daemon import Seod
 from seod.runtime import build_drivers, build_loop
-from seod.telemetry import NullTelemetry, RerunTelemetry, Telemetry
+from seod.telemetry import NullTelemetry, RerunTelemetry, Telemetry, entity_paths
 
 TICKS = 450  # one 100 m drive at ~11 m/s
 
 
-def drive(telemetry: Telemetry) -> np.ndarray:
+def drive(telemetry: Telemetry, pace: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Wall and loop-thread CPU time per step (ms)."""
     config = load_config(resources.shipped_config("inprocess.yaml"))
     clock = VirtualClock()
     daemon = Seod.from_drivers(
         build_loop(config, clock), build_drivers(config, clock), clock, telemetry=telemetry
     )
-    samples = []
+    tau = config.runtime.tau_s
+    wall, cpu = [], []
     try:
         for _ in range(TICKS):
-            start = time.perf_counter()
+            c0, w0 = time.thread_time(), time.perf_counter()
             daemon.step()
-            samples.append(time.perf_counter() - start)
+            w1 = time.perf_counter()
+            wall.append(w1 - w0)
+            cpu.append(time.thread_time() - c0)
             daemon.keeper.keep_time()
+            if pace:
+                time.sleep(max(0.0, tau - (time.perf_counter() - w0)))
     finally:
         daemon.close()
-    return np.array(samples) * 1e3
+    return np.array(wall) * 1e3, np.array(cpu) * 1e3
 
 
 def main() -> dict[str, float]:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--rounds", type=int, default=2, help="drives per variant, interleaved")
+    parser.add_argument("--pace", action="store_true", help="sleep out τ after each step, as the daemon does")
+    parser.add_argument("--json-out", type=Path)
+    args = parser.parse_args()
     logging.basicConfig(level=logging.ERROR)
-    bare = drive(NullTelemetry())
+    samples: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {"bare": [], "inline": [], "threaded": []}
+    contents: dict[str, dict[str, int]] = {}
     with tempfile.TemporaryDirectory() as tmp:
-        logged = drive(RerunTelemetry(Path(tmp) / "run.rrd", recording_id="bench"))
-    result = {
-        "step_p50_ms": round(float(np.percentile(logged, 50)), 3),
-        "step_p99_ms": round(float(np.percentile(logged, 99)), 3),
-        "bare_p50_ms": round(float(np.percentile(bare, 50)), 3),
-        "bare_p99_ms": round(float(np.percentile(bare, 99)), 3),
-    }
-    result["ratio_p50_to_bare"] = round(result["step_p50_ms"] / result["bare_p50_ms"], 2)
-    print(
-        f"{TICKS} steps with Rerun telemetry: p50 {result['step_p50_ms']} ms, p99 {result['step_p99_ms']} ms"
+        for k in range(args.rounds):
+            for variant in samples:
+                rrd = Path(tmp) / f"{variant}-{k}.rrd"
+                telemetry: Telemetry = (
+                    NullTelemetry()
+                    if variant == "bare"
+                    else RerunTelemetry(rrd, recording_id="bench", threaded=variant == "threaded")
+                )
+                samples[variant].append(drive(telemetry, args.pace))
+                dropped = getattr(telemetry, "dropped", 0)
+                if variant != "bare":
+                    contents[variant] = dict(entity_paths(rrd)) | {"__dropped__": dropped}
+    result: dict[str, float | int | bool | str] = {"ticks": TICKS, "rounds": args.rounds, "paced": args.pace}
+    for variant, runs in samples.items():
+        wall = np.concatenate([w for w, _ in runs])
+        cpu = np.concatenate([c for _, c in runs])
+        result[f"{variant}_p50_ms"] = round(float(np.percentile(wall, 50)), 3)
+        result[f"{variant}_p99_ms"] = round(float(np.percentile(wall, 99)), 3)
+        result[f"{variant}_cpu_p50_ms"] = round(float(np.percentile(cpu, 50)), 3)
+        result[f"{variant}_cpu_p99_ms"] = round(float(np.percentile(cpu, 99)), 3)
+    result["step_p50_ms"] = result["threaded_p50_ms"]
+    result["step_p99_ms"] = result["threaded_p99_ms"]
+    result["ratio_p50_to_bare"] = round(float(result["threaded_p50_ms"]) / float(result["bare_p50_ms"]), 2)
+    result["ratio_cpu_p50_to_bare"] = round(
+        float(result["threaded_cpu_p50_ms"]) / float(result["bare_cpu_p50_ms"]), 2
     )
-    print(f"without telemetry: p50 {result['bare_p50_ms']} ms, p99 {result['bare_p99_ms']} ms "
-          f"→ telemetry costs {result['ratio_p50_to_bare']}× at p50")  # fmt: skip
-    print(json.dumps(result))
+    result["inline_ratio_p50_to_bare"] = round(
+        float(result["inline_p50_ms"]) / float(result["bare_p50_ms"]), 2
+    )
+    result["dropped_ticks"] = int(contents.get("threaded", {}).get("__dropped__", 0))
+    same = {k: v for k, v in contents.get("inline", {}).items() if k != "__dropped__"} == {
+        k: v for k, v in contents.get("threaded", {}).items() if k != "__dropped__"
+    }
+    result["same_entities_and_rows"] = same
+    result["load_average_1min"] = round(os.getloadavg()[0], 2)
+    for variant in samples:
+        print(
+            f"{variant:8s}: wall p50 {result[f'{variant}_p50_ms']} ms, p99 {result[f'{variant}_p99_ms']} ms; "
+            f"loop-thread CPU p50 {result[f'{variant}_cpu_p50_ms']} ms, p99 {result[f'{variant}_cpu_p99_ms']} ms"
+        )
+    print(
+        f"writer thread vs no telemetry: {result['ratio_p50_to_bare']}× wall p50, {result['ratio_cpu_p50_to_bare']}× "
+        f"CPU p50 (on the loop thread: {result['inline_ratio_p50_to_bare']}× wall p50); dropped "
+        f"{result['dropped_ticks']}; same entities and rows as on the loop thread: {same}"
+    )
+    line = json.dumps(result)
+    if args.json_out:
+        args.json_out.parent.mkdir(parents=True, exist_ok=True)
+        args.json_out.write_text(line + "\n", encoding="utf-8")
+    print(line)
     return result
 
 

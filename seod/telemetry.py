@@ -33,7 +33,11 @@ keeps its meaning when `Decision` is reordered or extended.
 
 from __future__ import annotations
 
+import contextlib
+import logging
 import math
+import queue
+import threading
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -45,6 +49,8 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from seod.scheduler import Decision
+
+log = logging.getLogger(__name__)
 
 # Stable codes: never renumber one; a new decision gets the next free code (and a test fails until it has one).
 DECISION_CODES: dict[str, int] = {
@@ -226,9 +232,14 @@ class _Series:
 class RerunTelemetry:
     """Logs each tick to a Rerun recording saved to `path` (or streamed, when `path` is None).
 
+    Off the loop thread (`threaded`, the default): `log_tick` and `event` only put the tick's record on
+    a bounded queue (`queue_ticks`) and return; a writer thread turns the records into Rerun calls. A
+    full queue drops the tick and counts it (`dropped`): the loop never waits for the recording. The
+    records handed over are not touched again by the loop (a camera image is copied).
+
     Scalars are buffered and sent column-wise, each series every `batch_ticks` ticks on a slot of its
-    own: a per-row `log` costs ~70 µs in the loop, ~25 of them per tick; staggered column sends keep
-    the cost per tick low and flat. `close()` sends what is left.
+    own: a per-row `log` costs ~70 µs, ~25 of them per tick; staggered column sends keep the cost per
+    tick low and flat. `close()` drains the queue, sends what is left and stops the writer.
     """
 
     def __init__(
@@ -239,6 +250,8 @@ class RerunTelemetry:
         app_id: str = "seod",
         batch_ticks: int = 10,
         layout: rrb.Blueprint | None = None,
+        threaded: bool = True,
+        queue_ticks: int = 512,
     ) -> None:
         self.stream = rr.RecordingStream(app_id, recording_id=recording_id)
         default_blueprint = layout if layout is not None else blueprint()
@@ -256,6 +269,69 @@ class RerunTelemetry:
         self.stream.log("/", decision_annotations(), static=True)
         self.stream.log("legend", decision_legend(), static=True)
         self.stream.log("scene/world", rr.Transform3D(scale=[1.0, -1.0, 1.0]), static=True)  # y left → up
+        self.dropped = 0  # ticks (and events) the writer could not take: the queue was full
+        self.written = 0
+        self.error: BaseException | None = None  # the writer's failure, if any (logged once)
+        self._queue: queue.Queue[tuple[Any, ...] | None] | None = None
+        self._writer: threading.Thread | None = None
+        self._closed = False
+        if threaded:
+            self._queue = queue.Queue(maxsize=max(1, queue_ticks))
+            self._writer = threading.Thread(target=self._write_loop, name="seod-telemetry", daemon=True)
+            self._writer.start()
+
+    # -- the loop's side ---------------------------------------------------------------------------------
+
+    def log_tick(
+        self, record: TickRecord, scene: Scene | None = None, image: npt.NDArray[np.uint8] | None = None
+    ) -> None:
+        if self._queue is None:
+            self._write_tick(record, scene, image)
+            return
+        self._put(("tick", record, scene, None if image is None else image.copy()))
+
+    def event(self, tick: int, text: str, level: str = "WARN") -> None:
+        if self._queue is None:
+            self._write_event(tick, text, level)
+            return
+        self._put(("event", tick, text, level))
+
+    def _put(self, item: tuple[Any, ...]) -> None:
+        if self._closed or self.error is not None:
+            self.dropped += 1
+            return
+        assert self._queue is not None
+        try:
+            self._queue.put_nowait(item)
+        except queue.Full:
+            self.dropped += 1
+
+    def stats(self) -> dict[str, int]:
+        """What the recording kept and lost (for the summary)."""
+        return {
+            "written": self.written,
+            "dropped": self.dropped,
+            "queued": self._queue.qsize() if self._queue else 0,
+        }
+
+    # -- the writer's side -------------------------------------------------------------------------------
+
+    def _write_loop(self) -> None:
+        assert self._queue is not None
+        q = self._queue
+        while True:
+            item = q.get()
+            if item is None:
+                return
+            try:
+                if item[0] == "tick":
+                    self._write_tick(item[1], item[2], item[3])
+                else:
+                    self._write_event(item[1], item[2], item[3])
+            except Exception as exc:  # a broken recording must not take the loop down: stop writing
+                self.error = exc
+                log.exception("telemetry writer failed; the rest of the run is not recorded")
+                return
 
     def _scalar(self, path: str, value: float, *, stepped: bool = False) -> None:
         series = self._series.get(path)
@@ -286,10 +362,11 @@ class RerunTelemetry:
             if series.slot == slot and series.values:
                 self._send(path, series)
 
-    def log_tick(
-        self, record: TickRecord, scene: Scene | None = None, image: npt.NDArray[np.uint8] | None = None
+    def _write_tick(
+        self, record: TickRecord, scene: Scene | None, image: npt.NDArray[np.uint8] | None
     ) -> None:
         s = self.stream
+        self.written += 1
         self._tick, self._time = record.tick, record.time_s
         s.set_time("tick", sequence=record.tick)  # for the row-wise logs: scene, image
         s.set_time("time", duration=record.time_s)
@@ -392,11 +469,24 @@ class RerunTelemetry:
                 ),
             )
 
-    def event(self, tick: int, text: str, level: str = "WARN") -> None:
+    def _write_event(self, tick: int, text: str, level: str) -> None:
         self.stream.set_time("tick", sequence=tick)
         self.stream.log("events", rr.TextLog(text, level=level))
 
-    def close(self) -> None:
+    def close(self, timeout_s: float = 10.0) -> None:
+        """Drain the queue (the writer takes what is left), send the buffered columns, flush."""
+        if self._closed:
+            return
+        self._closed = True
+        if self._writer is not None and self._queue is not None:
+            with contextlib.suppress(queue.Full):  # the writer is stuck or gone: join below times out
+                self._queue.put(None, timeout=timeout_s)  # after every record already queued
+            self._writer.join(timeout_s)
+            if self._writer.is_alive():
+                log.error(
+                    "telemetry writer did not finish within %.0f s; the recording may be cut", timeout_s
+                )
+                return
         for path, series in self._series.items():
             if series.values:
                 self._send(path, series)
