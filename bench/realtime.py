@@ -1,7 +1,7 @@
 """Real-time behaviour of the main job: a 60 s drive at τ = 20 ms across processes on this machine,
 with and without seod's real-time settings (seod/realtime.py), beside N CPU hogs.
 
-    python bench/realtime.py [--load N] [--duration-s S]
+    python bench/realtime.py [--load N] [--duration-s S] [--runs K] [--no-baseline] [--json-out F]
 
 seo-run starts the CAN hub, seo-edge, seod and seo-plant on free loopback ports, on a 700 m road (so the
 drive outlasts the 60 s). `--load N` starts N busy-looping processes first (each stops itself when the
@@ -11,7 +11,12 @@ time, a 1 ms GIL switch interval — each when permitted), then without (SEOD_RE
 seod's tick jitter (wake-up lateness) p50/p99, overruns and late window ends from its summary, and
 the CPU use of each process (sampled from /proc). Baselines, measured in the same run: a bare
 Ratekeeper loop with no work for 10 s under the same load (the timing floor), and the drive without
-the settings; the ratio is the p99 jitter without over with. Last line: one JSON object.
+the settings; the ratio is the p99 jitter without over with. The machine's own floor: a bare
+Ratekeeper loop with no work under SCHED_FIFO (what the settings give the loop thread) for 20 s under
+the same load, its jitter and missed ticks reported, and seod's p99 as a ratio of it. `--runs K`
+repeats the drive with the settings K times in a row (the goal: 0 overruns in each); seod's per-phase
+tick timing (`phases` in its summary) and the overruns' log lines (each with its phases) are reported.
+Last line: one JSON object (also written to `--json-out`).
 """
 
 from __future__ import annotations
@@ -41,6 +46,30 @@ def bare_floor(seconds: float) -> tuple[float, float]:
     for _ in range(round(seconds / 0.02)):
         keeper.keep_time()
     return keeper.stats.percentile_ms(50), keeper.stats.percentile_ms(99)
+
+
+def fifo_floor(seconds: float) -> dict[str, float] | None:
+    """A bare Ratekeeper loop (no work) under SCHED_FIFO: jitter p50/p99/max and missed ticks (None: not
+    permitted)."""
+    try:
+        previous = os.sched_getscheduler(0), os.sched_getparam(0)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))
+    except (OSError, AttributeError):
+        return None
+    try:
+        keeper = Ratekeeper(0.02, MonotonicClock())
+        for _ in range(round(seconds / 0.02)):
+            keeper.keep_time()
+    finally:
+        os.sched_setscheduler(0, previous[0], previous[1])
+    lags = sorted(keeper.stats.lags_s)
+    return {
+        "jitter_p50_ms": round(keeper.stats.percentile_ms(50), 4),
+        "jitter_p99_ms": round(keeper.stats.percentile_ms(99), 4),
+        "jitter_max_ms": round(lags[-1] * 1e3, 3) if lags else 0.0,
+        "overruns": keeper.stats.overruns,
+        "ticks": round(seconds / 0.02),
+    }
 
 
 def sleep_overshoot_p99_ms(fifo: bool, n: int = 500) -> float | None:
@@ -123,7 +152,7 @@ def drive(seconds: float, realtime: str) -> tuple[dict[str, object], dict[str, f
         # Which ticks overran, from seod's own log (rate-limited there: the first five, then every 100th).
         log_file = out / "logs" / "seod.log"
         lines = log_file.read_text(errors="replace").splitlines() if log_file.exists() else []
-        summary["overrun_log"] = [line.split(" WARNING ", 1)[-1] for line in lines if "overran" in line][:10]
+        summary["overrun_log"] = [line.split(" WARNING ", 1)[-1] for line in lines if "overran" in line][:20]
     return summary, cpu, wall
 
 
@@ -131,19 +160,24 @@ def main(argv: list[str] | None = None) -> dict[str, object]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--load", type=int, default=0, help="CPU hogs running beside the main job")
     parser.add_argument("--duration-s", type=float, default=DURATION_S, help="each drive (default 60)")
+    parser.add_argument("--runs", type=int, default=1, help="drives with the settings, one after the other")
+    parser.add_argument("--no-baseline", action="store_true", help="skip the drive without the settings")
+    parser.add_argument("--json-out", type=Path)
     args = parser.parse_args(argv)
     hogs: list[multiprocessing.Process] = []
     if args.load > 0:
-        deadline = time.monotonic() + 10.0 + 2 * (args.duration_s + 30.0)
+        deadline = time.monotonic() + 40.0 + (args.runs + 1) * (args.duration_s + 30.0)
         context = multiprocessing.get_context("fork")
         hogs = [context.Process(target=hog, args=(deadline,), daemon=True) for _ in range(args.load)]
         for h in hogs:
             h.start()
     try:
         floor_p50, floor_p99 = bare_floor(10.0)
+        floor_fifo = fifo_floor(20.0)
         sleep_p99, sleep_fifo_p99 = sleep_overshoot_p99_ms(False), sleep_overshoot_p99_ms(True)
-        rt, cpu, wall = drive(args.duration_s, "auto")
-        no_rt, _, _ = drive(args.duration_s, "off")
+        runs = [drive(args.duration_s, "auto") for _ in range(max(1, args.runs))]
+        rt, cpu, wall = runs[0]
+        no_rt = rt if args.no_baseline else drive(args.duration_s, "off")[0]
     finally:
         for h in hogs:
             h.terminate()
@@ -178,6 +212,29 @@ def main(argv: list[str] | None = None) -> dict[str, object]:
         "sleep_10ms_overshoot_p99_ms_fifo": sleep_fifo_p99,
         "cpu_share": cpu_share,
         "combined_gain": round(float(rt["gain"]["combined"]), 4),  # type: ignore[index]
+        "runs": [
+            {
+                "ticks": r["ticks"],
+                "overruns": r["overruns"],
+                "jitter_p99_ms": f(r, "tick_jitter_p99_ms"),
+                "tick_work_p99_ms": f(r, "tick_work_p99_ms"),
+                "late_window_ends": r.get("late_window_ends", 0),
+                "overrun_log": r.get("overrun_log", []),
+                "phases": r.get("phases", {}),
+                "net_gain": r.get("net_gain", {}),
+                "overhead_j": r.get("overhead_j"),
+            }
+            for r, _, _ in runs
+        ],
+        "overruns_per_run": [r["overruns"] for r, _, _ in runs],
+        "floor_fifo": floor_fifo,
+        "ratio_jitter_p99_to_fifo_floor": (
+            round(p99 / floor_fifo["jitter_p99_ms"], 2)
+            if floor_fifo and floor_fifo["jitter_p99_ms"] > 0
+            else None
+        ),
+        "load_average_1min_end": round(os.getloadavg()[0], 2),
+        "baseline_skipped": args.no_baseline,
     }
     print(
         f"load: {args.load} CPU hog(s) on {os.cpu_count()} cores; each drive {args.duration_s:g} s at τ = 20 ms"
@@ -196,11 +253,29 @@ def main(argv: list[str] | None = None) -> dict[str, object]:
         f"bare Ratekeeper floor under the same load: p50 {result['floor_jitter_p50_ms']} ms, p99 {result['floor_jitter_p99_ms']} ms;"
         f" a plain time.sleep(10 ms) wakes late by {sleep_p99} ms at p99 ({sleep_fifo_p99} ms under SCHED_FIFO)"
     )
+    if floor_fifo is not None:
+        print(
+            f"bare SCHED_FIFO Ratekeeper floor (20 s, same load): p50 {floor_fifo['jitter_p50_ms']} ms, p99 "
+            f"{floor_fifo['jitter_p99_ms']} ms, max {floor_fifo['jitter_max_ms']} ms, missed ticks "
+            f"{floor_fifo['overruns']} of {floor_fifo['ticks']}; seod's p99 / floor p99 = "
+            f"{result['ratio_jitter_p99_to_fifo_floor']}"
+        )
+    for k, r in enumerate(result["runs"]):  # type: ignore[arg-type]
+        print(
+            f"run {k + 1} with the settings: overruns {r['overruns']} of {r['ticks']} ticks, jitter p99 "
+            f"{r['jitter_p99_ms']} ms, work p99 {r['tick_work_p99_ms']} ms"
+        )
+        for line in r["overrun_log"][:5]:
+            print(f"    {line}")
     print(
         "CPU share of one core per process (with the settings): "
         + ", ".join(f"{k} {v:.0%}" for k, v in cpu_share.items())
     )
-    print(json.dumps(result))
+    line = json.dumps(result)
+    if args.json_out:
+        args.json_out.parent.mkdir(parents=True, exist_ok=True)
+        args.json_out.write_text(line + "\n", encoding="utf-8")
+    print(line)
     return result
 
 

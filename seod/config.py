@@ -278,6 +278,11 @@ class PlatformProfile:
     name: str
     models: dict[str, ModelPower]
     description: str = ""
+    cpu_power_w: float = field(
+        default=0.0,
+        metadata=meta(check=non_negative, doc="power of one busy CPU core: the runtime's own work is charged at it"),
+    )
+    cpu_power_source: str = ""
 
 
 @dataclass(frozen=True)

@@ -10,6 +10,14 @@ Baseline ("local"): every model runs at each of its sample ticks, sensor on. All
 
 Sensor energy is charged (in both the baseline and SEO) only for models whose Ω is sensor gating —
 for the others it is the same on both sides and would only dilute the gain.
+
+Runtime overhead (SEO.md §6, beyond the original): the CPU time of seod's own work — the loop thread
+outside inference, and seod's other threads — at the platform profile's `cpu_power_w`. Both sides pay
+it: the baseline for what it runs too (drivers, x, π and Ψ, actuation, telemetry), SEO for all of it
+(plus the window logic, Δmax and the offload client). It is kept beside the detectors' accounts (the
+per-model `seo_j` and the gross gain stay what they were, deterministic), and the **net gain** counts
+it: 1 − (detectors + radio + runtime)/(baseline detectors + baseline runtime), combined and per model
+(each model carrying a share of the runtime proportional to its baseline energy).
 """
 
 from __future__ import annotations
@@ -118,13 +126,35 @@ class ModelAccount:
         return 1.0 - self.seo_j / self.baseline_j if self.baseline_j > 0 else 0.0
 
 
-class EnergyLedger:
-    """Charges each sample's decision and its baseline; radio energy per offload exchange."""
+@dataclass
+class RuntimeAccount:
+    """CPU time of seod's own work and its energy at the platform's CPU power."""
 
-    def __init__(self, models: Mapping[str, ModelEnergy], radio: WifiRadio | None = None) -> None:
+    cpu_power_w: float = 0.0
+    seo_cpu_s: float = 0.0  # all of seod's work outside inference
+    baseline_cpu_s: float = 0.0  # the part the baseline runs too
+    ticks: int = 0
+
+    @property
+    def seo_j(self) -> float:
+        return self.seo_cpu_s * self.cpu_power_w
+
+    @property
+    def baseline_j(self) -> float:
+        return self.baseline_cpu_s * self.cpu_power_w
+
+
+class EnergyLedger:
+    """Charges each sample's decision and its baseline; radio energy per offload exchange; the
+    runtime's CPU time (`record_runtime`) beside them."""
+
+    def __init__(
+        self, models: Mapping[str, ModelEnergy], radio: WifiRadio | None = None, cpu_power_w: float = 0.0
+    ) -> None:
         self.models = dict(models)
         self.radio = radio
         self.accounts = {name: ModelAccount() for name in models}
+        self.runtime = RuntimeAccount(cpu_power_w)
 
     @classmethod
     def from_config(cls, config: Config, pipelines: Iterable[PipelineConfig] | None = None) -> EnergyLedger:
@@ -132,6 +162,7 @@ class EnergyLedger:
         return cls(
             {p.name: ModelEnergy.from_pipeline(config, p) for p in chosen},
             WifiRadio.from_config(config.radio),
+            config.platform_profile.cpu_power_w,
         )
 
     def record(self, name: str, decision: Decision) -> float:
@@ -168,6 +199,36 @@ class EnergyLedger:
         account.radio_j += energy
         return energy
 
+    def record_runtime(self, seo_cpu_s: float, baseline_cpu_s: float) -> None:
+        """Charge one tick's runtime CPU time: SEO's whole runtime work and the baseline's part of it."""
+        rt = self.runtime
+        rt.seo_cpu_s += max(seo_cpu_s, 0.0)
+        rt.baseline_cpu_s += max(min(baseline_cpu_s, seo_cpu_s), 0.0)
+        rt.ticks += 1
+
+    @property
+    def overhead_j(self) -> float:
+        """SEO's runtime energy (J)."""
+        return self.runtime.seo_j
+
+    def net_gains(self) -> dict[str, Any]:
+        """Net gain {per model, `average`, `combined`}: the runtime charged on both sides."""
+        base_total = self.baseline_j
+        rt = self.runtime
+        per_model = {}
+        for name, a in self.accounts.items():
+            share = a.baseline_j / base_total if base_total > 0 else 0.0
+            base = a.baseline_j + share * rt.baseline_j
+            per_model[name] = 1.0 - (a.seo_j + share * rt.seo_j) / base if base > 0 else 0.0
+        base = base_total + rt.baseline_j
+        combined = 1.0 - (self.seo_j + rt.seo_j) / base if base > 0 else 0.0
+        average = sum(per_model.values()) / len(per_model) if per_model else 0.0
+        return {"combined": combined, "average": average, "per_model": per_model}
+
+    @property
+    def net_gain(self) -> float:
+        return float(self.net_gains()["combined"])
+
     @property
     def baseline_j(self) -> float:
         return sum(a.baseline_j for a in self.accounts.values())
@@ -200,4 +261,13 @@ class EnergyLedger:
             },
             "gain": {"combined": self.gain, "per_model": {n: a.gain for n, a in self.accounts.items()}},
             "decisions": {n: dict(a.decisions) for n, a in self.accounts.items()},
+            "overhead_j": self.overhead_j,
+            "baseline_overhead_j": self.runtime.baseline_j,
+            "runtime_cpu_s": {
+                "seo": self.runtime.seo_cpu_s,
+                "baseline": self.runtime.baseline_cpu_s,
+                "ticks": self.runtime.ticks,
+                "cpu_power_w": self.runtime.cpu_power_w,
+            },
+            "net_gain": self.net_gains(),
         }

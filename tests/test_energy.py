@@ -77,3 +77,55 @@ def test_combined_gain_weights_models_by_their_baseline() -> None:
     assert ledger.accounts["camera"].gain == pytest.approx(1.0)
     assert ledger.accounts["lidar"].gain == pytest.approx(0.0)
     assert ledger.gain == pytest.approx(0.5)
+
+
+def test_net_gain_charges_the_runtime_on_both_sides() -> None:
+    ledger = EnergyLedger({"camera": zed(False), "lidar": zed(False)}, cpu_power_w=2.0)
+    for _ in range(4):
+        ledger.record("camera", Decision.GATE)
+        ledger.record("lidar", Decision.COMPUTE)
+        ledger.record_runtime(seo_cpu_s=0.002, baseline_cpu_s=0.001)  # 2 ms of work, 1 ms the baseline's too
+    local = PX2["inference_s"] * PX2["power_w"]
+    assert ledger.overhead_j == pytest.approx(4 * 0.002 * 2.0)
+    assert ledger.runtime.baseline_j == pytest.approx(4 * 0.001 * 2.0)
+    net = ledger.net_gains()
+    base = 8 * local + 4 * 0.001 * 2.0
+    assert net["combined"] == pytest.approx(1.0 - (4 * local + 4 * 0.002 * 2.0) / base)
+    assert net["combined"] < ledger.gain  # SEO's extra work costs a little of the gross gain
+    # Each model carries the runtime in proportion to its baseline energy (here half each).
+    half_base = 4 * local + 2 * 0.001 * 2.0
+    assert net["per_model"]["camera"] == pytest.approx(1.0 - 2 * 0.002 * 2.0 / half_base)
+    assert net["per_model"]["lidar"] == pytest.approx(1.0 - (4 * local + 2 * 0.002 * 2.0) / half_base)
+    assert net["average"] == pytest.approx((net["per_model"]["camera"] + net["per_model"]["lidar"]) / 2)
+    summary = ledger.summary()
+    assert summary["overhead_j"] == pytest.approx(ledger.overhead_j) and summary["net_gain"] == net
+    # The per-model accounts (and the gross gain) do not move: the runtime is kept beside them.
+    assert ledger.accounts["camera"].seo_j == 0.0 and ledger.gain == pytest.approx(0.5)
+
+
+def test_no_cpu_power_means_net_equals_gross() -> None:
+    ledger = EnergyLedger({"camera": zed(False)})
+    ledger.record("camera", Decision.GATE)
+    ledger.record("camera", Decision.COMPUTE)
+    ledger.record_runtime(0.01, 0.005)
+    assert ledger.net_gain == pytest.approx(ledger.gain) and ledger.overhead_j == 0.0
+    ledger.record_runtime(0.001, 0.5)  # the baseline's part never exceeds the whole
+    assert ledger.runtime.baseline_cpu_s == pytest.approx(0.006)
+
+
+def test_phase_timer_charges_every_moment_to_one_phase() -> None:
+    from seod.phases import PHASES, PhaseTimer, format_phases
+
+    now = [0.0]
+    timer = PhaseTimer(cpu=lambda: now[0] / 2, wall=lambda: now[0])
+    timer.start()
+    for phase, dt in (("sense", 0.001), ("control", 0.002), ("schedule", 0.0005), ("expiration", 0.003)):
+        now[0] += dt
+        timer.lap(phase)
+    assert timer.cpu_of(("control", "expiration")) == pytest.approx(0.0025)
+    tick = timer.finish()
+    assert tick["expiration"] == pytest.approx(3.0) and sum(tick.values()) == pytest.approx(6.5)
+    assert set(tick) == set(PHASES) and timer.cpu_s["sense"] == 0.0  # reset for the next tick
+    summary = timer.summary()
+    assert summary["control"]["cpu_s"] == pytest.approx(0.001) and summary["control"]["wall_max_ms"] == pytest.approx(2.0)
+    assert format_phases(tick).startswith("expiration 3.00, control 2.00, sense 1.00")
