@@ -38,6 +38,7 @@ import logging
 import math
 import queue
 import threading
+import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -332,6 +333,9 @@ class RerunTelemetry:
                 self.error = exc
                 log.exception("telemetry writer failed; the rest of the run is not recorded")
                 return
+            # Hand the GIL over between records: a loop thread waking for its tick gets it now, not at
+            # the end of the switch interval.
+            time.sleep(0)
 
     def _scalar(self, path: str, value: float, *, stepped: bool = False) -> None:
         series = self._series.get(path)
