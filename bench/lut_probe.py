@@ -35,9 +35,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from seod_experiments import evaluation as ev
+from seod_experiments.closed_loop import simulate
 
-from seod import evaluation as ev
-from seod.closed_loop import simulate
 from seod.config import DEFAULT_CONFIG, SafetyConfig, load_config
 from seod.drivers import GroundTruth
 from seod.safety.expiration import (

@@ -15,14 +15,14 @@ from seod.clock import VirtualClock
 from seod.config import load_config
 from seod.daemon import Seod
 from seod.runtime import build_drivers, build_loop
-from seod.telemetry import (
+from seod.adapters.telemetry import (
     RerunTelemetry,
-    TickRecord,
     blueprint_views,
     entity_paths,
     read_components,
     read_scalars,
 )
+from seod.records import TickRecord
 
 
 def _drive(rrd: Path, threaded: bool, ticks: int = 120) -> None:
