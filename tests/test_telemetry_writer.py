@@ -11,10 +11,6 @@ from typing import Any
 import numpy as np
 
 from seod import resources
-from seod.clock import VirtualClock
-from seod.config import load_config
-from seod.daemon import Seod
-from seod.runtime import build_drivers, build_loop
 from seod.adapters.telemetry import (
     RerunTelemetry,
     blueprint_views,
@@ -22,7 +18,11 @@ from seod.adapters.telemetry import (
     read_components,
     read_scalars,
 )
+from seod.clock import VirtualClock
+from seod.config import load_config
+from seod.daemon import Seod
 from seod.records import TickRecord
+from seod.runtime import build_drivers, build_loop
 
 
 def _drive(rrd: Path, threaded: bool, ticks: int = 120) -> None:
