@@ -323,6 +323,18 @@ class LutGridConfig:
 
 
 @dataclass(frozen=True)
+class OnlineExpirationConfig:
+    """The on-line expiration (`safety.expiration: online`, seod.safety.online): φ per window by the
+    certified walk, the table where its budget runs out."""
+
+    budget_steps: int = field(default=2400, metadata=meta(check=positive, doc="walk steps per window start"))
+    budget_ms: float = field(
+        default=2.0, metadata=meta(check=non_negative, doc="wall time per window start, real clock (0: none)")
+    )
+    min_step_m: float = field(default=0.0005, metadata=meta(check=positive, doc="smallest certified step"))
+
+
+@dataclass(frozen=True)
 class FallbackConfig:
     """The braking fallback of the filtered control (seod.safety.road): a steering is applied only if
     the car can still straighten up on the road after it; otherwise it brakes. Road and body: the vehicle's."""
@@ -349,6 +361,10 @@ class SafetyConfig:
     a_max_mps2: float = field(default=3.0, metadata=meta(check=non_negative))
     filtered: bool = field(default=True, metadata=meta(doc="Ψ active; false passes u through"))
     method: Literal["path", "lipschitz"] = "path"
+    expiration: Literal["table", "online"] = field(
+        default="table", metadata=meta(doc="Δmax from the table T, or computed on-line (T as its fallback)")
+    )
+    online: OnlineExpirationConfig = field(default_factory=OnlineExpirationConfig)
     lut: Path | None = field(default=None, metadata=meta(doc="table file; default: the shipped one"))
     bands_m: tuple[float, ...] = field(
         default=(1.0, 2.0, 4.0, 6.0, 8.0, 16.0),

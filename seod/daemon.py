@@ -30,6 +30,7 @@ from seod.drivers import (
     SensorSource,
 )
 from seod.loop import SeoLoop
+from seod.phases import format_phases
 from seod.realtime import Realtime
 from seod.records import NullTelemetry, RoadGeometry, Scene, Telemetry, TickRecord
 from seod.runtime import Drivers
@@ -84,6 +85,8 @@ class Seod:
         self._radar_errors_seen = 0
         self._was_stale = False
         self._realtime: Realtime | None = None
+        self._cpu_mark = (time.process_time(), time.thread_time())
+        self.phase_ms: dict[str, float] = {}  # the last tick's wall time per phase (seod.phases)
 
     @classmethod
     def from_drivers(
@@ -170,9 +173,20 @@ class Seod:
 
     def step(self) -> None:
         self._tick_started = self.clock.now()
+        phases = self.loop.phases
+        phases.start()
         radar, fault = self.state_update()
-        _, self._record = run_tick(self.loop, radar, self._frames, self.actuator.send, critical_fault=fault)
+        _, self._record = run_tick(
+            self.loop, radar, self._frames, self.actuator.send, critical_fault=fault, whole_tick=False
+        )
         self.publish()
+        phases.lap("telemetry")
+        # seod's other threads (telemetry writer, Zenoh, CAN, offload client) since the last tick: the
+        # process's CPU time less the loop thread's.
+        proc, thread = time.process_time(), time.thread_time()
+        other = (proc - self._cpu_mark[0]) - (thread - self._cpu_mark[1])
+        self._cpu_mark = (proc, thread)
+        self.phase_ms = self.loop.end_tick(other if self.stats.ticks > 0 else 0.0)
         self.stats.ticks += 1
 
     # -- running -------------------------------------------------------------------------------------
@@ -231,11 +245,19 @@ class Seod:
                 realtime.in_slack(self.keeper.remaining)  # garbage collection only in slack time
             if self.keeper.keep_time():
                 overruns = self.keeper.stats.overruns
-                self.telemetry.event(self.stats.ticks, f"overrun at tick {self.stats.ticks}")
+                self.telemetry.event(
+                    self.stats.ticks, f"overrun at tick {self.stats.ticks} ({format_phases(self.phase_ms)} ms)"
+                )
                 if (
                     overruns <= 5 or overruns % 100 == 0
                 ):  # rate-limited: a slow machine must not flood the log
-                    log.warning("tick %d overran τ (%d overruns so far)", self.stats.ticks, overruns)
+                    log.warning(
+                        "tick %d overran τ (%d overruns so far; lag %.2f ms; phases ms: %s)",
+                        self.stats.ticks,
+                        overruns,
+                        self.keeper.stats.lags_s[-1] * 1e3 if self.keeper.stats.lags_s else 0.0,
+                        format_phases(self.phase_ms),
+                    )
         if self.notifier is not None:
             self.notifier.stopping()
 
@@ -260,6 +282,7 @@ class Seod:
                 "finished": self.stats.finished,
                 "driver_errors": {critical: radar.errors, **{n: s.errors for n, s in statuses.items()}},
                 "source_stale_ticks": dict(self.stats.source_stale_ticks),
+                "telemetry": getattr(self.telemetry, "stats", lambda: {})(),
                 "realtime": (
                     dict(self._realtime.report) | {"gc_collections_in_slack": str(self._realtime.collections)}
                     if self._realtime is not None
@@ -320,4 +343,12 @@ def format_summary(summary: Mapping[str, Any]) -> str:
     lines.append(
         f"{'combined':<10}{energy['baseline']:>12.3f}{energy['seo']:>10.3f}{gains['combined']:>8.1%}"
     )
+    if "net_gain" in summary:
+        net = summary["net_gain"]
+        cpu = summary.get("runtime_cpu_s", {})
+        lines.append(
+            f"runtime overhead {summary['overhead_j']:.3f} J (baseline's {summary['baseline_overhead_j']:.3f} J; "
+            f"{cpu.get('seo', 0.0):.2f} CPU s at {cpu.get('cpu_power_w', 0.0):g} W), "
+            f"net gain {net['combined']:.1%} (gross {gains['combined']:.1%})"
+        )
     return "\n".join(lines)

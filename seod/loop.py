@@ -28,6 +28,7 @@ from seod.config import Config
 from seod.drivers import ActuatorCommand, Frame, RadarScan
 from seod.energy import EnergyLedger
 from seod.inference import InferenceError
+from seod.phases import BASELINE_PHASES, MODEL_PHASES, PHASES, PhaseTimer
 from seod.records import TickRecord
 from seod.safety.memory import ObstacleMemory
 from seod.safety.road import RoadView
@@ -142,6 +143,13 @@ class LoopCounters:
 
 #: The decisions that settle what a window owes a model (its output, from the edge or computed here).
 _CONCLUDING = (Decision.COMPUTE, Decision.ACCEPT_OFFLOAD, Decision.FALLBACK)
+#: The tick phase (seod.phases) a model's decision is carried out in.
+_PHASE_OF = {
+    Decision.COMPUTE: "infer",
+    Decision.FALLBACK: "infer",
+    Decision.OFFLOAD_START: "offload",
+    Decision.ACCEPT_OFFLOAD: "offload",
+}
 
 
 @dataclass
@@ -199,6 +207,7 @@ class SeoLoop:
         self._offloaded: dict[str, tuple[float, float]] = {}  # name → (frame stamp, send time)
         self._window = _Window()
         self._offload_models = {m.name for m in self.scheduler.models if m.optimization == "offload"}
+        self.phases = PhaseTimer()  # laps of each tick (seod.tick.run_tick, optimize_update, the daemon)
 
     # -- phase 1 ------------------------------------------------------------------------------------
 
@@ -373,8 +382,12 @@ class SeoLoop:
         offload = self.offload
         sampled: list[float] = []
 
+        phases = self.phases
+
         def delta_max() -> float:
+            phases.lap("schedule")
             value = self._delta_max_s()
+            phases.lap("expiration")
             sampled.append(value)
             return value
 
@@ -396,7 +409,9 @@ class SeoLoop:
                 if name in self._offload_models:
                     self.counters.offload_opportunities += 1  # (a window cut short by the end is not one)
             if decision is not Decision.IDLE:
+                phases.lap("schedule")
                 decision = self._execute(name, decision, plan, now, inference_ms, offload_ms)
+                phases.lap(_PHASE_OF.get(decision, "schedule"))
             self.ledger.record(name, decision)
             done[name] = decision
         record = TickRecord(
@@ -420,7 +435,17 @@ class SeoLoop:
             inference_ms=inference_ms,
             offload_ms=offload_ms,
         )
+        phases.lap("schedule")
         return plan, record
+
+    def end_tick(self, other_threads_cpu_s: float = 0.0) -> dict[str, float]:
+        """Close the tick's phase timing; charge its runtime CPU time (all phases but inference, plus
+        seod's other threads) to the ledger, the baseline's part of it too. Returns wall ms per phase."""
+        p = self.phases
+        other = max(other_threads_cpu_s, 0.0)
+        runtime = p.cpu_of(PHASES) - p.cpu_of(MODEL_PHASES)
+        self.ledger.record_runtime(runtime + other, p.cpu_of(BASELINE_PHASES) + other)
+        return p.finish()
 
     def _execute(
         self,
@@ -458,6 +483,7 @@ class SeoLoop:
             self._bad_input(name, exc)
             return decision  # charged as planned, like a missing frame (conservative)
         if decision is Decision.OFFLOAD_START:
+            self.phases.lap("infer")  # the frame and its preparation: the model's input, as for local runs
             assert self.offload is not None
             last = plan.last_ticks[name]
             assert last is not None  # offloading only happens for optimized models
@@ -515,7 +541,16 @@ class SeoLoop:
 
     def summary(self) -> dict[str, object]:
         energy = self.ledger.summary()
-        return {
+        online = getattr(getattr(self.safety, "online", None), "stats", None)  # seod.safety.online
+        extra: dict[str, object] = {}
+        if online is not None:
+            extra["online_expiration"] = {"calls": online.calls, "fallbacks": online.fallbacks, "steps": online.steps}
+        return extra | {
+            "overhead_j": energy["overhead_j"],
+            "baseline_overhead_j": energy["baseline_overhead_j"],
+            "runtime_cpu_s": energy["runtime_cpu_s"],
+            "net_gain": energy["net_gain"],
+            "phases": self.phases.summary(),
             "ticks": self.scheduler.tick,
             "windows": self.scheduler.window + 1,
             "energy_j": energy["energy_j"],

@@ -7,11 +7,12 @@ from __future__ import annotations
 
 import logging
 import math
+import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from seod.clock import Clock
+from seod.clock import Clock, VirtualClock
 from seod.config import Config, SafetyConfig
 from seod.controller import make_controller
 from seod.detectors import OnnxDetector
@@ -28,6 +29,7 @@ from seod.records import RoadGeometry
 from seod.safety.expiration import true_delta_max
 from seod.safety.filter import SafetyFilter
 from seod.safety.model import beta_from_steering, cbf_condition, steering_from_beta
+from seod.safety.online import OnlineExpiration
 from seod.safety.road import RoadView, keeps_road
 from seod.safety.table import ExpirationTable, default_table
 
@@ -112,6 +114,30 @@ class OracleSafety(TableSafety):
         return true_delta_max(self.closer(obstacles), beta_from_steering(steering_rad), speed_mps, self.cfg)
 
 
+class OnlineSafety(TableSafety):
+    """Δmax computed on-line by the certified walk, within its budget, T where it runs out
+    (`safety.expiration: online`, seod.safety.online). `wall_budget`: the time budget applies (a real
+    clock); in virtual time only the step budget does, so decisions are the same on every machine."""
+
+    def __init__(
+        self,
+        cfg: SafetyConfig,
+        table: ExpirationTable | None = None,
+        tau_s: float = 0.02,
+        *,
+        cap_s: float = math.inf,
+        wall_budget: bool = True,
+    ) -> None:
+        super().__init__(cfg, table, tau_s)
+        clock = time.perf_counter if wall_budget else None
+        self.online = OnlineExpiration(self.table, cap_s, cfg.online, clock=clock)
+
+    def expiration_s(self, obstacles: Obstacles, steering_rad: float, speed_mps: float) -> float:
+        if not math.isfinite(steering_rad):
+            return 0.0
+        return self.online.delta_max(self.closer(obstacles), beta_from_steering(steering_rad), speed_mps)
+
+
 def build_detectors(config: Config, threads: int = 1) -> dict[str, OnnxDetector]:
     detectors = {}
     for p in config.optimizable:
@@ -133,8 +159,16 @@ def build_loop(
     """The loop for `config`. `offload_factory(ledger, detectors) -> OffloadPort` makes the edge client
     (it charges radio energy to the loop's ledger); None: no offloading (offload models are gated)."""
     detectors = dict(detectors) if detectors is not None else build_detectors(config)
-    kind = OracleSafety if oracle else TableSafety
-    safety = kind(config.safety, table, config.runtime.tau_s)
+    rt = config.runtime
+    safety: TableSafety
+    if oracle:
+        safety = OracleSafety(config.safety, table, rt.tau_s)
+    elif config.safety.expiration == "online":
+        cap = (rt.max_window + 1) * rt.tau_s  # a longer Δmax gives the same window
+        real = not isinstance(clock, VirtualClock)
+        safety = OnlineSafety(config.safety, table, rt.tau_s, cap_s=cap, wall_budget=real)
+    else:
+        safety = TableSafety(config.safety, table, rt.tau_s)
     ledger = EnergyLedger.from_config(config)
     offload: OffloadPort | None = offload_factory(ledger, detectors) if offload_factory is not None else None
     return SeoLoop(

@@ -22,8 +22,25 @@ def run_tick(
     send: Callable[[ActuatorCommand], None],
     *,
     critical_fault: bool = False,
+    whole_tick: bool = True,
 ) -> tuple[TickPlan, TickRecord]:
-    """One iteration of Algorithm 1: x ← radar; u' ← Ψ(π(Θ)) sent at once; then the window logic."""
+    """One iteration of Algorithm 1: x ← radar; u' ← Ψ(π(Θ)) sent at once; then the window logic.
+
+    Each part is a lap of the loop's phase timer (seod.phases). `whole_tick`: this call is the whole
+    tick (the timer starts here and `end_tick` charges the runtime's CPU time); the daemon passes False
+    and times its drivers and telemetry around it."""
+    phases = loop.phases
+    if whole_tick:
+        phases.start()
+    else:
+        phases.lap("drivers")
     loop.state_update(radar, frames, critical_fault=critical_fault)
-    send(loop.controls_update())
-    return loop.optimize_update()
+    phases.lap("sense")
+    command = loop.controls_update()
+    phases.lap("control")
+    send(command)
+    phases.lap("actuate")
+    result = loop.optimize_update()
+    if whole_tick:
+        loop.end_tick()
+    return result

@@ -11,10 +11,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from seod.config import DEFAULT_CONFIG, SafetyConfig, load_config
+from seod.config import DEFAULT_CONFIG, OnlineExpirationConfig, SafetyConfig, load_config
 from seod.safety.expiration import time_from_arclength, true_delta_max
 from seod.safety.model import beta_max, r_min
-from seod.safety.online import OnlineExpiration, OnlineOptions, arclength_for_time
+from seod.safety.online import OnlineExpiration, arclength_for_time
 from seod.safety.table import ExpirationTable, load_table
 
 
@@ -42,7 +42,7 @@ def _states(cfg: SafetyConfig, n: int, seed: int) -> list[tuple[list[tuple[float
 
 
 def test_unbounded_walk_is_the_oracle(cfg: SafetyConfig, table: ExpirationTable) -> None:
-    online = OnlineExpiration(table, math.inf, OnlineOptions(budget_steps=10**9))
+    online = OnlineExpiration(table, math.inf, OnlineExpirationConfig(budget_steps=10**9))
     for obs, beta, v in _states(cfg, 300, seed=3):
         assert online.delta_max(obs, beta, v) == true_delta_max(obs, beta, v, cfg)
     assert online.stats.fallbacks == 0 and online.stats.calls == 300 and len(online.stats.cpu_s) == 300
@@ -75,7 +75,7 @@ def test_never_above_the_oracle(
 ) -> None:
     beta = beta_frac * beta_max(cfg)
     obs = [(r_min(xi, cfg) + offset, xi)]
-    online = OnlineExpiration(table, cap, OnlineOptions(budget_steps=budget))
+    online = OnlineExpiration(table, cap, OnlineExpirationConfig(budget_steps=budget))
     got = online.delta_max(obs, beta, v)
     assert 0.0 <= got <= true_delta_max(obs, beta, v, cfg)
     assert got >= table.delta_max(obs, beta, v)  # a fallback is at least the table
@@ -84,7 +84,7 @@ def test_never_above_the_oracle(
 def test_step_budget_falls_back_to_the_table(cfg: SafetyConfig, table: ExpirationTable) -> None:
     obs = [(20.0, 3.0), (25.0, -2.9)]
     full = OnlineExpiration(table, math.inf).delta_max(obs, 0.05, 10.0)
-    online = OnlineExpiration(table, math.inf, OnlineOptions(budget_steps=3))
+    online = OnlineExpiration(table, math.inf, OnlineExpirationConfig(budget_steps=3))
     got = online.delta_max(obs, 0.05, 10.0)
     assert online.stats.fallbacks == 1
     assert table.delta_max(obs, 0.05, 10.0) <= got < full
@@ -93,7 +93,7 @@ def test_step_budget_falls_back_to_the_table(cfg: SafetyConfig, table: Expiratio
 def test_time_budget_falls_back(cfg: SafetyConfig, table: ExpirationTable) -> None:
     ticks = itertools.count()
     clock = lambda: next(ticks) * 1e-4  # noqa: E731 — 0.1 ms per reading: a 1 ms budget is 10 steps
-    online = OnlineExpiration(table, math.inf, OnlineOptions(budget_ms=1.0), clock=clock)
+    online = OnlineExpiration(table, math.inf, OnlineExpirationConfig(budget_ms=1.0), clock=clock)
     obs = [(40.0, 3.1)]  # head-on from 40 m: dozens of steps
     got = online.delta_max(obs, 0.0, 10.0)
     assert online.stats.fallbacks == 1 and 0 < online.stats.steps <= 11

@@ -29,21 +29,12 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
-from seod.config import SafetyConfig
+from seod.config import OnlineExpirationConfig, SafetyConfig
 from seod.safety.expiration import _LEVELS, _MAX_ITERATIONS, beyond_horizon_arclength, time_from_arclength
 from seod.safety.model import wrap_angle
 from seod.safety.table import ExpirationTable
 
 _INF = math.inf
-
-
-@dataclass(frozen=True)
-class OnlineOptions:
-    """Budget and resolution of the on-line walk."""
-
-    budget_steps: int = 2400  # walk steps per call, all obstacles together (6 × a walk's 400)
-    budget_ms: float = 2.0  # wall time per call, checked when a clock is given (0: no time limit)
-    min_step_m: float = 0.0005  # the oracle's resolution (`path_arclength`)
 
 
 @dataclass
@@ -93,7 +84,7 @@ class OnlineExpiration:
         self,
         table: ExpirationTable,
         cap_s: float,
-        options: OnlineOptions | None = None,
+        options: OnlineExpirationConfig | None = None,
         *,
         clock: Callable[[], float] | None = None,
         cpu_clock: Callable[[], float] = time.thread_time,
@@ -101,7 +92,7 @@ class OnlineExpiration:
         self.table = table
         self.cfg = table.cfg
         self.cap_s = cap_s
-        self.options = options or OnlineOptions()
+        self.options = options if options is not None else table.cfg.online
         self.clock = clock
         self.cpu_clock = cpu_clock
         self.stats = OnlineStats()
