@@ -44,15 +44,38 @@ from seod.scheduler import ModelSpec, Scheduler
 
 Control = Literal["filtered", "unfiltered"]
 Method = Literal["offloading", "gating"]
-Expiration = Literal["lipschitz", "path", "oracle"]
+Expiration = Literal["lipschitz", "path", "oracle", "online"]
 CONTROLS: tuple[Control, ...] = ("filtered", "unfiltered")
 METHODS: tuple[Method, ...] = ("offloading", "gating")
-EXPIRATIONS: tuple[Expiration, ...] = ("lipschitz", "path", "oracle")
+EXPIRATIONS: tuple[Expiration, ...] = ("lipschitz", "path", "oracle", "online")
+DEFAULT_EXPIRATIONS: tuple[Expiration, ...] = ("lipschitz", "path", "oracle")  # `online`: on request
 OBSTACLES = (0, 2, 4)
 TAUS_MS = (20.0, 25.0)
 MAX_SIM_S = 30.0
 
 Cell = tuple[float, str, int, str, str]
+# Measured, not computed: the runtime's CPU time differs from run to run and machine to machine (the
+# decisions, the detectors' energy and the gross gain do not). `deterministic_part` leaves them out.
+MEASURED_KEYS = frozenset(
+    {
+        "overhead_j",
+        "baseline_overhead_j",
+        "runtime_cpu_s",
+        "expiration_cpu_s",
+        "net_gain",
+        "runtime_cpu_ms_per_tick",
+        "expiration_cpu_ms_per_tick",
+    }
+)
+
+
+def deterministic_part(results: Any) -> Any:
+    """`results` (results.json's content, or a part of it) without the measured keys."""
+    if isinstance(results, dict):
+        return {k: deterministic_part(v) for k, v in results.items() if k not in MEASURED_KEYS}
+    if isinstance(results, list):
+        return [deterministic_part(v) for v in results]
+    return results
 
 
 @dataclass(frozen=True)
@@ -89,6 +112,14 @@ class RunResult:
     offloads: int
     accepted_offloads: int
     fallbacks: int
+    # The runtime's own energy (measured CPU time per tick at the platform's CPU power) and the net gain
+    # that counts it on both sides (seod.energy): per model, "average", "combined".
+    overhead_j: float = 0.0
+    baseline_overhead_j: float = 0.0
+    runtime_cpu_s: float = 0.0
+    expiration_cpu_s: float = 0.0
+    net_gain: dict[str, float] = field(default_factory=dict)
+    online_fallbacks: int = 0
 
     def as_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -109,9 +140,15 @@ def variant(base: Config, spec: RunSpec) -> Config:
         )
         for p in base.pipelines
     ]
-    method = "path" if spec.expiration == "oracle" else spec.expiration
+    method = "path" if spec.expiration in ("oracle", "online") else spec.expiration
     lut = base.safety.lut if method == base.safety.method else None
-    safety = dataclasses.replace(base.safety, filtered=spec.control == "filtered", method=method, lut=lut)
+    safety = dataclasses.replace(
+        base.safety,
+        filtered=spec.control == "filtered",
+        method=method,
+        lut=lut,
+        expiration="online" if spec.expiration == "online" else "table",
+    )
     return base.replace(
         runtime=dataclasses.replace(base.runtime, tau_ms=spec.tau_ms), pipelines=pipelines, safety=safety
     )
@@ -147,6 +184,9 @@ def run_one(spec: RunSpec, base: Config) -> RunResult:
     gain = {name: a.gain for name, a in ledger.accounts.items()}
     gain["average"] = _mean(gain.values())
     gain["combined"] = ledger.gain
+    net = ledger.net_gains()
+    net_gain = dict(net["per_model"]) | {"average": net["average"], "combined": net["combined"]}
+    online = getattr(getattr(loop.safety, "online", None), "stats", None)
     summary = drive.summary
     m = drive.safety
     return RunResult(
@@ -168,6 +208,12 @@ def run_one(spec: RunSpec, base: Config) -> RunResult:
         offloads=int(summary["offloads"]),
         accepted_offloads=int(summary["accepted_offloads"]),
         fallbacks=int(summary["fallbacks"]),
+        overhead_j=ledger.overhead_j,
+        baseline_overhead_j=ledger.runtime.baseline_j,
+        runtime_cpu_s=ledger.runtime.seo_cpu_s,
+        expiration_cpu_s=loop.phases.total_cpu_s["expiration"],
+        net_gain=net_gain,
+        online_fallbacks=online.fallbacks if online is not None else 0,
     )
 
 
@@ -180,7 +226,7 @@ class Protocol:
     controls: Sequence[Control] = CONTROLS
     obstacles: Sequence[int] = OBSTACLES
     methods: Sequence[Method] = METHODS
-    expirations: Sequence[Expiration] = EXPIRATIONS
+    expirations: Sequence[Expiration] = DEFAULT_EXPIRATIONS
     runs: int = 25
     seed: int = 0
 
@@ -290,6 +336,11 @@ class CellSummary:
     interventions: int
     braking_ticks: int
     delta_max_histogram: dict[int, int] = field(default_factory=dict)
+    net_gain: dict[str, float] = field(default_factory=dict)  # as `gain`, the runtime's energy counted
+    overhead_j: float = 0.0  # mean per drive
+    runtime_cpu_ms_per_tick: float = 0.0
+    expiration_cpu_ms_per_tick: float = 0.0
+    online_fallbacks: int = 0
 
 
 def summarise(results: Sequence[RunResult]) -> list[CellSummary]:
@@ -320,6 +371,11 @@ def summarise(results: Sequence[RunResult]) -> list[CellSummary]:
                 interventions=sum(r.interventions for r in rs),
                 braking_ticks=sum(r.braking_ticks for r in rs),
                 delta_max_histogram=dict(sorted(Counter(deltas).items())),
+                net_gain={m: _mean(r.net_gain[m] for r in rs) for m in models if all(m in r.net_gain for r in rs)},
+                overhead_j=_mean(r.overhead_j for r in rs),
+                runtime_cpu_ms_per_tick=1e3 * sum(r.runtime_cpu_s for r in rs) / max(1, sum(r.ticks for r in rs)),
+                expiration_cpu_ms_per_tick=1e3 * sum(r.expiration_cpu_s for r in rs) / max(1, sum(r.ticks for r in rs)),
+                online_fallbacks=sum(r.online_fallbacks for r in rs),
             )
         )
     return out
@@ -374,16 +430,17 @@ def markdown_tables(cells: Sequence[CellSummary], models: Sequence[str] | None =
             "",
             f"## τ = {tau:g} ms — per cell: gains per model, outcomes and ground-truth safety",
             "",
-            f"| control | obstacles | method | expiration | runs | {model_head} | combined | finished | "
+            f"| control | obstacles | method | expiration | runs | {model_head} | combined | net (combined) | finished | "
             "stopped | collided | off road | min h | ticks h < 0 | min r (m) | max output age (ms) | "
             "freshness violations | Ψ interventions | braking ticks |",
-            "| --- | ---: | --- | --- | ---: |" + " ---: |" * len(names) + " ---: |" * 12,
+            "| --- | ---: | --- | --- | ---: |" + " ---: |" * len(names) + " ---: |" * 13,
         ]
         for (control, n, method, expiration), c in sorted(index.items()):
             o = c.outcomes
             gains = " | ".join(_pct(c.gain.get(m)) for m in names)
             lines.append(
                 f"| {control} | {n} | {method} | {expiration} | {c.runs} | {gains} | {_pct(c.gain.get('combined'))} | "
+                f"{_pct(c.net_gain.get('combined'))} | "
                 f"{o['finished']} | {o['stopped']} | {o['collided']} | {o['off_road']} | "
                 f"{_num(c.min_barrier_h, '.3f')} | {c.ticks_h_negative} | {_num(c.min_distance_m, '.2f')} | "
                 f"{_num(c.max_output_age_ms, '.0f')} | {c.freshness_violations} | {c.interventions} | "

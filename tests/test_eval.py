@@ -33,7 +33,8 @@ def test_protocol_subset_writes_every_output_and_is_deterministic(tmp_path: Path
     assert eval_cli.main([*SUBSET, "--out", str(b), "--backend", "serial"]) == 0
     for name in ("results.json", "tables.md", "gains_tau20.png", "delta_max_hist_tau20.png"):
         assert (a / name).stat().st_size > 0, name
-    assert (a / "results.json").read_text() == (b / "results.json").read_text(), "same seed ⇒ same results"
+    # Same seed ⇒ same results; only the measured runtime CPU time (and the net gain it enters) differ.
+    assert ev.deterministic_part(results_of(a)) == ev.deterministic_part(results_of(b)), "same seed ⇒ same results"
     results = results_of(a)
     cells = {(c["method"], c["expiration"]): c for c in results["cells"]}
     assert set(cells) == {(m, e) for m in ("gating", "offloading") for e in ("lipschitz", "path", "oracle")}
@@ -43,6 +44,9 @@ def test_protocol_subset_writes_every_output_and_is_deterministic(tmp_path: Path
         assert set(cell["outcomes"]) >= {"finished", "stopped", "collided", "off_road"}
         assert {"camera", "lidar", "average", "combined"} <= set(cell["gain"])
         assert 0.0 < cell["gain"]["combined"] < 1.0
+        # The runtime's measured energy is counted: the net gain is below the gross, by a little.
+        assert {"camera", "lidar", "average", "combined"} <= set(cell["net_gain"]) and cell["overhead_j"] > 0.0
+        assert cell["gain"]["combined"] - 0.05 < cell["net_gain"]["combined"] < cell["gain"]["combined"]
         assert sum(cell["delta_max_histogram"].values()) > 0
     # The paper's bound is far more conservative than the path method on the same drive.
     for method in ("gating", "offloading"):
@@ -114,7 +118,8 @@ def test_dask_backend_gives_the_local_results() -> None:
         n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
     ) as cluster:
         remote = ev.run_protocol(protocol, base, ev.dask_map(cluster.scheduler_address))
-    assert [r.as_dict() for r in remote] == [r.as_dict() for r in local]
+    same = ev.deterministic_part  # the measured runtime CPU time differs between any two runs
+    assert [same(r.as_dict()) for r in remote] == [same(r.as_dict()) for r in local]
 
 
 def test_sensor_gating_matches_the_hand_calculation() -> None:

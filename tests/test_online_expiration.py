@@ -117,3 +117,21 @@ def test_arclength_for_time_inverts_the_speed_bound(cfg: SafetyConfig, v: float)
         s = arclength_for_time(t, v, cfg)
         if v > 0.0 or t > 0.0:
             assert time_from_arclength(s, v, cfg) == pytest.approx(t, rel=1e-9, abs=1e-12)
+
+
+def test_an_online_drive_makes_the_oracles_windows_and_pays_less_for_them() -> None:
+    from seod_experiments import evaluation as ev
+
+    base = load_config(DEFAULT_CONFIG)
+    runs = {
+        e: ev.run_one(ev.RunSpec(20.0, "filtered", 2, "gating", e, 3), base)  # type: ignore[arg-type]
+        for e in ("oracle", "online", "path")
+    }
+    oracle, online = runs["oracle"], runs["online"]
+    # Below the window cap the on-line walk is the oracle's walk: the same windows, the same energy.
+    assert online.window_delta_max == oracle.window_delta_max
+    assert online.gain == oracle.gain and online.online_fallbacks == 0
+    # Its CPU time is charged (and is a fraction of the oracle's full walks).
+    assert 0.0 < online.expiration_cpu_s < oracle.expiration_cpu_s
+    assert online.net_gain["combined"] < online.gain["combined"]
+    assert runs["path"].gain["average"] <= online.gain["average"]

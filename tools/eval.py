@@ -26,8 +26,9 @@ from seod.config import DEFAULT_CONFIG, Config, load_config
 CELL_OVERRIDES = (
     "A protocol cell runs on --config F with these fields overridden: runtime.tau_ms (--tau-ms); the "
     "optimizable pipelines' period_ms, scaled with τ (p = k·τ in F stays k·τ); their optimization "
-    "(--methods: gating | offload); safety.filtered (--controls); safety.method (--expiration; oracle: "
-    "Δmax computed directly, no table). Everything else in F is used as it is: max_window, safety "
+    "(--methods: gating | offload); safety.filtered (--controls); safety.method and safety.expiration "
+    "(--expiration; oracle: Δmax computed directly, no table; online: the certified walk per window within "
+    "safety.online's step budget, the table as its fallback). Everything else in F is used as it is: max_window, safety "
     "parameters, platform profile, sensor sheets, radio, controller, models, offload settings."
 )
 
@@ -65,8 +66,8 @@ def _protocol_parser() -> argparse.ArgumentParser:
         "--controls", nargs="+", choices=ev.CONTROLS, default=list(ev.CONTROLS), help="Ψ on (filtered) or off"
     )
     p.add_argument(
-        "--expiration", nargs="+", choices=ev.EXPIRATIONS, default=list(ev.EXPIRATIONS),
-        help="Δmax methods compared side by side (default: all three)",
+        "--expiration", nargs="+", choices=ev.EXPIRATIONS, default=list(ev.DEFAULT_EXPIRATIONS),
+        help="Δmax methods compared side by side (default: lipschitz path oracle; online on request)",
     )  # fmt: skip
     p.add_argument(
         "--tau-ms", type=cli.positive_float, nargs="+", default=list(ev.TAUS_MS), help="tick periods τ (ms)"
