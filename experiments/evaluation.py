@@ -140,7 +140,7 @@ def variant(base: Config, spec: RunSpec) -> Config:
         )
         for p in base.pipelines
     ]
-    method = "path" if spec.expiration in ("oracle", "online") else spec.expiration
+    method: Literal["path", "lipschitz"] = "lipschitz" if spec.expiration == "lipschitz" else "path"
     lut = base.safety.lut if method == base.safety.method else None
     safety = dataclasses.replace(
         base.safety,
