@@ -346,8 +346,8 @@ class ExpirationTable:
         self._horizon = cfg.horizon_m
         self._r_min_pi = r_min(math.pi, cfg)
         self._never_limit = self._r_min_pi * (1.0 + 1e-9)  # as in `never_unsafe`
-        # Arc length (path) or time at v_max (lipschitz) per unit of beyond-horizon arc length.
-        self._beyond_scale = 1.0 if self._is_path else 1.0 / cfg.v_max_mps
+        # Beyond the horizon: an arc length (path), or divided by v_max, a time at v_max (lipschitz).
+        self._beyond_div = 1.0 if self._is_path else cfg.v_max_mps
         self._half_curvature = 1.0 / (2.0 * cfg.l_r_m)
 
     def cell_value(self, r: float, xi: float, beta: float) -> float:
@@ -394,7 +394,7 @@ class ExpirationTable:
         if never:
             return _INF
         s = r - self._r_min_pi
-        return (s if s > self._horizon else self._horizon) * self._beyond_scale
+        return (s if s > self._horizon else self._horizon) / self._beyond_div
 
     def delta_max(self, obstacles: Iterable[tuple[float, float]], beta: float, v: float) -> float:
         """Δmax in seconds for control (v, β) held constant: min over obstacles (r, ξ) of T.
