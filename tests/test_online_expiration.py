@@ -120,11 +120,12 @@ def test_arclength_for_time_inverts_the_speed_bound(cfg: SafetyConfig, v: float)
 
 
 def test_an_online_drive_makes_the_oracles_windows_and_pays_less_for_them() -> None:
-    from seod_experiments import evaluation as ev
+    from seod_experiments.grid import RunSpec
+    from seod_experiments.runs import run_one
 
     base = load_config(DEFAULT_CONFIG)
     runs = {
-        e: ev.run_one(ev.RunSpec(20.0, "filtered", 2, "gating", e, 3), base)  # type: ignore[arg-type]
+        e: run_one(RunSpec(20.0, "filtered", 2, "gating", e, 3), base)  # type: ignore[arg-type]
         for e in ("oracle", "online", "path")
     }
     oracle, online = runs["oracle"], runs["online"]

@@ -40,7 +40,7 @@ import numpy as np
 
 from seod.config import SafetyConfig
 from seod.safety.expiration import (
-    Method,
+    BoundMethod,
     band_of,
     beyond_horizon_arclength_np,
     certified_arclength,
@@ -94,7 +94,7 @@ class Grid:
         return Grid(d_min, g.offset_step_m, n_offset, g.xi_cells, g.beta_cells, beta_max(cfg), g.refine)
 
 
-def bound_parameters(cfg: SafetyConfig, method: Method) -> dict[str, Any]:
+def bound_parameters(cfg: SafetyConfig, method: BoundMethod) -> dict[str, Any]:
     return {
         "sigma": cfg.sigma,
         "r_bar_m": cfg.r_bar_m,
@@ -191,7 +191,7 @@ def _lipschitz_cells(cfg: SafetyConfig, grid: Grid, progress: Callable[[int], No
 
 def build_cells(
     cfg: SafetyConfig,
-    method: Method,
+    method: BoundMethod,
     *,
     workers: int = 1,
     progress: Callable[[int], None] | None = None,
@@ -205,7 +205,7 @@ def build_cells(
     return grid, cells
 
 
-def build_work(cfg: SafetyConfig, method: Method) -> int:
+def build_work(cfg: SafetyConfig, method: BoundMethod) -> int:
     """Units `build_cells` reports through `progress` in total (for a progress bar)."""
     grid = Grid.for_config(cfg)
     if method == "lipschitz":
@@ -228,7 +228,7 @@ def _digest(values: np.ndarray[Any, Any], meta_json: str) -> str:
     return h.hexdigest()
 
 
-def save_table(path: Path, cfg: SafetyConfig, method: Method, grid: Grid, cells: Array) -> Path:
+def save_table(path: Path, cfg: SafetyConfig, method: BoundMethod, grid: Grid, cells: Array) -> Path:
     """Write one `.npz`: float32 values (rounded down), parameters and grid as JSON, and their hash."""
     values = _round_down(cells)
     meta = {
@@ -257,7 +257,7 @@ def save_table(path: Path, cfg: SafetyConfig, method: Method, grid: Grid, cells:
 
 def build_table(
     cfg: SafetyConfig,
-    method: Method,
+    method: BoundMethod,
     out: Path,
     *,
     workers: int = 1,
@@ -272,7 +272,7 @@ def build_table(
 # --- load and probe ---------------------------------------------------------------------------------------
 
 
-def load_table(path: Path | str, cfg: SafetyConfig, method: Method | None = None) -> ExpirationTable:
+def load_table(path: Path | str, cfg: SafetyConfig, method: BoundMethod | None = None) -> ExpirationTable:
     """Read a table file, check its hash and that it was built for `cfg` (and `method`)."""
     path = Path(path)
     method = method or cfg.method
@@ -318,11 +318,11 @@ class ExpirationTable:
     """
 
     def __init__(
-        self, path: Path, cfg: SafetyConfig, method: Method, grid: Grid, values: Array, meta: dict[str, Any]
+        self, path: Path, cfg: SafetyConfig, method: BoundMethod, grid: Grid, values: Array, meta: dict[str, Any]
     ) -> None:
         self.path = path
         self.cfg = cfg
-        self.method: Method = method
+        self.method: BoundMethod = method
         self.grid = grid
         self.values = values
         self.meta = meta
