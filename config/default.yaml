@@ -23,6 +23,7 @@ safety:                 # Ψ and the expiration table T (SEO.md §3–§4); a ta
   a_max_mps2: 3.0       # speed bound of the path method
   filtered: true        # false: Ψ passes u through (Δmax still computed)
   method: path          # path | lipschitz; table: models/luts/<method>.npz unless `lut:` is set
+  expiration: online    # table | online: φ computed per window by the certified walk, T as its fallback
   horizon_m: 50.0       # arc length checked; no crossing within it ⇒ Δmax = inf (capped by max_window)
   bands_m: [1, 2, 4, 6, 8, 16]   # offset bands above r_min; Δmax = 0 below the first
 

@@ -56,6 +56,7 @@ scenario_parameters:
   source: short_drive.yaml
 seed: 5
 dt_s: 0.02
+pace: asap
 target_speed_mps: 10.495365817665645
 obstacles:
 - id: 0
@@ -80,6 +81,7 @@ result:
   finished: true
   collided: false
   off_road: false
+  interrupted: false
 versions:
   seod: 0.1.0
   python: 3.11.7
