@@ -223,6 +223,7 @@ def main() -> int:
     parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG)
     parser.add_argument("--online-states", type=int, default=50_000, help="states for the on-line check")
     parser.add_argument("--json-out", type=Path, help="also write the JSON line to this file")
+    parser.add_argument("--probe-only", action="store_true", help="only the per-tick costs (no sweeps)")
     args = parser.parse_args()
     config = load_config(args.config)
     cfg = config.safety
@@ -249,6 +250,23 @@ def main() -> int:
     print(f"probe, 4 obstacles:  {probe4:8.3f} µs")
     print(f"baseline φ direct:   {direct:8.1f} µs per obstacle  → table {direct / probe:,.0f}× faster")
     print(f"Ψ, 4 obstacles:      {filter4:8.2f} µs per tick")
+
+    if args.probe_only:
+        line = json.dumps(
+            {
+                "probe_median_us": round(probe, 3),
+                "probe_cpu_median_us": round(probe_cpu, 3),
+                "probe_4_obstacles_us": round(probe4, 3),
+                "filter_us_4_obstacles": round(filter4, 2),
+                "direct_over_probe": round(direct / probe, 1),
+                "load_average_1min": round(os.getloadavg()[0], 2),
+            }
+        )
+        if args.json_out:
+            args.json_out.parent.mkdir(parents=True, exist_ok=True)
+            args.json_out.write_text(line + "\n", encoding="utf-8")
+        print(line)
+        return 0
 
     # --- conservativeness sweep -------------------------------------------------------------------------
     start = time.monotonic()

@@ -170,13 +170,15 @@ def energy_section(e: dict[str, Any] | None) -> list[str]:
         "included — so the net figures vary a little from run to run (the gross ones do not).",
         "",
         f"Net against gross gain, filtered control (`seo-eval --out R --runs {p['runs']} --obstacles "
-        f"{' '.join(str(n) for n in p['obstacles'])} --controls filtered --expiration {' '.join(p['expirations'])} "
+        f"{' '.join(str(n) for n in p['obstacles'])} --controls filtered --tau-ms {' '.join(f'{t:g}' for t in p['taus_ms'])} "
+        f"--expiration {' '.join(p['expirations'])} "
         "--workers 2`, cells in `bench/results/eval_online.json`; average of the two detectors):",
         "",
         "| τ | obstacles | method | gross: path / oracle / online | net: path / oracle / online | net online ÷ oracle | net path ÷ oracle | expiration CPU per tick: path / oracle / online | online fallbacks |",
         "| --- | ---: | --- | --- | --- | ---: | ---: | --- | ---: |",
     ]
     worst_online, worst_path = 9.0, 9.0
+    gaps: list[float] = []
     for tau in p["taus_ms"]:
         for n in p["obstacles"]:
             for method in p["methods"]:
@@ -188,6 +190,7 @@ def energy_section(e: dict[str, Any] | None) -> list[str]:
                 r_on = on["net_gain"]["average"] / orc["net_gain"]["average"]
                 r_pa = pa["net_gain"]["average"] / orc["net_gain"]["average"]
                 worst_online, worst_path = min(worst_online, r_on), min(worst_path, r_pa)
+                gaps.append(on["net_gain"]["average"] - pa["net_gain"]["average"])
                 lines.append(
                     f"| {tau:g} ms | {n} | {method} | {_pct(pa['gain']['average'])} / {_pct(orc['gain']['average'])} / "
                     f"{_pct(on['gain']['average'])} | {_pct(pa['net_gain']['average'])} / "
@@ -199,7 +202,17 @@ def energy_section(e: dict[str, Any] | None) -> list[str]:
     lines += [
         "",
         f"Worst cell: net online ÷ oracle **{worst_online:.4f}** (goal ≥ 0.99), net path (table) ÷ oracle "
-        f"{worst_path:.3f}.",
+        f"{worst_path:.3f}. The on-line method makes the oracle's windows (the same gross gain, drive by "
+        "drive: below the window cap it is the oracle's walk) for a fraction of its CPU time (the expiration "
+        "CPU per tick above), so its net gain is the oracle's; every drive finished (outcomes in the file).",
+        "",
+        "**The default is `safety.expiration: online`** (config/default.yaml), because the net figures say "
+        f"so: its net gain is {min(gaps) * 100:.1f}–{max(gaps) * 100:.1f} points above the table's in every "
+        "cell above, while the walk's CPU time is of the order of the table's probe plus list handling per "
+        "tick — both are microseconds against ~1.5 ms of runtime work per tick and 100+ mJ of detector "
+        "energy per sample. The table stays: it is the on-line method's fallback (a walk cut by its "
+        "budget answers at least T) and the choice where a certified worst-case time per tick matters "
+        "more than the last points of gain (`expiration: table`).",
         "",
     ]
     return lines
