@@ -34,14 +34,18 @@ def _pct(x: float) -> str:
     return f"{x:.1%}"
 
 
-def probe_section(r: dict[str, Any] | None) -> list[str]:
-    if r is None:
-        return ["*(bench/results/lut_probe.json missing: run bench/lut_probe.py --json-out …)*", ""]
+def probe_section(r: dict[str, Any] | None, t: dict[str, Any] | None) -> list[str]:
+    if r is None or t is None:
+        return ["*(bench/results/lut_probe.json or lut_probe_timing.json missing)*", ""]
     return [
-        "**The table probe** (`.venv/bin/python bench/lut_probe.py --drives 10 --json-out bench/results/lut_probe.json`, "
-        f"load average {r['load_average_1min']} at the end): median **{r['probe_median_us']} µs** wall, "
-        f"{r['probe_cpu_median_us']} µs of the thread's CPU time per probe (1 obstacle); φ computed directly "
-        f"is {r['direct_over_probe']}× the probe in the same run. Optimistic answers: {r['optimistic']} of "
+        "**The table probe** (`.venv/bin/python bench/lut_probe.py --probe-only --json-out "
+        f"bench/results/lut_probe_timing.json`, load average {t['load_average_1min']}): median "
+        f"**{t['probe_median_us']} µs** wall, **{t['probe_cpu_median_us']} µs** of the thread's CPU time per "
+        f"probe (1 obstacle); φ computed directly is {t['direct_over_probe']}× the probe in the same run. The "
+        "goal (≤ 2 µs median) is not shown by this figure: the machine ran about 4× slower than when idle "
+        "(a bare Python call took 0.1–0.2 µs). Sweeps (`.venv/bin/python bench/lut_probe.py --states 200000 "
+        "--drives 3 --online-states 20000 --json-out bench/results/lut_probe.json`): optimistic answers: "
+        f"{r['optimistic']} of "
         f"{r['states']:,} random states (∞ where φ is finite: {r['optimistic_inf']}) and {r['drive_optimistic']} of "
         f"{r['drive_states']:,} drive states. What made it slow was the beyond-horizon answer, reached by "
         "most probes (85 % of the cells store ∞: certified over the whole horizon) through three calls, a "
@@ -229,7 +233,7 @@ def render() -> str:
         "shared by eight engineers' work while these ran, so wall-clock figures are inflated — each bench "
         "gives the thread's CPU time beside them and a baseline measured in the same run.",
         "",
-        *probe_section(probe),
+        *probe_section(probe, _load("lut_probe_timing.json")),
         *online_section(probe),
         *step_section(_load("step_time.json")),
         *overhead_section(_load("tick_overhead.json")),
