@@ -9,7 +9,9 @@ daemon without an actuator pipeline still gets a moving vehicle.
 
 Options (`SimOptions`; the first driver created in a process sets up the world): ``scenario`` (path
 or name; default: config `scenario:`, else straight_0), ``seed``, ``dt_ms`` (default: τ), ``autopilot``
-(default true), ``stale_after_ms``.
+(default true), ``stale_after_ms``, ``world`` (``sim``, the default, or ``highway-env``:
+`seod_sim.worlds`; the config's safety parameters must then be highway-env's vehicle's, e.g.
+config/highway_env.yaml).
 
 `scenario_road` is the road of a world run elsewhere (a separate plant), for drawing the scene.
 """
@@ -21,11 +23,12 @@ import logging
 import math
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 from seod_sim.autopilot import GroundTruthPolicy
 from seod_sim.scenario import load_scenario
-from seod_sim.world import SENSORS, Simulator
+from seod_sim.world import SENSORS
+from seod_sim.worlds import SimulatedWorld, check_config, make_world
 
 from seod.clock import Clock
 from seod.config import Config, ConfigError, meta, positive
@@ -39,7 +42,7 @@ STREAMS = (*SENSORS, "truth")
 
 
 class SimWorld:
-    def __init__(self, sim: Simulator, clock: Clock, dt: float, autopilot: bool = True) -> None:
+    def __init__(self, sim: SimulatedWorld, clock: Clock, dt: float, autopilot: bool = True) -> None:
         self.sim = sim
         self.clock = clock
         self.dt = dt
@@ -130,13 +133,15 @@ class SimOptions:
     dt_ms: float | None = field(default=None, metadata=meta(check=positive, doc="simulator step; default τ"))
     autopilot: bool = True
     stale_after_ms: float | None = field(default=None, metadata=meta(doc="default: 2.5 periods, ≥ the loop's"))
+    world: Literal["sim", "highway-env"] = field(default="sim", metadata=meta(doc="seod_sim.worlds"))
 
 
 def world(context: DriverContext, options: SimOptions) -> SimWorld:
     def make() -> SimWorld:
         scenario = load_scenario(options.scenario or context.config.scenario or "straight_0")
         dt = (options.dt_ms if options.dt_ms is not None else context.config.runtime.tau_ms) / 1000.0
-        sim = Simulator(scenario, seed=options.seed)
+        sim = make_world(options.world, scenario, seed=options.seed, tau_s=dt)
+        check_config(options.world, context.config, sim.scenario)
         return SimWorld(sim, context.clock, dt, options.autopilot)
 
     return context.resource(WORLD_KEY, make)

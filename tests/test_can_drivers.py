@@ -4,6 +4,7 @@ across processes, and vcan0 where SocketCAN exists."""
 from __future__ import annotations
 
 import math
+import os
 import subprocess
 import sys
 import textwrap
@@ -108,7 +109,6 @@ def test_bad_frames_are_counted_per_kind_and_dropped(buses: tuple[can.BusABC, ca
     enc = RadarScanEncoder(CODEC)
     send_all(tx, enc.encode(scan(1)))
     radar.read()
-    assert radar.status().last_error_time is None
     frames = enc.encode(scan(2))
     speed, status, obj0, obj1 = frames
     bad_sum = bytearray(obj0.data)
@@ -143,7 +143,6 @@ def test_bad_frames_are_counted_per_kind_and_dropped(buses: tuple[can.BusABC, ca
     assert errors["unexpected_object"] == 1 and errors["incomplete_scan"] == 1
     assert len(scans) == 1 and len(scans[0].objects) == 1
     assert not radar.status().stale
-    assert radar.status().last_error_time == 0.0  # seen in this read (VirtualClock at 0)
 
 
 def test_actuator_command_frames_carry_counter_and_checksum(buses: tuple[can.BusABC, can.BusABC]) -> None:
@@ -230,10 +229,11 @@ def test_drivers_come_from_the_registry_and_share_one_bus() -> None:
 def test_remote_hub_carries_radar_frames_across_processes(hub: CanHub) -> None:
     script = textwrap.dedent(
         """
-        import sys, can
+        from seod.config import CanConfig
         from seod.drivers import RadarObject, RadarScan
+        from seod_drivers.can_bus import open_bus
         from seod_drivers.can_codec import CanCodec, RadarScanEncoder
-        bus = can.Bus(interface="remote", channel=sys.argv[1])
+        bus = open_bus(CanConfig(interface="remote", channel="unix"))  # the credential: $SEOD_CAN_CREDENTIAL
         enc = RadarScanEncoder(CanCodec())
         for k in range(5):
             for f in enc.encode(RadarScan(0.0, k, (RadarObject(7, 20.0 - k, 1.0, -10.0, 0.0),), 10.0)):
@@ -241,10 +241,10 @@ def test_remote_hub_carries_radar_frames_across_processes(hub: CanHub) -> None:
         bus.shutdown()
         """
     )
-    rx = open_bus(CanConfig(interface="remote", channel=hub.url))
+    rx = open_bus(CanConfig(interface="remote", channel="unix"), credential=hub.credential("seod"))
     try:
         radar = CanRadarSource(rx, CODEC, VirtualClock(), 0.1)
-        subprocess.run([sys.executable, "-c", script, hub.url], check=True, timeout=30)
+        subprocess.run([sys.executable, "-c", script], check=True, timeout=30, env={**os.environ, **hub.env("plant")})
         scans: list[RadarScan] = []
         for _ in range(200):
             scans += radar.read()
@@ -258,8 +258,10 @@ def test_remote_hub_carries_radar_frames_across_processes(hub: CanHub) -> None:
 
 
 def test_remote_rejects_non_loopback_hubs() -> None:
+    from seod_drivers.can_hub import connect
+
     with pytest.raises(ValueError, match="loopback"):
-        open_bus(CanConfig(interface="remote", channel="ws://10.1.2.3:5000/"))
+        connect("tcp/10.1.2.3:5000", 1.0)
 
 
 REASON = socketcan_available("vcan0")

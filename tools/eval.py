@@ -3,6 +3,7 @@
 seo-eval --out DIR [--config F] [--runs N] [--obstacles 0 2 4] [--methods offloading gating]
          [--controls filtered unfiltered] [--expiration lipschitz path oracle] [--tau-ms 20 25]
          [--seed S] [--backend process|dask|serial] [--workers N] [--scheduler tcp://127.0.0.1:8786]
+         [--world sim|highway-env] [--scenario F [F …]]
 seo-eval sensor-gating [--config F] [--window W] [--tau-ms T] [--runs N] --json
 seo-eval fleet [--vehicles 1 8 64 256] [--edges 1 4] [--json]   (seod_tools.eval_fleet)
 """
@@ -12,8 +13,11 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
+from seod_experiments import executors
 from seod_experiments.closed_loop import OUTCOMES
 from seod_experiments.executors import Mapper, dask_map, default_workers, process_map, serial_map
 from seod_experiments.grid import (
@@ -32,7 +36,6 @@ from seod_experiments.report import markdown_tables, results_document, summarise
 from seod_experiments.runs import check_variant, run_grid
 from seod_experiments.sensor_gating import sensor_gating_table
 from seod_tools import cli
-from tqdm import tqdm
 
 from seod import strict_json
 from seod.config import DEFAULT_CONFIG, Config, load_config
@@ -64,9 +67,10 @@ def _protocol_parser() -> argparse.ArgumentParser:
         epilog=CELL_OVERRIDES,
     )
     p.add_argument(
-        "--config", type=cli.existing_file, default=DEFAULT_CONFIG, help="base config of every cell"
+        "--config", type=cli.config_file, default=DEFAULT_CONFIG, help="base config of every cell"
     )
-    p.add_argument("--out", type=Path, required=True, help="output directory")
+    p.add_argument("--out", type=Path, required=True, help="output directory (refused if not empty, unless --force)")
+    cli.add_force(p, "write into a non-empty --out directory (replacing results.json, tables.md, the plots)")
     p.add_argument(
         "--runs", type=cli.positive_int, default=25, help="drives per cell, seeds S … S+N−1 (default 25)"
     )
@@ -86,13 +90,65 @@ def _protocol_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--tau-ms", type=cli.positive_float, nargs="+", default=list(TAUS_MS), help="tick periods τ (ms)"
     )
-    p.add_argument("--seed", type=int, default=0, help="first seed; every cell runs the same seeds")
+    p.add_argument(
+        "--seed", type=_non_negative_int, default=0, help="first seed (>= 0); every cell runs the same seeds"
+    )
     p.add_argument(
         "--backend", choices=("process", "dask", "serial"), default="process", help="where drives run"
     )
     p.add_argument("--workers", type=cli.positive_int, default=default_workers(), help="worker processes")
-    p.add_argument("--scheduler", default=None, help="Dask scheduler address (with --backend dask)")
+    p.add_argument("--scheduler", default=None, help="Dask scheduler address, needed with --backend dask (default: none)")
+    p.add_argument(
+        "--world",
+        choices=("sim", "highway-env"),
+        default="sim",
+        help="who drives: sim (the project's simulator, default) or highway-env (its vehicle, road and "
+        "verdict; --config must be of its vehicle, e.g. config/highway_env.yaml)",
+    )
+    p.add_argument(
+        "--scenario",
+        nargs="+",
+        default=None,
+        metavar="F",
+        help="scenario files (or shipped names) in place of the straight_N grid of --obstacles: the "
+        "obstacle column is each file's name; a layout with no way through is refused (default: none)",
+    )
+    _add_timeout(p)
     return p
+
+
+def _add_timeout(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--drive-timeout-s",
+        type=cli.positive_float,
+        default=executors.TIMEOUT_S,
+        help=f"a drive without a result after this long stops the run, exit 1 (default {executors.TIMEOUT_S:g})",
+    )
+
+
+def world_options(args: argparse.Namespace, base: Config) -> dict[str, Any]:
+    """--world and --scenario as EvaluationGrid fields, every file checked before the first drive: it
+    loads, has a way through (on the world's road too), and the config fits the world's vehicle."""
+    from seod_sim.scenario import load_scenario
+    from seod_sim.worlds import check_config, world_scenario
+
+    from seod.config import ConfigError
+
+    files = args.scenario or [f"straight_{n}" for n in args.obstacles]
+    scenarios: dict[str, str] = {}
+    for f in files:
+        try:
+            scenario = load_scenario(f)
+        except ConfigError as exc:
+            if args.scenario is not None:
+                raise
+            raise cli.UsageError(f"argument --obstacles: no scenario for {f[9:]} obstacles ({exc})") from None
+        check_config(args.world, base, world_scenario(args.world, scenario))
+        if args.scenario is not None:
+            if scenario.name in scenarios:
+                raise cli.UsageError(f"--scenario: two files are named {scenario.name!r}")
+            scenarios[scenario.name] = str(scenario.source)
+    return {"world": args.world, "scenarios": scenarios}
 
 
 def _sensor_parser() -> argparse.ArgumentParser:
@@ -103,24 +159,54 @@ def _sensor_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--tau-ms", type=cli.positive_float, default=20.0, help="tick period τ (default 20)")
     p.add_argument(
-        "--runs", type=cli.positive_int, default=None, help="also average over this many filtered gating runs"
+        "--runs", type=cli.positive_int, default=None, help="also average over this many filtered gating runs (default: none, the fixed window only)"
     )
-    p.add_argument("--seed", type=int, default=0, help="first seed of those runs")
+    p.add_argument("--seed", type=_non_negative_int, default=0, help="first seed (>= 0) of those runs")
     p.add_argument("--json", action="store_true", help="print strict JSON (default: a table)")
+    _add_timeout(p)
     return p
 
 
 def _mapper(args: argparse.Namespace) -> Mapper:
+    watchdog_s = args.drive_timeout_s + executors.GRACE_S
     if args.backend == "dask":
         if not args.scheduler:
-            raise cli.UsageError("--backend dask needs --scheduler ADDR")
-        return dask_map(args.scheduler)
+            raise cli.UsageError("argument --backend: dask needs --scheduler ADDR")
+        import distributed  # noqa: F401  (its logging config applies at import: quiet it after, unless -v)
+
+        cli.setup_logging(args.verbose, args.quiet)
+        return dask_map(args.scheduler, watchdog_s=watchdog_s)
+    if args.scheduler:
+        raise cli.UsageError(f"argument --scheduler: only with --backend dask (not {args.backend})")
     if args.backend == "process" and args.workers > 1:
-        return process_map(args.workers)
+        return process_map(args.workers, watchdog_s)
     return serial_map
 
 
+def _drives(
+    protocol: EvaluationGrid,
+    base: Config,
+    mapper: Mapper,
+    timeout_s: float,
+    progress: Callable[[int], None] | None = None,
+) -> list[Any]:
+    """The protocol's drives; a drive that fails stops the run: its config error is the user's (exit 2),
+    anything else, a timeout included, fails the job (exit 1)."""
+    try:
+        return run_grid(protocol, base, mapper, progress, timeout_s)
+    except executors.BackendUnavailable as exc:
+        raise cli.UsageError(str(exc)) from None
+    except executors.TaskFailed as exc:
+        if exc.usage:
+            raise cli.UsageError(str(exc)) from None
+        raise cli.JobFailed(f"{exc} (the run stops at the first failed drive)") from None
+
+
 def run_protocol(args: argparse.Namespace) -> int:
+    # Everything that can refuse the run does so before the first drive.
+    modules = ["matplotlib"] + (["distributed"] if args.backend == "dask" else [])
+    cli.require_extra("eval", modules, "seo-eval (plots, --backend dask)")
+    cli.refuse_existing(args.out, args.force, "--out")
     base = load_config(args.config)
     protocol = EvaluationGrid(
         taus_ms=args.tau_ms,
@@ -130,11 +216,15 @@ def run_protocol(args: argparse.Namespace) -> int:
         expirations=args.expiration,
         runs=args.runs,
         seed=args.seed,
+        **world_options(args, base),
     )
     check_cells(base, protocol)
+    mapper = _mapper(args)
+    if args.out.exists() and not args.out.is_dir():
+        raise cli.UsageError(f"argument --out: {args.out} exists and is not a directory")
     start = time.perf_counter()
-    with tqdm(total=len(protocol.specs()), desc="seo-eval", unit="run", file=sys.stderr) as bar:
-        results = run_grid(protocol, base, _mapper(args), bar.update)
+    with cli.progress(total=len(protocol.specs()), desc="seo-eval", unit="run") as bar:
+        results = _drives(protocol, base, mapper, args.drive_timeout_s, bar.update)
     wall = time.perf_counter() - start
     cells = summarise(results)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -143,10 +233,10 @@ def run_protocol(args: argparse.Namespace) -> int:
     models = [p.name for p in base.optimizable]
     tables = markdown_tables(cells, models)
     (args.out / "tables.md").write_text(tables)
-    plots = plot(cells, args.out)
+    plots = plot(cells, args.out, results)
     print(tables)
     counts = {o: sum(c.outcomes[o] for c in cells) for o in OUTCOMES}
-    print(f"{len(results)} drives ({counts}), {wall:.1f} s wall")
+    print(f"{len(results)} drives ({cli.counts(counts)}), {wall:.1f} s wall")
     print(f"wrote {args.out / 'results.json'}, {args.out / 'tables.md'}, " + ", ".join(str(p) for p in plots))
     return 0
 
@@ -172,7 +262,8 @@ def run_sensor_gating(args: argparse.Namespace) -> int:
             runs=args.runs,
             seed=args.seed,
         )
-        results = run_grid(protocol, load_config(args.config), process_map(default_workers()))
+        mapper = process_map(default_workers(), args.drive_timeout_s + executors.GRACE_S)
+        results = _drives(protocol, load_config(args.config), mapper, args.drive_timeout_s)
         run_windows = [d for r in results for d in r.window_delta_max]
     rows = sensor_gating_table(config, args.window, run_windows)
     if args.json:

@@ -32,6 +32,18 @@ class ConfigError(ValueError):
         tail = "" if got is dataclasses.MISSING else f", got {_show(got)}"
         super().__init__(f"{self.file}: {self.key}: expected {expected}{tail}")
 
+    def __reduce__(self) -> tuple[Any, ...]:
+        # Picklable, so that it crosses a process pool (seo-eval's workers): the default pickles only
+        # the message and then calls __init__ with it alone, which fails in the parent (issue 20).
+        return (_rebuild_config_error, (type(self), self.file, self.key, self.expected, str(self)))
+
+
+def _rebuild_config_error(cls: type[ConfigError], file: str, key: str, expected: str, text: str) -> ConfigError:
+    error = cls.__new__(cls)
+    error.file, error.key, error.expected = file, key, expected
+    ValueError.__init__(error, text)
+    return error
+
 
 def _show(value: Any) -> str:
     text = repr(value)

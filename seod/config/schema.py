@@ -212,12 +212,22 @@ class CanConfig:
     """The CAN bus carrying radar object frames in and actuator commands out (SEO.md §8)."""
 
     interface: Literal["socketcan", "virtual", "remote"] = field(
-        default="virtual", metadata=meta(doc="socketcan (Linux), virtual (in-process), remote (python-can-remote hub)")
+        default="virtual", metadata=meta(doc="socketcan (Linux), virtual (in-process), remote (seod's CAN hub)")
     )
     channel: str = field(
-        default="seod", metadata=meta(doc="vcan0 / a virtual channel name / ws://127.0.0.1:PORT/ for remote")
+        default="seod",
+        metadata=meta(doc="vcan0 / a virtual channel name / remote: unix or tcp/127.0.0.1:PORT (0: any) for the hub"),
     )
     dbc: Path | None = field(default=None, metadata=meta(doc="default: config/seod.dbc"))
+    secoc: bool = field(
+        default=False, metadata=meta(doc="authenticate the actuator command and the radar frames (SecOC on CAN FD)")
+    )
+    secoc_keys: Path | None = field(
+        default=None, metadata=meta(doc="SecOC pair keys (seo-pki secoc); default: the PKI directory's secoc/")
+    )
+    secoc_max_delay_ms: float = field(
+        default=100.0, metadata=meta(check=positive, doc="an authenticated frame older than this is refused as stale")
+    )
 
 
 @dataclass(frozen=True)
@@ -240,6 +250,11 @@ class OffloadConfig:
     """Offloading to seo-edge over Zenoh (SEO.md §7). Owned by seod.offload."""
 
     zenoh: Path | None = field(default=None, metadata=meta(doc="Zenoh JSON5 config of the vehicle session"))
+    connect: list[str] | None = field(
+        default=None,
+        metadata=meta(doc="the edge endpoints the vehicle dials (default: the Zenoh file's); beyond loopback "
+        "only those listed in security.remote_endpoints"),
+    )
     edge_zenoh: Path = field(
         default=resources.zenoh_dir() / "edge.json5", metadata=meta(doc="seo-edge's Zenoh config")
     )
@@ -282,6 +297,11 @@ class SecurityConfig:
     )
     roster: Path = field(
         default=resources.config_dir() / "fleet.yaml", metadata=meta(doc="fleet roster; $SEOD_ROSTER overrides")
+    )
+    remote_endpoints: list[str] = field(
+        default_factory=list,
+        metadata=meta(doc="opt-in: endpoints beyond loopback this node may dial or listen on, each "
+        "tls/IP:PORT (an edge beside the road); empty in every shipped config"),
     )
 
 
