@@ -364,6 +364,7 @@ def main() -> int:
             "online_states": on_random["states"] + on_drive["states"],
             "online_optimistic": on_random["optimistic"] + on_drive["optimistic"],
             "online_fallbacks": on_random["fallbacks"] + on_drive["fallbacks"],
+            "online_above_1mm_walk": on_random["above_direct"] + on_drive["above_direct"],
             "online_ticks_4_obstacles": len(ticks4),
             "online_cpu_p50_us_4_obstacles": round(cost_online["cpu_p50_us"], 1),
             "online_cpu_p99_us_4_obstacles": round(cost_online["cpu_p99_us"], 1),
