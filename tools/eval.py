@@ -22,6 +22,7 @@ from seod_experiments.closed_loop import OUTCOMES
 from seod_experiments.executors import Mapper, dask_map, default_workers, process_map, serial_map
 from seod_experiments.grid import (
     CONTROLS,
+    DEFAULT_EXPIRATIONS,
     EXPIRATIONS,
     OBSTACLES,
     TAUS_MS,
@@ -42,8 +43,9 @@ from seod.config import DEFAULT_CONFIG, Config, load_config
 CELL_OVERRIDES = (
     "A protocol cell runs on --config F with these fields overridden: runtime.tau_ms (--tau-ms); the "
     "optimizable pipelines' period_ms, scaled with τ (p = k·τ in F stays k·τ); their optimization "
-    "(--methods: gating | offload); safety.filtered (--controls); safety.method (--expiration; oracle: "
-    "Δmax computed directly, no table). Everything else in F is used as it is: max_window, safety "
+    "(--methods: gating | offload); safety.filtered (--controls); safety.method and safety.expiration "
+    "(--expiration; oracle: Δmax computed directly, no table; online: the certified walk per window within "
+    "safety.online's step budget, the table as its fallback). Everything else in F is used as it is: max_window, safety "
     "parameters, platform profile, sensor sheets, radio, controller, models, offload settings."
 )
 
@@ -82,8 +84,8 @@ def _protocol_parser() -> argparse.ArgumentParser:
         "--controls", nargs="+", choices=CONTROLS, default=list(CONTROLS), help="Ψ on (filtered) or off"
     )
     p.add_argument(
-        "--expiration", nargs="+", choices=EXPIRATIONS, default=list(EXPIRATIONS),
-        help="Δmax methods compared side by side (default: all three)",
+        "--expiration", nargs="+", choices=EXPIRATIONS, default=list(DEFAULT_EXPIRATIONS),
+        help="Δmax methods compared side by side (default: lipschitz path oracle; online on request)",
     )  # fmt: skip
     p.add_argument(
         "--tau-ms", type=cli.positive_float, nargs="+", default=list(TAUS_MS), help="tick periods τ (ms)"
