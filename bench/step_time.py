@@ -24,7 +24,8 @@ from pathlib import Path
 import numpy as np
 
 from seod import resources
-from seod.adapters.telemetry import RerunTelemetry, entity_paths
+from seod.adapters.rrd_reader import entity_paths
+from seod.adapters.telemetry import RerunTelemetry
 from seod.clock import VirtualClock
 from seod.config import load_config
 from seod.daemon import Seod

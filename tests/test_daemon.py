@@ -10,7 +10,8 @@ import pytest
 from seod_drivers.can_codec import CanCodec, RadarScanEncoder
 
 from seod import resources
-from seod.adapters.telemetry import RerunTelemetry, entity_paths, read_scalars
+from seod.adapters.rrd_reader import entity_paths, read_scalars
+from seod.adapters.telemetry import RerunTelemetry
 from seod.clock import VirtualClock
 from seod.config import CanConfig, DriverRef, load_config
 from seod.daemon import Seod

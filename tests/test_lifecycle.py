@@ -16,7 +16,7 @@ import pytest
 from seod_drivers.recording import RecordingReader
 from seod_tools.startup import CLOSE_TIMEOUT_S, prepare_run_dir
 
-from seod.adapters.telemetry import entity_paths
+from seod.adapters.rrd_reader import entity_paths
 
 pytestmark = pytest.mark.integration
 

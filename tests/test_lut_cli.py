@@ -53,7 +53,7 @@ def run(args: list[str], stdin: str = "") -> subprocess.CompletedProcess[str]:
     )
 
 
-def test_build_writes_a_loadable_table_with_progress(
+def test_build_writes_a_loadable_table_without_a_bar_off_a_terminal(
     built: tuple[Path, Path], capsys: pytest.CaptureFixture[str]
 ) -> None:
     config, out = built
@@ -62,7 +62,7 @@ def test_build_writes_a_loadable_table_with_progress(
     lip = out.with_name("small_lipschitz.npz")
     assert main(["build", "--config", str(config), "--method", "lipschitz", "--out", str(lip)]) == 0
     captured = capsys.readouterr()
-    assert "T[lipschitz]" in captured.err and "100%" in captured.err  # the tqdm bar
+    assert "T[lipschitz]" not in captured.err and "\r" not in captured.err  # tqdm draws only on a terminal
     assert f"wrote {lip}" in captured.out
     load_table(lip, load_config(config).safety, "lipschitz")
 

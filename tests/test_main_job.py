@@ -19,7 +19,7 @@ from seod_tools import run as run_cli
 from seod_tools.testbed import config_tree
 
 from seod import resources
-from seod.adapters.telemetry import read_scalars
+from seod.adapters.rrd_reader import read_scalars
 
 BIN = Path(sys.executable).parent
 

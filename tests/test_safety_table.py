@@ -24,7 +24,8 @@ from seod.safety.expiration import (
     time_from_arclength,
 )
 from seod.safety.model import beta_max, r_min
-from seod.safety.table import ExpirationTable, LutError, build_table, default_table, load_table
+from seod.safety.table import ExpirationTable, LutError, default_table, load_table
+from seod.safety.table_build import build_table
 
 # A small table (coarse cells, 20 m horizon) keeps the build well under a second.
 SMALL = SafetyConfig(

@@ -9,15 +9,14 @@ import numpy as np
 import pytest
 
 from seod import resources
-from seod.adapters.telemetry import (
-    DECISION_CODES,
-    RerunTelemetry,
+from seod.adapters.rrd_reader import (
     annotation_labels,
     blueprint_views,
     entity_paths,
     read_components,
     read_scalars,
 )
+from seod.adapters.telemetry import DECISION_CODES, RerunTelemetry
 from seod.clock import VirtualClock
 from seod.config import load_config
 from seod.records import RoadGeometry, Scene, TickRecord

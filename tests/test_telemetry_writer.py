@@ -11,13 +11,8 @@ from typing import Any
 import numpy as np
 
 from seod import resources
-from seod.adapters.telemetry import (
-    RerunTelemetry,
-    blueprint_views,
-    entity_paths,
-    read_components,
-    read_scalars,
-)
+from seod.adapters.rrd_reader import blueprint_views, entity_paths, read_components, read_scalars
+from seod.adapters.telemetry import RerunTelemetry
 from seod.clock import VirtualClock
 from seod.config import load_config
 from seod.daemon import Seod

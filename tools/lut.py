@@ -26,7 +26,8 @@ from seod_tools import cli
 from seod import strict_json
 from seod.config import SafetyConfig, load_config
 from seod.safety.expiration import BoundMethod
-from seod.safety.table import ExpirationTable, build_table, build_work, load_table
+from seod.safety.table import ExpirationTable, load_table
+from seod.safety.table_build import build_table, build_work
 
 FIELDS = ("r", "xi", "beta", "v")
 QUERY_UNITS = """\

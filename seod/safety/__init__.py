@@ -7,7 +7,8 @@ evaluation uses `true_delta_max` / `phi_np` (φ computed directly) as the oracle
 from seod.safety.expiration import phi, phi_np, true_delta_max
 from seod.safety.filter import FilterResult, SafetyFilter
 from seod.safety.model import barrier, beta_from_steering, beta_max, r_min, steering_from_beta
-from seod.safety.table import ExpirationTable, LutError, build_table, default_table, load_table
+from seod.safety.table import ExpirationTable, LutError, default_table, load_table
+from seod.safety.table_build import build_table
 
 __all__ = [
     "ExpirationTable",
