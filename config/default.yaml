@@ -23,6 +23,7 @@ safety:                 # Ψ and the expiration table T (SEO.md §3–§4); a ta
   a_max_mps2: 3.0       # speed bound of the path method
   filtered: true        # false: Ψ passes u through (Δmax still computed)
   method: path          # path | lipschitz; table: models/luts/<method>.npz unless `lut:` is set
+  expiration: online    # table | online: φ computed per window by the certified walk, T as its fallback
   horizon_m: 50.0       # arc length checked; no crossing within it ⇒ Δmax = inf (capped by max_window)
   bands_m: [1, 2, 4, 6, 8, 16]   # offset bands above r_min; Δmax = 0 below the first
 
@@ -60,8 +61,9 @@ ground_truth:                         # the plant's status (collisions, end of r
 #   replay_lidar, replay_truth (driver_options: recording: DIR, pace: recorded | asap).
 
 can:                    # radar object frames in, actuator commands out (SEO.md §8; config/seod.dbc)
-  interface: remote     # socketcan (vcan0: config/vcan.yaml) | virtual (in-process) | remote (python-can-remote hub)
-  channel: ws://127.0.0.1:54701/   # vcan0 | a virtual channel name | ws://127.0.0.1:PORT/ for remote
+  interface: remote     # socketcan (vcan0: config/vcan.yaml) | virtual (in-process) | remote (seod's CAN hub)
+  channel: unix         # vcan0 | a virtual channel name | remote: unix (socket in seo-run's 0700 dir) or tcp/127.0.0.1:0
+  secoc: true           # actuator command and radar frames authenticated (SecOC-style, CAN FD; keys: seo-pki secoc)
 
 scenario: scenarios/straight_2.yaml   # the simulator's world (sim_* drivers, seo-plant): SEO.md §9
 

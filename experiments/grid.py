@@ -18,7 +18,9 @@ What a cell takes from the base config and what it overrides (`variant`):
   p = k·τ in the config stays at k·τ: camera τ, LiDAR 2τ in the shipped config); Ω of the optimizable
   pipelines (`gating` or `offload`); the filter (`safety.filtered`); the expiration (`safety.method`:
   `lipschitz` or `path`, the shipped table of that method unless `safety.lut` names a table of the same
-  method; `oracle`: Δmax computed directly by the path method's certified walk, no table).
+  method; `oracle`: Δmax computed directly by the path method's certified walk, no table; `online`:
+  `safety.expiration: online`, the same walk per window within its step budget, stopped at the window
+  cap, the path table as its fallback; every other expiration runs with `safety.expiration: table`).
 * kept: everything else — `max_window`, `stale_after_ms`, the safety parameters, the platform profile
   (energy), the sensor data sheets, the radio, the controller, the models, the offload settings.
 
@@ -41,15 +43,38 @@ from seod.config import Config, Optimization
 
 Control = Literal["filtered", "unfiltered"]
 Technique = Literal["offloading", "gating"]  # how Λ' saves energy (`method` in the results)
-Expiration = Literal["lipschitz", "path", "oracle"]
+Expiration = Literal["lipschitz", "path", "oracle", "online"]
 CONTROLS: tuple[Control, ...] = ("filtered", "unfiltered")
 TECHNIQUES: tuple[Technique, ...] = ("offloading", "gating")
-EXPIRATIONS: tuple[Expiration, ...] = ("lipschitz", "path", "oracle")
+EXPIRATIONS: tuple[Expiration, ...] = ("lipschitz", "path", "oracle", "online")
+DEFAULT_EXPIRATIONS: tuple[Expiration, ...] = ("lipschitz", "path", "oracle")  # `online`: on request
 OBSTACLES = (0, 2, 4)
 TAUS_MS = (20.0, 25.0)
 MAX_SIM_S = 30.0
 
 Cell = tuple[float, str, int | str, str, str]
+# Measured, not computed: the runtime's CPU time differs from run to run and machine to machine (the
+# decisions, the detectors' energy and the gross gain do not). `deterministic_part` leaves them out.
+MEASURED_KEYS = frozenset(
+    {
+        "overhead_j",
+        "baseline_overhead_j",
+        "runtime_cpu_s",
+        "expiration_cpu_s",
+        "net_gain",
+        "runtime_cpu_ms_per_tick",
+        "expiration_cpu_ms_per_tick",
+    }
+)
+
+
+def deterministic_part(results: Any) -> Any:
+    """`results` (results.json's content, or a part of it) without the measured keys."""
+    if isinstance(results, dict):
+        return {k: deterministic_part(v) for k, v in results.items() if k not in MEASURED_KEYS}
+    if isinstance(results, list):
+        return [deterministic_part(v) for v in results]
+    return results
 
 
 @dataclass(frozen=True)
@@ -71,6 +96,13 @@ class RunSpec:
     def scenario_file(self) -> str:
         return self.scenario or f"straight_{self.obstacles}"
 
+    def __str__(self) -> str:
+        obstacles = f"{self.obstacles} obstacles" if isinstance(self.obstacles, int) else str(self.obstacles)
+        return (
+            f"drive τ = {self.tau_ms:g} ms, {self.control}, {obstacles}, {self.method}, {self.expiration}, "
+            f"seed {self.seed}" + ("" if self.world == "sim" else f", {self.world}")
+        )
+
 
 @dataclass(frozen=True)
 class EvaluationGrid:
@@ -82,7 +114,7 @@ class EvaluationGrid:
     controls: Sequence[Control] = CONTROLS
     obstacles: Sequence[int] = OBSTACLES
     methods: Sequence[Technique] = TECHNIQUES
-    expirations: Sequence[Expiration] = EXPIRATIONS
+    expirations: Sequence[Expiration] = DEFAULT_EXPIRATIONS
     runs: int = 25
     seed: int = 0
     world: str = "sim"
@@ -118,9 +150,15 @@ def variant(base: Config, spec: RunSpec) -> Config:
     """The config of one protocol cell (see the module doc for what is overridden)."""
     optimization: Optimization = "offload" if spec.method == "offloading" else "gating"
     cell = base.with_tau(spec.tau_ms, scale_periods=True).with_optimization(optimization)
-    method = "path" if spec.expiration == "oracle" else spec.expiration
+    method: Literal["path", "lipschitz"] = "lipschitz" if spec.expiration == "lipschitz" else "path"
     lut = base.safety.lut if method == base.safety.method else sibling_table(base.safety.lut, method)
-    safety = dataclasses.replace(base.safety, filtered=spec.control == "filtered", method=method, lut=lut)
+    safety = dataclasses.replace(
+        base.safety,
+        filtered=spec.control == "filtered",
+        method=method,
+        lut=lut,
+        expiration="online" if spec.expiration == "online" else "table",
+    )
     return cell.replace(safety=safety)
 
 

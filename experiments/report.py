@@ -41,6 +41,11 @@ class CellSummary:
     # highway-env's verdict), and the commands its action space clipped. Empty in `sim`.
     own_outcomes: dict[str, int] = field(default_factory=dict)
     clipped: dict[str, int] = field(default_factory=dict)
+    net_gain: dict[str, float] = field(default_factory=dict)  # as `gain`, the runtime's energy counted
+    overhead_j: float = 0.0  # mean per drive
+    runtime_cpu_ms_per_tick: float = 0.0
+    expiration_cpu_ms_per_tick: float = 0.0
+    online_fallbacks: int = 0
 
 
 def summarise(results: Sequence[RunResult]) -> list[CellSummary]:
@@ -73,6 +78,11 @@ def summarise(results: Sequence[RunResult]) -> list[CellSummary]:
                 delta_max_histogram=dict(sorted(Counter(deltas).items())),
                 own_outcomes=_own_outcomes(rs),
                 clipped=dict(sum((Counter(r.clipped) for r in rs), Counter())),
+                net_gain={m: mean(r.net_gain[m] for r in rs) for m in models if all(m in r.net_gain for r in rs)},
+                overhead_j=mean(r.overhead_j for r in rs),
+                runtime_cpu_ms_per_tick=1e3 * sum(r.runtime_cpu_s for r in rs) / max(1, sum(r.ticks for r in rs)),
+                expiration_cpu_ms_per_tick=1e3 * sum(r.expiration_cpu_s for r in rs) / max(1, sum(r.ticks for r in rs)),
+                online_fallbacks=sum(r.online_fallbacks for r in rs),
             )
         )
     return out
@@ -128,16 +138,17 @@ def markdown_tables(cells: Sequence[CellSummary], models: Sequence[str] | None =
             "",
             f"## τ = {tau:g} ms — per cell: gains per model, outcomes and ground-truth safety",
             "",
-            f"| control | obstacles | method | expiration | runs | {model_head} | combined | finished | "
+            f"| control | obstacles | method | expiration | runs | {model_head} | combined | net (combined) | finished | "
             "stopped | collided | off road | min h | ticks h < 0 | min r (m) | max output age (ms) | "
             "freshness violations | Ψ interventions | braking ticks |",
-            "| --- | ---: | --- | --- | ---: |" + " ---: |" * len(names) + " ---: |" * 12,
+            "| --- | ---: | --- | --- | ---: |" + " ---: |" * len(names) + " ---: |" * 13,
         ]
         for (control, n, method, expiration), c in sorted(index.items()):
             o = c.outcomes
             gains = " | ".join(_pct(c.gain.get(m)) for m in names)
             lines.append(
                 f"| {control} | {n} | {method} | {expiration} | {c.runs} | {gains} | {_pct(c.gain.get('combined'))} | "
+                f"{_pct(c.net_gain.get('combined'))} | "
                 f"{o['finished']} | {o['stopped']} | {o['collided']} | {o['off_road']} | "
                 f"{_num(c.min_barrier_h, '.3f')} | {c.ticks_h_negative} | {_num(c.min_distance_m, '.2f')} | "
                 f"{_num(c.max_output_age_ms, '.0f')} | {c.freshness_violations} | {c.interventions} | "

@@ -8,17 +8,18 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
+from seod_experiments import executors
 from seod_experiments.closed_loop import Outcome, simulate
 from seod_experiments.executors import Mapper, serial_map
 from seod_experiments.grid import MAX_SIM_S, EvaluationGrid, RunSpec, variant
 
-from seod.config import Config, SafetyConfig, check_window
+from seod.config import Config, ConfigError, SafetyConfig, check_window
 from seod.detectors import OnnxDetector
 from seod.runtime import build_detectors
-from seod.safety.table import ExpirationTable, default_table
+from seod.safety.table import ExpirationTable, LutError, default_table
 
 
 @dataclass
@@ -43,6 +44,14 @@ class RunResult:
     fallbacks: int
     own_verdict: dict[str, bool] = dataclasses.field(default_factory=dict)  # highway-env: our test too
     clipped: dict[str, int] = dataclasses.field(default_factory=dict)  # highway-env: clipped commands
+    # The runtime's own energy (measured CPU time per tick at the platform's CPU power) and the net gain
+    # that counts it on both sides (seod.energy): per model, "average", "combined".
+    overhead_j: float = 0.0
+    baseline_overhead_j: float = 0.0
+    runtime_cpu_s: float = 0.0
+    expiration_cpu_s: float = 0.0
+    net_gain: dict[str, float] = field(default_factory=dict)
+    online_fallbacks: int = 0
 
     def as_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -79,6 +88,9 @@ def run_one(spec: RunSpec, base: Config) -> RunResult:
     gain = {name: a.gain for name, a in ledger.accounts.items()}
     gain["average"] = mean(gain.values())
     gain["combined"] = ledger.gain
+    net = ledger.net_gains()
+    net_gain = dict(net["per_model"]) | {"average": net["average"], "combined": net["combined"]}
+    online = getattr(getattr(loop.safety, "online", None), "stats", None)
     summary = drive.summary
     m = drive.safety
     return RunResult(
@@ -102,6 +114,12 @@ def run_one(spec: RunSpec, base: Config) -> RunResult:
         fallbacks=int(summary["fallbacks"]),
         own_verdict=drive.own_verdict,
         clipped=drive.clipped,
+        overhead_j=ledger.overhead_j,
+        baseline_overhead_j=ledger.runtime.baseline_j,
+        runtime_cpu_s=ledger.runtime.seo_cpu_s,
+        expiration_cpu_s=loop.phases.total_cpu_s["expiration"],
+        net_gain=net_gain,
+        online_fallbacks=online.fallbacks if online is not None else 0,
     )
 
 
@@ -120,10 +138,14 @@ def run_grid(
     base: Config,
     mapper: Mapper = serial_map,
     progress: Callable[[int], None] | None = None,
+    timeout_s: float | None = executors.TIMEOUT_S,
 ) -> list[RunResult]:
-    """Every drive of the grid on `base`, in cell and seed order. None is dropped or replaced."""
+    """Every drive of the grid on `base`, in cell and seed order. None is dropped or replaced: the first
+    drive that raises or runs past `timeout_s` stops the run (executors.TaskFailed; `usage` for a
+    config error), on every executor."""
+    job = executors.Guarded(RunJob(base), timeout_s, (ConfigError, LutError))
     results: list[RunResult] = []
-    for result in mapper(RunJob(base), grid.specs()):
+    for result in mapper(job, grid.specs()):
         results.append(result)
         if progress is not None:
             progress(1)

@@ -5,12 +5,15 @@
     edges: [edge0]
     plants: [plant]        # simulated vehicles on a bench: they publish sensor frames to vehicles
     routers: []            # Zenoh routers (fleet topology)
+    revoked: [ego9]        # ids whose certificates must no longer be accepted (seod.pki: revocation)
 
+A revoked id is dropped from every list at load, so it is in no access rule of any session (edge, vehicle,
+plant, router: the certificate still verifies, but it is allowed nothing) and no node starts as it.
 Every id is a certificate common name (seod.pki) and a key-expression chunk (seod.names). Each
 node's session gets an `access_control` block with `default_permission: deny`, naming peers by
 `cert_common_names`; a message is let through only where a rule below allows it:
 
-- edge E: queries from roster vehicles on `<p>/*/offload/*` and on `<p>/edge/E/health` come in; the
+- edge E: queries from vehicle V only on `<p>/V/offload/*` and on `<p>/edge/E/health` come in; the
   edge declares its queryables to vehicles; a reply (or error reply) goes to vehicle V only on
   `<p>/V/offload/*` and on E's health key. So V never receives anything for another vehicle's key; the
   edge itself refuses such a request before any work and counts it (seod.offload.server), because its
@@ -45,6 +48,7 @@ class Roster:
     plants: tuple[str, ...] = ()
     routers: tuple[str, ...] = ()
     source: Path = field(default=Path("<memory>"), compare=False)
+    revoked: tuple[str, ...] = ()
 
     def role_of(self, name: str) -> str | None:
         for role, names in (
@@ -68,6 +72,8 @@ class Roster:
         return out
 
     def require(self, name: str, role: str) -> None:
+        if name in self.revoked:
+            raise ConfigError(self.source, "revoked", f"a list without {name!r} (this node's id is revoked)")
         if self.role_of(name) != role:
             raise ConfigError(self.source, f"{role}s", f"a list naming {name!r} (this node's id)")
 
@@ -76,10 +82,14 @@ def load_roster(path: Path | str = DEFAULT_ROSTER) -> Roster:
     path = Path(path)
     data = load_yaml(path)
     if not isinstance(data, dict):
-        raise ConfigError(path, "", "a mapping with key_prefix, vehicles, edges, plants, routers", data)
-    unknown = set(data) - {"key_prefix", "vehicles", "edges", "plants", "routers"}
+        raise ConfigError(
+            path, "", "a mapping with key_prefix, vehicles, edges, plants, routers, revoked", data
+        )
+    unknown = set(data) - {"key_prefix", "vehicles", "edges", "plants", "routers", "revoked"}
     if unknown:
-        raise ConfigError(path, sorted(unknown)[0], "one of key_prefix, vehicles, edges, plants, routers")
+        raise ConfigError(
+            path, sorted(unknown)[0], "one of key_prefix, vehicles, edges, plants, routers, revoked"
+        )
     prefix = data.get("key_prefix", "seo")
     if name_problem(prefix):
         raise ConfigError(path, "key_prefix", NAME_RULE, prefix)
@@ -96,7 +106,13 @@ def load_roster(path: Path | str = DEFAULT_ROSTER) -> Roster:
                 raise ConfigError(path, f"{key}[{i}]", f"an id used once (already in {seen[name]})", name)
             seen[name] = key
         lists[key] = tuple(names)
-    return Roster(prefix, lists["vehicles"], lists["edges"], lists["plants"], lists["routers"], path)
+    revoked = data.get("revoked") or []
+    if not isinstance(revoked, list) or any(name_problem(n) for n in revoked):
+        raise ConfigError(path, "revoked", f"a list of ids ({NAME_RULE})", revoked)
+    kept = {k: tuple(n for n in v if n not in revoked) for k, v in lists.items()}
+    return Roster(
+        prefix, kept["vehicles"], kept["edges"], kept["plants"], kept["routers"], path, tuple(revoked)
+    )
 
 
 # --- access control -----------------------------------------------------------------------------------
@@ -135,7 +151,8 @@ def edge_acl(roster: Roster, edge_id: str) -> dict[str, Any]:
     health, alive = keys.health(edge_id), keys.alive(edge_id)
     served = [keys.offload_any(), health]  # `…/offload/<model>` and `…/offload/<model>/<edge>` (a fleet)
     acl = _Acl()
-    acl.allow("vehicle-queries", ["query"], ["ingress"], served, "vehicles", roster.vehicles)
+    for v in roster.vehicles:  # issue 23: vehicle V's certificate may ask only on V's keys
+        acl.allow(f"queries-{v}", ["query"], ["ingress"], [keys.offload_of(v), health], f"vehicle-{v}", [v])
     acl.allow("serve", ["declare_queryable"], ["egress"], served, "vehicles", roster.vehicles)
     acl.allow("liveliness-watch", ["declare_liveliness_subscriber", "liveliness_query"], ["ingress"], [alive],
               "vehicles", roster.vehicles)  # fmt: skip

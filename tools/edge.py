@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import logging
+import resource
 import time
 from pathlib import Path
 from typing import Any
@@ -27,7 +28,7 @@ from seod.daemon import write_summary
 from seod.inference import InferenceError, OnnxRunner
 from seod.names import check_name
 from seod.offload.server import EdgeServer, FaultInjection, ServerLimits, health_key
-from seod.offload.session import ZenohConfigError, node_security, open_session
+from seod.offload.session import ZenohConfigError, node_security, open_session, roster_of
 from seod.service import ServiceNotifier, SignalFlags
 
 
@@ -63,6 +64,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--zenoh-listen",
         action="append",
+        type=cli.zenoh_endpoint,
         metavar="ENDPOINT",
         help="listen here (repeatable), e.g. tls/127.0.0.1:7447 (default: the Zenoh config's endpoints)",
     )
@@ -107,7 +109,10 @@ def parser() -> argparse.ArgumentParser:
         help="each service lasts at least this long: emulates the edge's accelerator (e.g. the platform's T_N)",
     )
     p.add_argument(
-        "--summary-json", type=Path, default=None, help="keep the counters here (rewritten every second, and at exit; default: none)"
+        "--summary-json",
+        type=Path,
+        default=None,
+        help="keep the counters here (rewritten every second, and at exit; default: none)",
     )
     p.add_argument(
         "--allow-plaintext",
@@ -122,7 +127,10 @@ def parser() -> argparse.ArgumentParser:
         "--health-probe-failures misses in a row stop petting the systemd watchdog (0: off)",
     )
     p.add_argument(
-        "--health-probe-failures", type=cli.positive_int, default=3, help="misses in a row that make it unhealthy"
+        "--health-probe-failures",
+        type=cli.positive_int,
+        default=3,
+        help="misses in a row that make it unhealthy",
     )
     faults = p.add_argument_group("fault injection (tests only; off by default)")
     faults.add_argument(
@@ -153,7 +161,19 @@ def main(argv: list[str] | None = None) -> int:
     return cli.run(parser(), serve, argv)
 
 
+def raise_file_limit() -> tuple[int, int]:
+    """Soft RLIMIT_NOFILE up to the hard limit (issue 23): Zenoh's TLS acceptor leaves churned
+    connections in CLOSE-WAIT, and at the usual soft limit of 1,024 a burst of connect+close from
+    anyone on the host locks every vehicle out for minutes. Returns the limits before."""
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    target = hard if hard != resource.RLIM_INFINITY else 1 << 20
+    if soft != resource.RLIM_INFINITY and soft < target:
+        resource.setrlimit(resource.RLIMIT_NOFILE, (target, hard))
+    return soft, hard
+
+
 def serve(args: argparse.Namespace) -> int:
+    raise_file_limit()
     try:
         config = load_config(args.config or DEFAULT_CONFIG)
         edge_id = check_name(args.id or config.offload.edge_id, "--id")
@@ -188,6 +208,7 @@ def serve(args: argparse.Namespace) -> int:
         faults=FaultInjection(delay_ms=args.fault_delay_ms, mode=args.fault),
         service_ms=args.service_ms,
         check_identity=not args.allow_plaintext,
+        roster=None if args.allow_plaintext else roster_of(config),
     )
     prober = None
     try:
@@ -235,7 +256,9 @@ def _health_probe(args: argparse.Namespace, config: Config, edge_id: str) -> Any
         raise cli.UsageError("--health-probe-s needs mutual TLS (not with --allow-plaintext)")
     remote = config.security.remote_endpoints
     try:
-        endpoint = probe_target(listen_endpoints(args.zenoh_config or config.offload.edge_zenoh, args.zenoh_listen, remote))
+        endpoint = probe_target(
+            listen_endpoints(args.zenoh_config or config.offload.edge_zenoh, args.zenoh_listen, remote)
+        )
     except ValueError as exc:
         raise cli.UsageError(f"--health-probe-s: {exc}") from None
     timeout_s = min(5.0, max(1.0, args.health_probe_s))

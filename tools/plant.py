@@ -1,9 +1,8 @@
 """seo-plant: the simulated vehicle as its own process — radar out / actuators in over CAN, camera,
 LiDAR and ground truth out over Zenoh, in real time. Stops on SIGTERM/SIGINT or after --duration-s.
 
-    export SEOD_CAN_HUB_TOKEN=$(python -c "import secrets; print(secrets.token_urlsafe(24))")
-    python -m seod_drivers.can_hub --port 54701 &     # or seod_drivers.can_hub.CanHub
-    seo-plant --scenario straight_2 --can-interface remote --can-channel ws://127.0.0.1:54701/ \
+    # the CAN hub: seod_drivers.can_hub.CanHub (or seo-run) writes DIR/plant.credential (0600)
+    SEOD_CAN_CREDENTIAL=DIR/plant.credential seo-plant --scenario straight_2 --can-interface remote \
               --zenoh-listen tls/127.0.0.1:7450 --duration-s 10
 
 Its Zenoh session is mutual TLS with the plant's certificate (`--id`, default: the roster's first
@@ -34,7 +33,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--scenario", default=None, help="scenario file or name (default: the config's, else straight_0)"
     )
-    p.add_argument("--seed", type=int, default=None, help="obstacle seed (default: the scenario's)")
+    p.add_argument("--seed", type=cli.non_negative_int, default=None, help="obstacle seed (default: the scenario's)")
     p.add_argument(
         "--world",
         choices=("sim", "highway-env"),
@@ -53,7 +52,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--can-channel",
         default=None,
-        help="vcan0, a virtual channel or ws://127.0.0.1:PORT/ (default: the config's)",
+        help="vcan0 or a virtual channel; remote: the hub named by $SEOD_CAN_CREDENTIAL (default: the config's)",
     )
     cli.add_zenoh(p, PLANT_CONFIG)
     p.add_argument(
@@ -76,6 +75,19 @@ def parser() -> argparse.ArgumentParser:
         help="who drives before the first command and after a timeout (default: autopilot)",
     )
     p.add_argument("--exit-at-end", action="store_true", help="stop when the episode ends")
+    p.add_argument(
+        "--radar",
+        choices=["seod", "ars408"],
+        default=None,
+        help="radar protocol: seod (config/seod.dbc) or an emulated Continental ARS 408-21 "
+        "(config/ars408.dbc; its options from the config's ars408_radar pipeline); default: the config's",
+    )
+    p.add_argument(
+        "--stop-brake",
+        type=cli.positive_float,
+        default=0.5,
+        help="controlled stop after --command-timeout-ms: this fraction of full braking (default 0.5)",
+    )
     return p
 
 
@@ -108,6 +120,9 @@ def plant(args: argparse.Namespace) -> int:
         interface=args.can_interface or config.can.interface,
         channel=args.can_channel or config.can.channel,
         dbc=config.can.dbc,
+        secoc=config.can.secoc,
+        secoc_keys=config.can.secoc_keys,
+        secoc_max_delay_ms=config.can.secoc_max_delay_ms,
     )
     tau_s = (args.tau_ms or config.runtime.tau_ms) / 1000.0
     world = make_world(args.world, scenario, seed=args.seed, tau_s=tau_s)
@@ -126,16 +141,27 @@ def plant(args: argparse.Namespace) -> int:
                 raise cli.UsageError(str(exc)) from None
             publisher = ZenohFramePublisher(session, vehicle, config.offload.key_prefix)
         from seod_drivers.can_codec import CanCodec
+        from seod_sim.plant import radar_protocol, secoc_node
 
+        codec = CanCodec(can_cfg.dbc)
+        try:
+            radar = radar_protocol(config, args.radar)
+            clock = MonotonicClock()
+            secoc = secoc_node(config, codec, clock, radar)
+        except ValueError as exc:
+            raise cli.UsageError(str(exc)) from None
         plant = Plant(
             world,
             bus,
             publisher,
-            MonotonicClock(),
+            clock,
             tau_s,
-            CanCodec(can_cfg.dbc),
+            codec,
             args.command_timeout_ms / 1000.0,
             args.until_command,
+            radar,
+            secoc,
+            min(args.stop_brake, 1.0),
         )
 
         def stop(signum: int, frame: FrameType | None) -> None:

@@ -1,13 +1,15 @@
 """seo-run: the main job — one 100 m drive in real time across processes, on loopback only.
 
 Every Zenoh link is mutual TLS: on first use a development PKI is created where the config's
-`security.pki` points (out/pki/ in the current directory for the shipped config; $SEOD_PKI overrides), one certificate per
-node of the fleet roster. Starts, in order: a python-can-remote hub on 127.0.0.1 (when the config's CAN interface is `remote`;
-it serves only clients holding this run's secret token, passed to the children in $SEOD_CAN_HUB_TOKEN),
-`seo-edge` (when a pipeline offloads), `seod` — and waits for its sd_notify READY on a private
-socket, exactly as systemd would — then `seo-plant`, the simulated vehicle. When the plant ends the
-drive, seod writes OUT/run.rrd and OUT/summary.json and prints the summary; every process started
-here is stopped at the end, on error and on Ctrl-C.
+`security.pki` points (out/pki/ in the current directory for the shipped config; $SEOD_PKI overrides), with
+the identities this run uses (vehicle, edge, plant; seod.pki). Starts, in order: the CAN hub (when the config's CAN interface is `remote`:
+seod_drivers.can_hub, on an AF_UNIX socket in this run's private directory or a loopback port it picks
+at start-up, with fresh keys; seod and seo-plant each get their own role's 0600 credential file, named
+in $SEOD_CAN_CREDENTIAL, and nobody else gets one), `seo-edge` (when a pipeline offloads), `seod` — and
+waits for its sd_notify READY on a private socket, exactly as systemd would — then `seo-plant`, the
+simulated vehicle. When the plant ends the drive, seod writes OUT/run.rrd and OUT/summary.json and
+prints the summary. Any child that fails to start or dies before the drive ends stops the run: exit 1,
+naming it and its log. Every process started here is stopped at the end, on error and on Ctrl-C.
 """
 
 from __future__ import annotations
@@ -22,24 +24,25 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
-from seod_drivers.can_hub import TOKEN_ENV, CanHub, new_token
+from seod_drivers.can_hub import CanHub, HubError
+from seod_drivers.can_hub_protocol import CREDENTIAL_ENV
 from seod_tools import cli
-from seod_tools.supervise import Supervisor, bin_path, wait_for_port
+from seod_tools.supervise import Supervisor, bin_path
 
 from seod import pki
 from seod.config import Config, load_config
 from seod.daemon import format_summary
-from seod.drivers import DriverKind, driver_kind
-from seod.endpoints import parse_hub_url
+from seod.drivers import DriverKind, is_kind
 from seod.offload.session import ZenohConfigError, load_zenoh_config, node_security, pki_dir, roster_of
 
 
 def plant_endpoint(config: Config) -> str | None:
     """Where seo-plant must listen: the endpoint the Zenoh frame drivers connect to."""
     for p in config.pipelines:
-        if driver_kind(p.driver) is DriverKind.ZENOH and "connect" in p.driver_options:
+        if is_kind(p.driver, DriverKind.ZENOH) and "connect" in p.driver_options:
             return str(p.driver_options["connect"])
     return None
 
@@ -53,21 +56,44 @@ def edge_endpoints(config: Config) -> list[str]:
     return [str(e) for e in endpoints] if isinstance(endpoints, list) else []
 
 
+def hub_dbcs(config: Config) -> list[Path] | Path | None:
+    """The DBCs the hub learns who sends what from: seod's, plus the ARS 408's when the radar is one."""
+    if any(p.driver == "ars408_radar" for p in config.pipelines):
+        from seod_drivers.ars408_codec import default_dbc
+
+        from seod import resources
+
+        return [config.can.dbc or resources.dbc(), Path(default_dbc())]
+    return config.can.dbc
+
+
 def ensure_dev_pki(config: Config) -> None:
-    """A development PKI (CA + a certificate per roster node) where the config points, on first use."""
+    """A development PKI where the config points, on first use: the CA and the identities this run
+    uses (the vehicle, its edge, the plant; no router)."""
     directory = pki_dir(config)
-    issued = pki.ensure(directory, roster_of(config).nodes())
+    roster = roster_of(config)
+    nodes: dict[str, pki.Role] = {config.vehicle: "vehicle", config.offload.edge_id: "edge"}
+    if roster.plants:
+        nodes[roster.plants[0]] = "plant"
+    issued = pki.ensure(directory, nodes)
     if issued:
         print(f"seo-run: development PKI in {directory}: issued {', '.join(issued)} (keys 0600)")
+    if config.can.secoc:  # SecOC pair keys beside it (seo-pki secoc)
+        from seod_drivers.secoc_keys import provision
+
+        created = provision(directory, config.can.dbc, config.can.secoc_keys)
+        if created:
+            print(f"seo-run: SecOC keys: created {', '.join(created)} (0600)")
 
 
-def wait_ready(sock: socket.socket, proc_alive: object, timeout_s: float) -> None:
-    """Wait for READY=1 from the daemon on its NOTIFY_SOCKET."""
+def wait_ready(sock: socket.socket, problem: Callable[[], str | None], timeout_s: float) -> None:
+    """Wait for READY=1 from the daemon on its NOTIFY_SOCKET; RuntimeError when `problem()` names one."""
     deadline = time.monotonic() + timeout_s
     sock.settimeout(0.2)
     while time.monotonic() < deadline:
-        if callable(proc_alive) and not proc_alive():
-            raise RuntimeError("seod exited before it was ready")
+        reason = problem()
+        if reason is not None:
+            raise RuntimeError(reason)
         try:
             message = sock.recv(4096).decode(errors="replace")
         except TimeoutError:
@@ -75,6 +101,28 @@ def wait_ready(sock: socket.socket, proc_alive: object, timeout_s: float) -> Non
         if "READY=1" in message.splitlines():
             return
     raise TimeoutError(f"seod did not report READY within {timeout_s:g} s")
+
+
+def child_error(log_path: Path) -> str | None:
+    """The last `PROG: error: …` line a child wrote to its log (the cause of its exit), if any."""
+    try:
+        lines = log_path.read_text(encoding="utf-8", errors="replace").splitlines()
+    except OSError:
+        return None
+    errors = [line.split(": error: ", 1)[1] for line in lines if ": error: " in line]
+    return errors[-1] if errors else None
+
+
+def start_failure(exc: Exception, death: tuple[str, int] | None, logs: Path) -> Exception:
+    """Why the main job could not start, with the dead child's own error line (issue 20: `[Errno 97]`
+    for SocketCAN without vcan0); exit 2 when the child's was (a config, a bus it cannot open)."""
+    if death is None:
+        return cli.JobFailed(f"{exc}; see {logs / 'seod.log'}" if "see " not in str(exc) else str(exc))
+    name, code = death
+    log_path = logs / f"{name}.log"
+    cause = child_error(log_path)
+    message = f"{name} exited with code {code}: {cause} (see {log_path})" if cause else str(exc)
+    return cli.UsageError(message) if code == cli.EXIT_USAGE else cli.JobFailed(message)
 
 
 def parser() -> argparse.ArgumentParser:
@@ -85,7 +133,9 @@ def parser() -> argparse.ArgumentParser:
     )
     cli.add_duration(p, "safety net for the whole drive (s; default 40)")
     p.set_defaults(duration_s=40.0)
-    p.add_argument("--seed", type=int, default=None, help="scenario seed for the plant (default: the scenario's)")
+    p.add_argument(
+        "--seed", type=cli.non_negative_int, default=None, help="scenario seed for the plant (default: the scenario's)"
+    )
     p.add_argument(
         "--world",
         choices=("sim", "highway-env"),
@@ -117,22 +167,46 @@ def run_main_job(args: argparse.Namespace) -> int:
         stale.unlink(missing_ok=True)
     config_arg = ["--config", str(args.config)]
     interrupted = False
-    plant_failed = False
+    failure: str | None = None
+    logs = args.out / "logs"
 
     def on_sigint(_signum: int, _frame: object) -> None:
         nonlocal interrupted
         interrupted = True
 
     previous = signal.signal(signal.SIGINT, on_sigint)
-    with Supervisor(log_dir=args.out / "logs") as group, tempfile.TemporaryDirectory() as tmp:
+    with Supervisor(log_dir=logs, withhold=[CREDENTIAL_ENV]) as group, tempfile.TemporaryDirectory() as tmp:
+
+        def child_failure(skip: tuple[str, ...] = ()) -> str | None:
+            """A child that died (seo-plant may end the drive with 0), by name and log."""
+            death = group.first_death(skip=skip, may_finish=["seo-plant"])
+            return (
+                None
+                if death is None
+                else f"{death[0]} exited with code {death[1]}; see {logs / (death[0] + '.log')}"
+            )
+
         try:
+            can_env: dict[str, dict[str, str]] = {"seod": {}, "plant": {}}
             if config.can.interface == "remote":
-                # The hub serves only this run: a fresh secret in the children's environment.
-                hub_address = parse_hub_url(config.can.channel)
-                os.environ[TOKEN_ENV] = hub_address.token or new_token()
-                hub_cmd = CanHub(hub_address.port, "seo-run", token=os.environ[TOKEN_ENV]).command()
-                hub = group.start("can-hub", [*hub_cmd, "--host", hub_address.host])
-                wait_for_port(hub_address.host, hub_address.port, proc=hub)
+                # Fresh keys every run; each role gets its own credential file, the edge gets none.
+                logs.mkdir(parents=True, exist_ok=True)
+                hub_dir = Path(tmp) / "can"
+                hub_dir.mkdir(mode=0o700)
+                hub = CanHub(
+                    config.can.channel,
+                    ("seod", "plant"),
+                    hub_dir,
+                    hub_dbcs(config),
+                    log_path=logs / "can-hub.log",
+                )
+                try:
+                    hub.start()
+                except HubError as exc:
+                    raise cli.JobFailed(f"{exc}; see {logs / 'can-hub.log'}") from None
+                assert hub.process is not None
+                group.adopt("can-hub", hub.process)
+                can_env = {role: hub.env(role) for role in can_env}
             if any(p.optimization == "offload" for p in config.optimizable):
                 listen = [a for e in edge_listen for a in ("--zenoh-listen", e)]
                 group.start("seo-edge", [bin_path("seo-edge"), *config_arg, *listen])
@@ -143,12 +217,12 @@ def run_main_job(args: argparse.Namespace) -> int:
                 "seod",
                 [bin_path("seod"), *config_arg, "--rrd", str(rrd), "--summary-json", str(summary), "--force",
                  "--duration-s", str(args.duration_s)],
-                env={"NOTIFY_SOCKET": notify_path, "WATCHDOG_USEC": "2000000"},
+                env={"NOTIFY_SOCKET": notify_path, "WATCHDOG_USEC": "2000000", **can_env["seod"]},
             )  # fmt: skip
             try:
-                wait_ready(notify, lambda: seod.poll() is None, timeout_s=60.0)
-            except (RuntimeError, TimeoutError) as exc:  # seod died or hung at start-up: its log says why
-                raise cli.JobFailed(f"{exc}; see {args.out / 'logs' / 'seod.log'}") from None
+                wait_ready(notify, child_failure, timeout_s=60.0)
+            except (RuntimeError, TimeoutError) as exc:  # a child died or seod hung at start-up: relay why
+                raise start_failure(exc, group.first_death(may_finish=["seo-plant"]), logs) from None
             notify.close()  # nothing reads it from now on; seod drops further messages
             plant_args = [
                 bin_path("seo-plant"),
@@ -162,29 +236,28 @@ def run_main_job(args: argparse.Namespace) -> int:
             plant_args += ["--world", args.world]
             endpoint = plant_endpoint(config)
             plant_args += ["--zenoh-listen", endpoint] if endpoint else ["--no-zenoh"]
-            plant = group.start("seo-plant", plant_args)
+            group.start("seo-plant", plant_args, env=can_env["plant"])
             names = ", ".join(name for name, _ in group.children)
-            print(f"seo-run: {names} running (logs in {args.out / 'logs'}); Ctrl-C stops them")
+            print(f"seo-run: {names} running (logs in {logs}); Ctrl-C stops them")
             while seod.poll() is None and not interrupted:
                 time.sleep(0.1)
-                if plant.poll() not in (None, 0):
-                    plant_failed = True  # the vehicle is gone: no point driving on stale radar
-                    print(
-                        f"seo-run: seo-plant exited with code {plant.returncode}; stopping seod",
-                        file=sys.stderr,
-                    )
+                failure = child_failure(skip=("seod",))  # seod's own end is the loop's condition
+                if failure is not None:  # the vehicle, its bus or its edge is gone: no point driving on
+                    print(f"seo-run: {failure}; stopping seod", file=sys.stderr)
                     break
-            if (interrupted or plant_failed) and seod.poll() is None:
+            if (interrupted or failure) and seod.poll() is None:
                 seod.send_signal(signal.SIGTERM)  # seod finishes its tick and writes the summary
                 with contextlib.suppress(subprocess.TimeoutExpired):
                     seod.wait(10)  # else the supervisor kills it
         finally:
             signal.signal(signal.SIGINT, previous)
     if not summary.exists():
-        raise cli.JobFailed(f"seod wrote no summary (exit code {seod.returncode}); see {args.out / 'logs'}")
+        raise cli.JobFailed(failure or f"seod wrote no summary (exit code {seod.returncode}); see {logs}")
     print(format_summary(json.loads(summary.read_text())))
     print(f"summary: {summary}\nRerun recording: {rrd}  (view: rerun {rrd})")
-    return 0 if seod.returncode == 0 and not plant_failed else 1
+    if failure is not None:
+        raise cli.JobFailed(failure)
+    return 0 if seod.returncode == 0 else 1
 
 
 if __name__ == "__main__":

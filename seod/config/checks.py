@@ -61,7 +61,6 @@ def check_network(config: Config, path: Path) -> None:
     from seod.endpoints import (
         EndpointError,
         check_endpoint,
-        parse_hub_url,
         parse_remote_endpoint,
         require_loopback,
     )
@@ -85,11 +84,12 @@ def check_network(config: Config, path: Path) -> None:
                 endpoint,
             ) from None
 
-    if config.can.interface == "remote":
+    if config.can.interface == "remote" and config.can.channel != "unix":  # where seo-run starts the hub
         try:
-            parse_hub_url(config.can.channel)
+            if require_loopback(config.can.channel).protocol != "tcp":
+                raise EndpointError("not tcp/")
         except EndpointError as exc:
-            raise ConfigError(path, "can.channel", "ws://127.0.0.1:PORT/ (a loopback IP literal)", str(exc)) from None
+            raise ConfigError(path, "can.channel", "unix or tcp/127.0.0.1:PORT (a loopback IP literal)", str(exc)) from None
     refs = [(f"pipelines[{i}]", p.driver_options) for i, p in enumerate(config.pipelines)]
     if config.ground_truth is not None:
         refs.append(("ground_truth", config.ground_truth.driver_options))
