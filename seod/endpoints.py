@@ -131,7 +131,11 @@ def check_endpoint(endpoint: str, remote: Collection[str] = ()) -> Locator:
 
 
 def _normal(locator: Locator) -> tuple[str, str, int]:
-    return locator.protocol, str(ipaddress.ip_address(locator.host)), locator.port
+    try:
+        host = str(ipaddress.ip_address(locator.host))
+    except ValueError:  # not an IP literal (`0`, a host name): it can match no opted-in endpoint
+        host = locator.host
+    return locator.protocol, host, locator.port
 
 
 @dataclass(frozen=True)
