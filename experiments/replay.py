@@ -105,7 +105,13 @@ def replay(recording: Path, out: Path, config: Config | Path | str) -> dict[str,
 
 def _check_world(reader: RecordingReader, config: Config) -> None:
     """A drive recorded in highway-env replays only with a config of its vehicle (ConfigError)."""
-    world = str(reader.meta().get("world", "sim"))
+    from seod_drivers.recording import RecordingError
+
+    try:
+        meta = reader.meta()
+    except RecordingError:  # missing or damaged: seo-replay names it (exit 3); the drive replays as sim
+        meta = {}
+    world = str(meta.get("world", "sim"))
     if world != "sim":
         from seod_sim.worlds import check_config
 

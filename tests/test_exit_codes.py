@@ -147,10 +147,22 @@ def test_usage_and_config_errors_exit_2(case: Case, tmp_path: Path) -> None:
 def test_a_bus_that_cannot_be_opened_exits_2_with_its_cause(tmp_path: Path) -> None:
     if Path("/sys/class/net/vcan0").exists():
         pytest.skip("this host has vcan0: seo-run --config config/vcan.yaml would run")
+    # config/vcan.yaml with gating instead of offloading: no seo-edge on the fixed port 7447, which
+    # another run on this machine may hold (the case is the CAN bus, not the edge).
+    import yaml
+
+    pipelines = yaml.safe_load((ROOT / "config" / "default.yaml").read_text())["pipelines"]
+    for p in pipelines:
+        if p.get("optimization") == "offload":
+            p["optimization"] = "gating"
+        if "model" in p:
+            p["model"] = str((ROOT / "config" / p["model"]).resolve())
+    site = tmp_path / "vcan_site.yaml"
+    site.write_text(yaml.safe_dump({"extends": "vcan.yaml", "pipelines": pipelines}))  # the shipped one
     done = check(
         Case(
             "run vcan without vcan0",
-            ["seo-run", "--config", str(ROOT / "config" / "vcan.yaml"), "--out", str(tmp_path / "o")],
+            ["seo-run", "--config", str(site), "--out", str(tmp_path / "o")],
             2,
             "[Errno 97]",
         ),
