@@ -190,9 +190,13 @@ def test_seo_run_hands_each_role_its_own_file_and_stops_when_the_hub_dies(tmp_pa
         os.kill(by_name["seod_drivers.can_hub"], signal.SIGKILL)
         _, err = proc.communicate(timeout=30)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
+        if proc.poll() is None:  # Ctrl-C: seo-run stops its children (a SIGKILL would orphan them)
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.communicate(timeout=30)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.communicate()
     assert proc.returncode == 1
     assert "can-hub exited with code -9" in err, err[-2000:]
 
@@ -361,3 +365,17 @@ def test_half_sent_handshakes_time_out_on_one_thread(tcp_hub: CanHub) -> None:
             assert s.recv(1) == b""  # closed by the hub
         s.close()
     assert time.monotonic() - start < HANDSHAKE_TIMEOUT_S + 3
+
+
+def test_the_hub_carries_can_fd_frames(hub: CanHub) -> None:
+    """The frame path is generic (issue 21 brings CAN FD with SecOC): 64 data bytes, FD and BRS flags."""
+    seod, plant = hub.bus("seod"), hub.bus("plant")
+    try:
+        payload = bytes(range(64))
+        plant.send(can.Message(arbitration_id=RADAR_OBJECT, data=payload, is_extended_id=False, is_fd=True,
+                               bitrate_switch=True))  # fmt: skip
+        got = seod.recv(2.0)
+    finally:
+        seod.shutdown()
+        plant.shutdown()
+    assert got is not None and got.is_fd and got.bitrate_switch and bytes(got.data) == payload and got.dlc == 64

@@ -56,6 +56,17 @@ def edge_endpoints(config: Config) -> list[str]:
     return [str(e) for e in endpoints] if isinstance(endpoints, list) else []
 
 
+def hub_dbcs(config: Config) -> list[Path] | Path | None:
+    """The DBCs the hub learns who sends what from: seod's, plus the ARS 408's when the radar is one."""
+    if any(p.driver == "ars408_radar" for p in config.pipelines):
+        from seod_drivers.ars408_codec import default_dbc
+
+        from seod import resources
+
+        return [config.can.dbc or resources.dbc(), Path(default_dbc())]
+    return config.can.dbc
+
+
 def ensure_dev_pki(config: Config) -> None:
     """A development PKI where the config points, on first use: the CA and the identities this run
     uses (the vehicle, its edge, the plant; no router)."""
@@ -67,6 +78,12 @@ def ensure_dev_pki(config: Config) -> None:
     issued = pki.ensure(directory, nodes)
     if issued:
         print(f"seo-run: development PKI in {directory}: issued {', '.join(issued)} (keys 0600)")
+    if config.can.secoc:  # SecOC pair keys beside it (seo-pki secoc)
+        from seod_drivers.secoc_keys import provision
+
+        created = provision(directory, config.can.dbc, config.can.secoc_keys)
+        if created:
+            print(f"seo-run: SecOC keys: created {', '.join(created)} (0600)")
 
 
 def wait_ready(sock: socket.socket, problem: Callable[[], str | None], timeout_s: float) -> None:
@@ -180,7 +197,7 @@ def run_main_job(args: argparse.Namespace) -> int:
                     config.can.channel,
                     ("seod", "plant"),
                     hub_dir,
-                    config.can.dbc,
+                    hub_dbcs(config),
                     log_path=logs / "can-hub.log",
                 )
                 try:

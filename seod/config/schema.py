@@ -199,6 +199,15 @@ class CanConfig:
         metadata=meta(doc="vcan0 / a virtual channel name / remote: unix or tcp/127.0.0.1:PORT (0: any) for the hub"),
     )
     dbc: Path | None = field(default=None, metadata=meta(doc="default: config/seod.dbc"))
+    secoc: bool = field(
+        default=False, metadata=meta(doc="authenticate the actuator command and the radar frames (SecOC on CAN FD)")
+    )
+    secoc_keys: Path | None = field(
+        default=None, metadata=meta(doc="SecOC pair keys (seo-pki secoc); default: the PKI directory's secoc/")
+    )
+    secoc_max_delay_ms: float = field(
+        default=100.0, metadata=meta(check=positive, doc="an authenticated frame older than this is refused as stale")
+    )
 
 
 @dataclass(frozen=True)
