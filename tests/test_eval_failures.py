@@ -74,11 +74,6 @@ def test_a_drive_that_fails_in_a_worker_stops_the_run_with_its_error(backend: st
     assert float(out.split("after=")[1].split(":")[0]) < 60
 
 
-class _Unpicklable(Exception):
-    def __init__(self, a: int, b: int) -> None:  # pickled as its message only: cannot be rebuilt
-        super().__init__(f"{a}/{b}")
-
-
 def test_an_exception_that_cannot_cross_a_process_boundary_still_stops_the_run() -> None:
     out = run_script("""
         class Unpicklable(Exception):
@@ -94,8 +89,20 @@ def test_an_exception_that_cannot_cross_a_process_boundary_still_stops_the_run()
         report(lambda: list(executors.process_map(2)(executors.Guarded(job, 10.0), list(range(20)))))
     """)
     assert out.startswith("failed usage=False type=Unpicklable"), out
-    with pytest.raises(TypeError):  # what multiprocessing would have had to do without Guarded
-        pickle.loads(pickle.dumps(_Unpicklable(1, 2)))
+    # What multiprocessing would have had to do without Guarded — checked in a fresh interpreter, since
+    # a library loaded earlier in this one (tblib, through distributed) may have made exceptions picklable.
+    check = (
+        "import pickle\n"
+        "class U(Exception):\n"
+        "    def __init__(self, a, b):\n"
+        "        super().__init__(f'{a}/{b}')\n"
+        "try:\n"
+        "    pickle.loads(pickle.dumps(U(1, 2)))\n"
+        "except TypeError:\n"
+        "    raise SystemExit(0)\n"
+        "raise SystemExit(1)\n"
+    )
+    assert subprocess.run([sys.executable, "-c", check], timeout=60).returncode == 0
 
 
 @pytest.mark.parametrize("backend", ["serial", "process"])

@@ -53,7 +53,10 @@ def test_main_job_across_processes(tmp_path: Path) -> None:
     check_summary(summary, out / "run.rrd", min_ticks=150)
     assert summary["collisions"] == 0
     assert summary["offloads"] > 0, "the camera and LiDAR offload to the real seo-edge"
-    assert summary["accepted_offloads"] + summary["fallbacks"] <= summary["offloads"]
+    # Every offload sent ends accepted or in a fallback; a fallback for a window whose request was never
+    # sent (no frame yet when the offload was due) is reported apart, as "not_sent".
+    not_sent = summary["fallback_reasons"].get("not_sent", 0)
+    assert summary["accepted_offloads"] + summary["fallbacks"] - not_sent <= summary["offloads"]
     assert summary["ticks"] == pytest.approx(4.0 / 0.02, rel=0.1), "the loop keeps τ = 20 ms in real time"
     for port in ports:  # every process seo-run started is gone: nothing listens on its ports
         with socket.socket() as s:

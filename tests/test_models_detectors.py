@@ -109,7 +109,7 @@ def test_models_are_small_opset_17_files() -> None:
 
 def test_runtime_modules_do_not_import_torch(tmp_path: Path) -> None:
     code = (
-        "import sys, seod.aggregate, seod.controller, seod.detectors, seod_sim.world, seod_experiments.closed_loop, seod_experiments.evaluation;"
+        "import sys, seod.aggregate, seod.controller, seod.detectors, seod_sim.world, seod_experiments.closed_loop, seod_experiments.runs, seod_experiments.grid;"
         "from seod.config import load_config; from seod.controller import make_controller;"
         "make_controller(load_config().controller);"
         "sys.exit('torch' in sys.modules)"
