@@ -50,16 +50,6 @@ CELL_OVERRIDES = (
 )
 
 
-def _non_negative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
-    return value
-
-
 def _protocol_parser() -> argparse.ArgumentParser:
     p = cli.parser(
         "seo-eval",
@@ -75,7 +65,7 @@ def _protocol_parser() -> argparse.ArgumentParser:
         "--runs", type=cli.positive_int, default=25, help="drives per cell, seeds S … S+N−1 (default 25)"
     )
     p.add_argument(
-        "--obstacles", type=_non_negative_int, nargs="+", default=list(OBSTACLES), help="obstacle counts"
+        "--obstacles", type=cli.non_negative_int, nargs="+", default=list(OBSTACLES), help="obstacle counts"
     )
     p.add_argument(
         "--methods", nargs="+", choices=TECHNIQUES, default=list(TECHNIQUES), help="Λ' optimizations"
@@ -91,7 +81,7 @@ def _protocol_parser() -> argparse.ArgumentParser:
         "--tau-ms", type=cli.positive_float, nargs="+", default=list(TAUS_MS), help="tick periods τ (ms)"
     )
     p.add_argument(
-        "--seed", type=_non_negative_int, default=0, help="first seed (>= 0); every cell runs the same seeds"
+        "--seed", type=cli.non_negative_int, default=0, help="first seed (>= 0); every cell runs the same seeds"
     )
     p.add_argument(
         "--backend", choices=("process", "dask", "serial"), default="process", help="where drives run"
@@ -161,7 +151,7 @@ def _sensor_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--runs", type=cli.positive_int, default=None, help="also average over this many filtered gating runs (default: none, the fixed window only)"
     )
-    p.add_argument("--seed", type=_non_negative_int, default=0, help="first seed (>= 0) of those runs")
+    p.add_argument("--seed", type=cli.non_negative_int, default=0, help="first seed (>= 0) of those runs")
     p.add_argument("--json", action="store_true", help="print strict JSON (default: a table)")
     _add_timeout(p)
     return p
