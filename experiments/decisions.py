@@ -184,5 +184,8 @@ class DecisionLogTelemetry:
     def event(self, tick: int, text: str, level: str = "WARN") -> None:
         pass
 
+    def slack(self, idle: bool) -> None:
+        pass
+
     def close(self) -> None:
         self.writer.close()

@@ -244,7 +244,10 @@ class Seod:
                 self.notifier.status(self.status_line())
             if realtime is not None:
                 realtime.in_slack(self.keeper.remaining)  # garbage collection only in slack time
-            if self.keeper.keep_time():
+            self.telemetry.slack(True)
+            overran = self.keeper.keep_time()
+            self.telemetry.slack(False)
+            if overran:
                 overruns = self.keeper.stats.overruns
                 self.telemetry.event(
                     self.stats.ticks, f"overrun at tick {self.stats.ticks} ({format_phases(self.phase_ms)} ms)"

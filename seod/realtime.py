@@ -4,6 +4,12 @@
   normally): Zenoh's, Rerun's, CAN's and the offload client's threads stay under the normal
   scheduler and off the loop's critical path. The unit grants LimitRTPRIO and CAP_SYS_NICE for this
   instead of CPUSchedulingPolicy=, which made every thread of the process FIFO.
+- The process's other threads (Zenoh's, Rerun's, CAN's, the telemetry writer) at SCHED_FIFO priority
+  `helper_priority`, below the loop's: any of them may hold the GIL when the loop thread wakes, and a
+  GIL holder that a CPU hog preempts stalls the loop for the hog's whole time slice (a priority
+  inversion on the GIL, measured as 4–13 overruns a minute beside two hogs). At a real-time priority
+  the holder runs on the other core at once and hands the GIL over within the switch interval.
+  Threads they start later run normally (SCHED_RESET_ON_FORK).
 - mlockall(MCL_CURRENT | MCL_FUTURE): no page fault on the loop's path (needs LimitMEMLOCK).
 - The garbage collector: a full collection and gc.freeze() before the first tick (models, table,
   drivers are then never scanned again), a second freeze after the warm-up ticks (the loop's own
@@ -26,6 +32,7 @@ import logging
 import os
 import resource
 import sys
+import threading
 from dataclasses import dataclass, field
 
 log = logging.getLogger(__name__)
@@ -38,6 +45,7 @@ class Realtime:
     """The settings; `apply()` from the loop thread once every other thread is started."""
 
     priority: int = 50
+    helper_priority: int = 1  # the process's other threads: above every normal thread, below the loop
     lock_memory: bool = True
     switch_interval_s: float = 0.001
     warmup_ticks: int = 50  # ticks before gc.freeze(): the first ones allocate what the loop keeps
@@ -47,9 +55,12 @@ class Realtime:
     _frozen: bool = False
     _previous_switch: float | None = None
     collections: int = 0
+    _helpers: list[int] = field(default_factory=list)
 
     def apply(self) -> dict[str, str]:
         self.report["sched_fifo"] = self._fifo()
+        if self.report["sched_fifo"].startswith("on"):
+            self.report["helper_threads"] = self._helpers_fifo()
         self.report["mlockall"] = self._mlock() if self.lock_memory else "off"
         self._previous_switch = sys.getswitchinterval()
         sys.setswitchinterval(self.switch_interval_s)
@@ -78,6 +89,26 @@ class Realtime:
         except OSError as exc:
             return f"failed: {exc.strerror}"
         return f"on, priority {self.priority}, loop thread only"
+
+    def _helpers_fifo(self) -> str:
+        """The process's other threads at SCHED_FIFO `helper_priority` (Linux: /proc/self/task)."""
+        own = threading.get_native_id()
+        try:
+            tids = [int(t) for t in os.listdir("/proc/self/task")]
+        except OSError:
+            return "unsupported (no /proc/self/task)"
+        policy = os.SCHED_FIFO | getattr(os, "SCHED_RESET_ON_FORK", 0)
+        raised = 0
+        for tid in tids:
+            if tid == own:
+                continue
+            try:
+                os.sched_setscheduler(tid, policy, os.sched_param(self.helper_priority))
+                raised += 1
+            except OSError:  # the thread ended meanwhile, or not permitted
+                continue
+            self._helpers.append(tid)
+        return f"{raised} at SCHED_FIFO priority {self.helper_priority}"
 
     @staticmethod
     def _mlock() -> str:
@@ -135,3 +166,7 @@ class Realtime:
         if self.report.get("sched_fifo", "").startswith("on"):
             with contextlib.suppress(OSError):
                 os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        for tid in self._helpers:
+            with contextlib.suppress(OSError):
+                os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+        self._helpers.clear()

@@ -80,6 +80,10 @@ class Telemetry(Protocol):
 
     def event(self, tick: int, text: str, level: str = "WARN") -> None: ...
 
+    def slack(self, idle: bool) -> None:
+        """The loop is sleeping (`idle`) or working: background writers do their work in its slack time."""
+        ...
+
     def close(self) -> None: ...
 
 
@@ -90,6 +94,9 @@ class NullTelemetry:
         pass
 
     def event(self, tick: int, text: str, level: str = "WARN") -> None:
+        pass
+
+    def slack(self, idle: bool) -> None:
         pass
 
     def close(self) -> None:

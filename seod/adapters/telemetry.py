@@ -196,6 +196,13 @@ class RerunTelemetry:
         self._queue: queue.Queue[tuple[Any, ...] | None] | None = None
         self._writer: threading.Thread | None = None
         self._closed = False
+        # Set while the loop sleeps (`slack`): the writer takes a record only then, or after
+        # `max_hold_s` at most, so it never contends for the GIL with a working loop thread and a loop
+        # that is always busy still gets its recording. Set by default: a caller that never reports
+        # its slack (replay, tests) is not slowed down.
+        self._loop_idle = threading.Event()
+        self._loop_idle.set()
+        self.max_hold_s = 0.05
         if threaded:
             self._queue = queue.Queue(maxsize=max(1, queue_ticks))
             self._writer = threading.Thread(target=self._write_loop, name="seod-telemetry", daemon=True)
@@ -216,6 +223,12 @@ class RerunTelemetry:
             self._write_event(tick, text, level)
             return
         self._put(("event", tick, text, level))
+
+    def slack(self, idle: bool) -> None:
+        if idle:
+            self._loop_idle.set()
+        else:
+            self._loop_idle.clear()
 
     def _put(self, item: tuple[Any, ...]) -> None:
         if self._closed or self.error is not None:
@@ -244,6 +257,7 @@ class RerunTelemetry:
             item = q.get()
             if item is None:
                 return
+            self._loop_idle.wait(self.max_hold_s)
             try:
                 if item[0] == "tick":
                     self._write_tick(item[1], item[2], item[3])
