@@ -52,8 +52,9 @@ def read_decisions(path: Path) -> tuple[dict[str, Any], list[dict[str, Any]]]:
 # --- what "the same decisions" means on another CPU (issue 20) -------------------------------------------
 #
 # Discrete fields — the tick, window, window tick, δmax in ticks, new_window, stale, Ψ's intervention,
-# every model's decision (compute, gate, offload_start, accept, fallback, …) and every string or count —
-# compare exactly: in an open-loop replay they depend only on the recorded radar (decoded from integer CAN
+# every model's decision (compute, gate, offload_start, accept, fallback, …), how each offload concluded
+# (offload_outcomes: accepted / rejected / fallback) and why it fell back (fallback_reasons: timeout,
+# late, edge_full, … of seod.offload.policy.FallbackReason), and every string or count — compare exactly: in an open-loop replay they depend only on the recorded radar (decoded from integer CAN
 # signals), the table T and the seeded virtual edge, never on a neural network's output.
 #
 # Continuous fields compare within a tolerance derived from the arithmetic that makes them:

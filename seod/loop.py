@@ -124,6 +124,8 @@ class SeoLoop:
         self._t0 = clock.now()
         self._was_stale = False
         self._offloaded: dict[str, tuple[float, float]] = {}  # name → (frame stamp, send time)
+        self._outcomes: dict[str, str] = {}  # this tick's offload outcomes and fallback reasons (TickRecord)
+        self._reasons: dict[str, str] = {}
         self._window = DueOutputs()
         self._offload_models = {m.name for m in self.scheduler.models if m.optimization == "offload"}
         self.phases = PhaseTimer()  # laps of each tick (seod.tick.run_tick, optimize_update, the daemon)
@@ -293,6 +295,7 @@ class SeoLoop:
         inference_ms: dict[str, float] = {}
         offload_ms: dict[str, float] = {}
         done: dict[str, Decision] = {}  # what actually happened (a bad edge reply becomes a fallback)
+        self._outcomes, self._reasons = {}, {}
         for name, decision in plan.decisions.items():
             if decision in _CONCLUDING and self._window.conclude(name) and name in self._offload_models:
                 self.counters.offload_opportunities += 1  # (a window cut short by the end is not one)
@@ -322,6 +325,8 @@ class SeoLoop:
             energy_baseline_j={n: a.baseline_j for n, a in self.ledger.accounts.items()},
             inference_ms=inference_ms,
             offload_ms=offload_ms,
+            offload_outcomes=self._outcomes,
+            fallback_reasons=self._reasons,
         )
         phases.lap("schedule")
         return plan, record
@@ -354,12 +359,15 @@ class SeoLoop:
                 offload_ms[name] = (now - sent) * 1000.0  # send → accepted, on tick resolution
                 self.counters.accepted_offloads += 1
                 self._delivered(name, plan)
+                self._outcomes[name] = "accepted"
                 return decision
-            decision = Decision.FALLBACK  # the reply did not fit Θ: run locally after all
+            decision, self._outcomes[name] = Decision.FALLBACK, "rejected"  # did not fit Θ: run locally
         elif decision is Decision.FALLBACK:
             assert self.offload is not None
             self._offloaded.pop(name, None)
-            self.counters.fallback_reasons[self.offload.fallback(name)] += 1
+            reason = self._reasons[name] = str(self.offload.fallback(name))
+            self._outcomes[name] = "fallback"
+            self.counters.fallback_reasons[reason] += 1
         frame = self._frames.get(name)
         if frame is None:  # the sensor has delivered nothing yet: charged as planned (conservative)
             self.counters.missing_frames[name] += 1

@@ -51,6 +51,11 @@ class TickRecord:
     offload_ms: dict[str, float] = field(default_factory=dict)
     tick_ms: float = 0.0
     lag_ms: float = 0.0
+    # How each offload concluded on this tick (discrete: a replay compares them exactly): "accepted" (the
+    # reply was used), "rejected" (a reply in time whose outputs Θ refused: run locally) or "fallback"
+    # (no usable reply), and for "fallback" why (seod.offload.policy.FallbackReason's value).
+    offload_outcomes: dict[str, str] = field(default_factory=dict)
+    fallback_reasons: dict[str, str] = field(default_factory=dict)
 
     # Fields that depend on wall time: a replay comparison ignores them (like openpilot's process replay).
     TIMING_FIELDS = ("tick_ms", "lag_ms", "inference_ms", "offload_ms", "time_s")

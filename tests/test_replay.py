@@ -28,6 +28,7 @@ from seod_tools import replay as replay_cli
 
 from seod import controller as controller_module
 from seod.inference import OnnxRunner
+from seod.offload.policy import FallbackReason
 from seod.scheduler import Decision
 
 DATA = Path(__file__).resolve().parent / "data"
@@ -188,6 +189,9 @@ def test_continuous_fields_a_few_ulps_off_are_identical(seed: int) -> None:
 
 
 DECISIONS = [d.value for d in Decision]
+OUTCOMES = ["accepted", "rejected", "fallback"]  # TickRecord.offload_outcomes' values
+REASONS = [r.value for r in FallbackReason]
+MODELS = sorted(REFERENCE_ROWS[0]["decisions"])
 
 
 @settings(max_examples=200, deadline=None)
@@ -206,6 +210,8 @@ def test_a_changed_discrete_field_is_always_a_difference(data: st.DataObject) ->
                 "stale",
                 "intervened",
                 "tick",
+                "offload_outcomes",
+                "fallback_reasons",
             ]
         )
     )
@@ -214,6 +220,16 @@ def test_a_changed_discrete_field_is_always_a_difference(data: st.DataObject) ->
         old = row["decisions"][model]
         row["decisions"][model] = data.draw(st.sampled_from([d for d in DECISIONS if d != old]))
         key = f"decisions.{model}"
+    elif field in ("offload_outcomes", "fallback_reasons"):  # changed, added where there was none, or gone
+        model = data.draw(st.sampled_from(MODELS))
+        old = row[field].get(model)
+        values = OUTCOMES if field == "offload_outcomes" else REASONS
+        new = data.draw(st.sampled_from([v for v in [*values, None] if v != old]))
+        if new is None:
+            del row[field][model]
+        else:
+            row[field][model] = new
+        key = f"{field}.{model}"
     elif isinstance(row[field], bool):
         row[field] = not row[field]
         key = field
@@ -297,3 +313,45 @@ def test_a_control_output_off_by_more_than_its_tolerance_is_a_difference(field: 
     assert [d.key for d in compare([off], [row])] == [field]
     within = row | {field: row[field] + CONTROL_TOLERANCE.abs / 2}
     assert list(compare([within], [row])) == []
+
+
+def test_the_reference_logs_every_offload_outcome() -> None:
+    """An accepted offload is logged as such on its accept tick, and the reference drive has some."""
+    accepted = [r for r in REFERENCE_ROWS if "accept_offload" in r["decisions"].values()]
+    assert accepted
+    for row in REFERENCE_ROWS:
+        for model, decision in row["decisions"].items():
+            is_accepted = row["offload_outcomes"].get(model) == "accepted"
+            assert is_accepted == (decision == "accept_offload"), row["tick"]
+        assert row["fallback_reasons"] == {}  # the seeded virtual edge answers every request in time
+
+
+def test_an_edge_that_never_answers_replays_to_logged_fallback_reasons(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The camera's edge stays silent (the query times out): each camera fallback is logged with its
+    outcome and reason, and --ref reports them as differences from the reference."""
+    from seod_experiments.virtual_edge import VirtualEdge
+
+    edge = VirtualEdge._edge
+
+    def silent_camera(self: VirtualEdge, request: Any) -> Any:
+        return [] if request.name == "camera" else edge(self, request)
+
+    out = tmp_path / "d.jsonl"
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(VirtualEdge, "_edge", silent_camera)
+        assert replay_cli.main([str(DRIVE), "--out", str(out), "--ref", str(REFERENCE)]) == 1
+    printed = capsys.readouterr().out
+    assert "DIFF tick" in printed
+    _, rows = read_decisions(out)
+    fallbacks = [r for r in rows if r["decisions"].get("camera") == "fallback"]
+    assert fallbacks
+    for row in fallbacks:
+        assert row["offload_outcomes"]["camera"] == "fallback"
+        assert row["fallback_reasons"]["camera"] == FallbackReason.TIMEOUT.value
+    assert all("camera" not in r["fallback_reasons"] for r in rows if r not in fallbacks)
+    assert "differences" not in printed  # (on stderr)
+    keys = {(d.tick, d.key) for d in compare(rows, REFERENCE_ROWS)}
+    for row in fallbacks:
+        assert {(row["tick"], "fallback_reasons.camera"), (row["tick"], "offload_outcomes.camera")} <= keys
