@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: lock run test lint typecheck pytest bench models luts replay-ref screenshot wheel-check clean fuzz
+.PHONY: lock run test lint typecheck pytest bench models luts replay-ref screenshot wheel-check clean fuzz docs docs-results
 
 UV := $(BIN)/uv
 LOCK := lock/requirements.txt
@@ -70,6 +70,23 @@ replay-ref: $(STAMP)
 	rm -rf tests/data/drive
 	$(BIN)/seo-record --scenario tests/data/short_drive.yaml --out tests/data/drive --seed 5
 	$(BIN)/seo-replay tests/data/drive --out tests/data/drive.decisions.jsonl --force
+
+# Every table of figures in the README, written from the committed result files (issue 20): each generator
+# replaces its marked block (<!-- NAME --> … <!-- /NAME -->) and names the file, command and date; the fleet
+# picture is drawn from the sweep's rows. tests/test_docs.py checks that this leaves README.md unchanged.
+DOCS_README ?= README.md
+FLEET_PNG ?= docs/fleet_capacity.png
+docs: $(STAMP)
+	$(BIN)/python -m seod_experiments.worlds_table results/sim/results.json results/highway-env/results.json --readme $(DOCS_README)
+	$(BIN)/python bench/can_auth.py --readme $(DOCS_README) --from bench/results/can_auth.json
+	$(BIN)/python bench/results/runtime_cost_readme.py --readme $(DOCS_README) > /dev/null
+	$(BIN)/python -m seod_tools.readme_tables --readme $(DOCS_README) --png $(FLEET_PNG)
+
+# Re-make the deterministic result files behind `make docs` (virtual time, seeded: ~1 min each on 2
+# cores), each stored with its command and date; then `make docs`. tests/test_docs.py re-runs part of each.
+docs-results: $(STAMP)
+	$(BIN)/python -m seod_tools.readme_tables record --out bench/results/fleet_sweep.json -- $(BIN)/seo-eval fleet --vehicles 1 8 64 256 --edges 1 4 --duration-s 10 --drives 8 --seed 0 --json
+	$(BIN)/python -m seod_tools.readme_tables record --out bench/results/sensor_gating.json -- $(BIN)/seo-eval sensor-gating --window 4 --tau-ms 20 --runs 5 --seed 0 --json
 
 # The README's picture of the Rerun viewer: an in-process drive (straight_2), rendered headless in
 # Debian's chromium (apt-get install chromium) — see tools/viewer_screenshot.py.

@@ -249,8 +249,11 @@ def render() -> str:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--check", action="store_true")
+    parser.add_argument(
+        "--readme", type=Path, default=ROOT / "README.md", help="the README (default: the checkout's)"
+    )
     args = parser.parse_args()
-    readme = ROOT / "README.md"
+    readme = args.readme
     text = readme.read_text(encoding="utf-8")
     if BEGIN not in text or END not in text:
         print(f"README.md has no {BEGIN} … {END} markers", file=sys.stderr)
