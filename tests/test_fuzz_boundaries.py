@@ -157,3 +157,35 @@ def test_a_hang_is_the_input_s_own_time_not_the_time_it_waited_for_a_cpu() -> No
     finally:
         boundaries.HANG_S = old
     assert counts == {"HANG": 2}  # blocked past HANG_S of its own (not waiting for a CPU): a hang
+
+
+def test_the_edge_s_wait_for_a_cpu_is_measured_not_guessed() -> None:
+    """offload_edge excuses a slow reply by the time the edge's (or the fuzzer's) threads waited for a
+    CPU: a process kept off the CPU (SIGSTOP is not a wait; two busy threads on one pinned CPU are) shows
+    that wait; an idle one shows none."""
+    import subprocess
+    import sys
+    import time
+
+    from fuzz import boundaries
+
+    idle = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    busy = subprocess.Popen(
+        [sys.executable, "-c", "import os, threading\nos.sched_setaffinity(0, {min(os.sched_getaffinity(0))})\n"
+         "def spin():\n    while True: pass\nthreading.Thread(target=spin, daemon=True).start()\nspin()"]
+    )  # fmt: skip
+    try:
+        time.sleep(1.5)  # past their start-up (imports: CPU they may wait for on a loaded machine)
+        t0 = time.monotonic()
+        watched = [boundaries.Starvation(p.pid, period_s=0.05) for p in (idle, busy)]
+        time.sleep(1.0)
+        for w in watched:
+            w.sample()
+            w.close()
+        idle_wait, busy_wait = (w.during(t0) for w in watched)
+    finally:
+        for p in (idle, busy):
+            p.kill()
+            p.wait()
+    assert idle_wait < 0.05
+    assert busy_wait > 0.2  # two spinning threads on one CPU: each waits about half the time

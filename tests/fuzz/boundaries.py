@@ -17,10 +17,13 @@ through RecordingReader), config (vehicle/platform/sensor YAML through load_conf
 
 from __future__ import annotations
 
+import contextlib
 import copy
+import functools
 import io
 import json
 import math
+import os
 import random
 import shutil
 import signal
@@ -118,6 +121,50 @@ class _HangTimer:
         if own >= HANG_S * 0.98 or wall >= self.STARVED_MAX_S:
             raise Hang()
         signal.setitimer(signal.ITIMER_REAL, max(0.05, HANG_S - own))
+
+
+class Starvation:
+    """How long the threads of process `pid` waited for a CPU (runnable, not running), sampled every
+    `period_s` from /proc/PID/task/*/schedstat by a daemon thread: for another process's part in a
+    reply's latency (the edge's, at nice 19 beside other work), which _HangTimer cannot see."""
+
+    def __init__(self, pid: int, period_s: float = 0.25) -> None:
+        self.pid, self.period_s = pid, period_s
+        self.samples: list[tuple[float, dict[str, float]]] = []
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self.sample()
+        self._thread = threading.Thread(target=self._run, name=f"starvation-{pid}", daemon=True)
+        self._thread.start()
+
+    def _waits(self) -> dict[str, float]:
+        waits = {}
+        for task in Path(f"/proc/{self.pid}/task").glob("*"):
+            with contextlib.suppress(OSError, ValueError, IndexError):  # the thread ended: it waits no more
+                waits[task.name] = int((task / "schedstat").read_text().split()[1]) / 1e9
+        return waits
+
+    def sample(self) -> None:
+        entry = (time.monotonic(), self._waits())
+        with self._lock:
+            self.samples.append(entry)
+            del self.samples[: -int(4 * _HangTimer.STARVED_MAX_S / self.period_s)]  # enough for any reply
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.period_s):
+            self.sample()
+
+    def during(self, t0: float) -> float:
+        """The longest wait of one thread since the last sample at or before t0, up to the newest (so the
+        wait counted may start up to period_s before t0 and end up to period_s before now)."""
+        with self._lock:
+            before = [w for t, w in self.samples if t <= t0] or [self.samples[0][1]]
+            first, last = before[-1], self.samples[-1][1]
+        return max((last[k] - first.get(k, 0.0) for k in last), default=0.0)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2 * self.period_s)
 
 
 def mutate_bytes(rng: random.Random, data: bytes, rounds: int | None = None) -> bytes:
@@ -670,46 +717,61 @@ class OffloadEdge(Boundary):
         counts: Counter[str] = Counter()
         lock = threading.Lock()
         slots = threading.BoundedSemaphore(self.in_flight)
+        wall_max = _HangTimer.STARVED_MAX_S  # Zenoh's timeout: past it, a hang whatever the scheduler did
         queriers = {
-            m: self.session.declare_querier(offload_key("seo", "fz", m), timeout=HANG_S) for m in self.feeds
+            m: self.session.declare_querier(offload_key("seo", "fz", m), timeout=wall_max) for m in self.feeds
         }
+        starved = [Starvation(self.edge.pid or 0), Starvation(os.getpid())]
 
-        def on_reply(reply: Any) -> None:
-            with lock:
-                if reply.ok is not None:
-                    counts["ok"] += 1
-                    return
+        def on_reply(sent: float, reply: Any) -> None:
+            if reply.ok is not None:
+                outcome = "ok"
+            else:
                 try:
-                    counts["error:" + str(json.loads(reply.err.payload.to_bytes())["error"])] += 1
+                    outcome = "error:" + str(json.loads(reply.err.payload.to_bytes())["error"])
                 except (ValueError, KeyError, TypeError):
-                    counts["HANG"] += 1  # Zenoh's own timeout: the edge never answered
+                    outcome = "HANG"  # Zenoh's own timeout: the edge never answered
+            if outcome != "HANG" and (latency := time.monotonic() - sent) >= HANG_S:
+                # 32 in flight at nice 19: a reply may wait seconds while the edge (or this process) waits
+                # for a CPU. A hang is HANG_S of latency beyond the longest such wait.
+                outcome = (
+                    "HANG"
+                    if latency - max(s.during(sent) for s in starved) >= HANG_S
+                    else outcome + ":starved"
+                )
+            with lock:
+                counts[outcome] += 1
 
-        for i in range(n):
-            if i % 500 == 0:  # with nothing in flight (the edge's EDF queue may refuse a full queue)
-                held = sum(slots.acquire(timeout=3 * HANG_S) for _ in range(self.in_flight))
-                self._valid(codec, offload_key)
-                for _ in range(held):
-                    slots.release()
-            model, attachment, payload = self.generate(rng)
-            if not slots.acquire(timeout=3 * HANG_S):
-                counts["HANG"] += 1
-                continue
-            kwargs: dict[str, Any] = {"payload": payload}
-            if attachment is not None:
-                kwargs["attachment"] = attachment
-            querier = queriers[model]  # with source info: the edge matches the sender to its certificate
-            querier.get(
-                zenoh.handlers.Callback(on_reply, slots.release),
-                source_info=zenoh.SourceInfo(querier.id, i),
-                **kwargs,
-            )
-            if progress is not None and i % 1000 == 0:
-                progress(i)
-        for _ in range(self.in_flight):
-            slots.acquire(timeout=3 * HANG_S)
-        self._valid(codec, offload_key)
-        for querier in queriers.values():
-            querier.undeclare()
+        try:
+            for i in range(n):
+                if i % 500 == 0:  # with nothing in flight (the edge's EDF queue may refuse a full queue)
+                    held = sum(slots.acquire(timeout=2 * wall_max) for _ in range(self.in_flight))
+                    self._valid(codec, offload_key)
+                    for _ in range(held):
+                        slots.release()
+                model, attachment, payload = self.generate(rng)
+                if not slots.acquire(timeout=2 * wall_max):  # every slot's reply (or timeout) never came
+                    counts["HANG"] += 1
+                    continue
+                kwargs: dict[str, Any] = {"payload": payload}
+                if attachment is not None:
+                    kwargs["attachment"] = attachment
+                querier = queriers[model]  # with source info: the edge matches the sender to its certificate
+                querier.get(
+                    zenoh.handlers.Callback(functools.partial(on_reply, time.monotonic()), slots.release),
+                    source_info=zenoh.SourceInfo(querier.id, i),
+                    **kwargs,
+                )
+                if progress is not None and i % 1000 == 0:
+                    progress(i)
+            for _ in range(self.in_flight):
+                slots.acquire(timeout=2 * wall_max)
+            self._valid(codec, offload_key)
+        finally:
+            for s in starved:
+                s.close()
+            for querier in queriers.values():
+                querier.undeclare()
         return counts, {}
 
     def _valid(self, codec: Any, offload_key: Any) -> None:
@@ -718,8 +780,9 @@ class OffloadEdge(Boundary):
 
         key = offload_key("seo", "fz", "camera")
         replies = get_as_self(
-            self.session, key, payload=message.payload, attachment=message.attachment, timeout=HANG_S
-        )
+            self.session, key, payload=message.payload, attachment=message.attachment,
+            timeout=_HangTimer.STARVED_MAX_S,
+        )  # fmt: skip
         self.valid_sent += 1
         if replies and replies[0].ok is not None:
             self.valid_ok += 1
