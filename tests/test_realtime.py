@@ -56,3 +56,35 @@ def test_young_garbage_is_collected_in_slack_time_only() -> None:
         assert realtime.collections == 2
     finally:
         realtime.restore()
+
+
+def test_threads_already_running_are_raised_below_the_loop_and_given_back() -> None:
+    """Every other thread that may hold the GIL runs at the helper priority, so a CPU hog cannot keep
+    a GIL holder off the CPU while the loop thread waits for it (a priority inversion on the GIL)."""
+    started, stop = threading.Event(), threading.Event()
+    tid: list[int] = []
+
+    def helper() -> None:
+        tid.append(threading.get_native_id())
+        started.set()
+        stop.wait(10.0)
+
+    thread = threading.Thread(target=helper, daemon=True)
+    thread.start()
+    started.wait(5.0)
+    realtime = Realtime(lock_memory=False, helper_priority=3)
+    report = realtime.apply()
+    try:
+        if not report["sched_fifo"].startswith("on"):
+            assert "helper_threads" not in report  # nothing raised where the loop could not be
+            return
+        assert _policy(tid[0]) == os.SCHED_FIFO
+        assert os.sched_getparam(tid[0]).sched_priority == 3 < realtime.priority
+        assert report["helper_threads"].endswith("at SCHED_FIFO priority 3")
+    finally:
+        realtime.restore()
+        try:
+            assert _policy() == os.SCHED_OTHER and _policy(tid[0]) == os.SCHED_OTHER
+        finally:
+            stop.set()
+            thread.join(5.0)

@@ -117,3 +117,29 @@ def test_the_loop_hands_over_a_copy_of_the_image(tmp_path: Path) -> None:
     telemetry.close()
     blobs = read_components(rrd, "camera/image", "Image:buffer")
     assert set(np.asarray(blobs[1][0], dtype=np.uint8).ravel().tolist()) == {0}
+
+
+def _wait_written(telemetry: RerunTelemetry, n: int, timeout_s: float = 10.0) -> float:
+    start = time.perf_counter()
+    while telemetry.written < n and time.perf_counter() - start < timeout_s:
+        time.sleep(0.005)
+    return time.perf_counter() - start
+
+
+def test_the_writer_works_in_the_loops_slack_time_and_never_starves(tmp_path: Path) -> None:
+    telemetry = RerunTelemetry(tmp_path / "run.rrd", recording_id="slack")
+    try:
+        telemetry.max_hold_s = 30.0
+        telemetry.slack(False)  # the loop is working: the record waits
+        telemetry.log_tick(_record(0))
+        time.sleep(0.3)
+        assert telemetry.written == 0
+        telemetry.slack(True)  # the loop sleeps: the writer takes it now
+        assert _wait_written(telemetry, 1) < 5.0 and telemetry.written == 1
+        telemetry.max_hold_s = 0.05
+        telemetry.slack(False)  # a loop that never sleeps still gets its recording, late
+        telemetry.log_tick(_record(1))
+        assert _wait_written(telemetry, 2) < 5.0 and telemetry.written == 2
+    finally:
+        telemetry.close()
+    assert sorted(read_scalars(tmp_path / "run.rrd", "seo/window_tick")) == [0, 1]

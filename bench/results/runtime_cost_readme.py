@@ -124,8 +124,8 @@ def realtime_section(r: dict[str, Any] | None) -> list[str]:
     floor = r.get("floor_fifo") or {}
     lines = [
         "**Overruns** (`SEO_BENCH_DURATION_S=60 .venv/bin/python bench/realtime.py --load 2 --runs 3 --json-out "
-        f"bench/results/realtime.json`; **the machine was shared by 8 helpers' work besides the 2 hogs**, load "
-        f"average {r.get('load_average_1min_end')} at the end): with the real-time settings, overruns per run "
+        f"bench/results/realtime.json`; load average {r.get('load_average_1min_end')} at the end, the 2 hogs and "
+        f"the drive's own processes{'' if r.get('load_average_1min_end', 99) < 5 else ' and other work on the machine'}): with the real-time settings, overruns per run "
         f"{r['overruns_per_run']} (ticks {[x['ticks'] for x in runs]}), jitter p99 "
         f"{[x['jitter_p99_ms'] for x in runs]} ms, work per tick p99 {[x['tick_work_p99_ms'] for x in runs]} ms. "
         f"The machine's floor in the same run, a bare SCHED_FIFO Ratekeeper loop with no work for 20 s under "
@@ -232,9 +232,10 @@ def render() -> str:
         "",
         "What seod's own work costs, where it goes, and what it is worth in energy (issue 22). Each figure "
         "below is written by `bench/results/runtime_cost_readme.py` from the result file named with it, made by "
-        "the command given; the machine is the shared 2-core development VM, and on 2026-12-18 it was "
-        "shared by eight engineers' work while these ran, so wall-clock figures are inflated — each bench "
-        "gives the thread's CPU time beside them and a baseline measured in the same run.",
+        "the command given; the machine is the shared 2-core development VM, often shared with other "
+        "engineers' work while these ran (each result gives the load average it saw), so wall-clock figures "
+        "can be inflated — each bench gives the thread's CPU time beside them and a baseline measured in "
+        "the same run.",
         "",
         *probe_section(probe, _load("lut_probe_timing.json")),
         *online_section(probe),
