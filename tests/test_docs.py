@@ -12,6 +12,9 @@ utilisation: a float64 sum of service times; fairness and acceptance: a few oper
 within 2⁻³⁰ relative, seod_experiments.decisions.ENERGY_TOLERANCE, whose derivation covers them all. Both
 depend on drives recorded closed-loop with the float32 networks: a Δmax at a table cell's edge could flip
 on another CPU, which this test would report as the difference it is.
+
+The one table typed by hand on purpose, the replay tolerances (each with its derivation), is checked
+against the tolerances the comparison uses.
 """
 
 from __future__ import annotations
@@ -119,3 +122,37 @@ def test_the_sensor_gating_table_replays_to_its_result_file() -> None:
     for a, b in zip(got, rows, strict=True):
         assert _same(a | {"gain_avg": None}, b | {"gain_avg": None}) == [], a["sensor"]
         assert (b["gain_avg"] is None) == (args.runs is None)
+
+
+def _powers_of_two(text: str) -> list[float]:
+    """2⁻¹³, 2⁻³⁶ … in a README cell, as numbers."""
+    import re
+
+    digits = str.maketrans("⁰¹²³⁴⁵⁶⁷⁸⁹⁻", "0123456789-")
+    return [2.0 ** int(e.translate(digits)) for e in re.findall(r"2([⁻⁰¹²³⁴⁵⁶⁷⁸⁹]+)", text)]
+
+
+def test_the_replay_tolerance_table_is_the_code_s() -> None:
+    """The README's table of replay tolerances (typed with its derivation) names every continuous field of
+    seod_experiments.decisions and the tolerance the comparison really uses."""
+    from seod_experiments.decisions import CONTINUOUS, CONTROL_TOLERANCE, EPS64
+
+    text = (ROOT / "README.md").read_text()
+    table = text.split("| fields | made by | tolerance |", 1)[1].split("\n\n", 1)[0]
+    rows = [line.split(" | ") for line in table.splitlines()[2:]]
+    fields = {f.strip("`| ") for row in rows for f in row[0].split(", ")}
+    assert fields == set(CONTINUOUS)
+    for row in rows:
+        names, stated = [f.strip("`| ") for f in row[0].split(", ")], row[2]
+        tolerance = CONTINUOUS[names[0]]
+        assert all(CONTINUOUS[n] == tolerance for n in names)
+        if "× the control tolerance" in stated:
+            factor = float(stated.split("×")[0])
+            assert tolerance.abs == pytest.approx(factor * CONTROL_TOLERANCE.abs, rel=0.01)
+            continue
+        (power, *_) = _powers_of_two(stated)
+        if "relative" in stated and "absolute" not in stated:
+            assert (tolerance.abs, tolerance.rel) == (0.0, power)
+        else:
+            assert tolerance.abs == power
+            assert tolerance.rel == (64 * EPS64 if "64·ε64 relative" in stated else 0.0)
