@@ -156,3 +156,16 @@ def test_the_replay_tolerance_table_is_the_code_s() -> None:
         else:
             assert tolerance.abs == power
             assert tolerance.rel == (64 * EPS64 if "64·ε64 relative" in stated else 0.0)
+
+
+def test_record_keeps_a_command_s_json_with_its_command_line_and_date(tmp_path: Path) -> None:
+    import sys
+
+    out = tmp_path / "r.json"
+    code = "import json; print('progress'); print(json.dumps([{'a': 1}]))"
+    assert readme_tables.main(["record", "--out", str(out), "--", sys.executable, "-c", code]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["output"] == [{"a": 1}] and doc["command"].startswith(Path(sys.executable).name + " -c ")
+    assert len(doc["date"]) == 10
+    assert readme_tables.main(["record", "--out", str(out), "--", sys.executable, "-c", "exit(3)"]) == 1
+    assert readme_tables.main(["record", "--out", str(out), "--", sys.executable, "-c", "print('x')"]) == 1

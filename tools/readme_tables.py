@@ -223,7 +223,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         command = ns.command[1:] if ns.command[:1] == ["--"] else ns.command
         if not command:
             p.error("no command given (after --)")
-        record(ns.out, command)
+        try:
+            record(ns.out, command)
+        except subprocess.CalledProcessError as exc:  # the command's own error, then its exit status
+            print(f"readme_tables record: {shlex.join(command)} failed:\n{exc.stderr}", file=sys.stderr)
+            return cli.EXIT_FAILED
+        except (ValueError, IndexError) as exc:  # nothing, or not JSON, on its last line
+            print(f"readme_tables record: {shlex.join(command)} printed no JSON: {exc}", file=sys.stderr)
+            return cli.EXIT_FAILED
         print(f"wrote {ns.out}")
         return cli.EXIT_OK
     p = argparse.ArgumentParser(
