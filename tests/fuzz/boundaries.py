@@ -575,17 +575,21 @@ class ZenohFrames(Boundary):
         counts: Counter[str] = Counter()
         examples: dict[str, str] = {}
         done = 0
+        starved = Starvation(os.getpid())  # Zenoh's threads deliver: at nice 19 they may wait for a CPU
         while done < n:
             batch = [self.generate(rng) for _ in range(min(self.batch, n - done))]
             received, bad = self.source.received, self.source.errors.counts["bad_payload"]
             for payload in batch:
                 self.publisher.put(payload)
-            deadline = time.monotonic() + HANG_S
+            sent = time.monotonic()
             frames: list[Any] = []
             while True:
                 frames += self.source.read()
                 arrived = (self.source.received - received) + (self.source.errors.counts["bad_payload"] - bad)
-                if arrived >= len(batch) or time.monotonic() > deadline:
+                waited = time.monotonic() - sent
+                if arrived >= len(batch) or waited > _HangTimer.STARVED_MAX_S:
+                    break
+                if waited > HANG_S and waited - starved.during(sent) > HANG_S:  # HANG_S of its own time
                     break
                 time.sleep(0.0005)
             counts["rejected"] += self.source.errors.counts["bad_payload"] - bad
@@ -597,6 +601,7 @@ class ZenohFrames(Boundary):
             done += len(batch)
             if progress is not None and done % 1024 < self.batch:
                 progress(done)
+        starved.close()
         return counts, examples
 
     def _detector_check(self, frame: Any, examples: dict[str, str]) -> str:
