@@ -16,6 +16,7 @@ import functools
 import io
 import json
 import math
+import time
 import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -28,39 +29,69 @@ from seod_drivers.can_codec import ActuatorCodec, CanCodec, ErrorCounts, RadarSc
 from seod_drivers.recording_format import (
     CAN_CHANNEL,
     CAN_LOG,
+    FORMAT,
+    FOXGLOVE_SCHEMAS,
+    INFO_SCHEMA,
+    INFO_TOPIC,
     MAX_CHUNK_BYTES,
     MAX_LINE_BYTES,
     MAX_META_BYTES,
     META,
-    SCHEMAS,
+    METADATA_NAME,
+    OLD_FORMAT,
     SENSORS_MCAP,
+    STREAMS,
     TOPICS,
-    frame_from_json,
-    frame_to_json,
+    TRUTH_SCHEMA,
+    OldLayoutError,
+    decode_sensor,
+    decode_truth,
+    foxglove_message,
+    frame_info,
+    message_class,
     ns,
+    stream_of,
+    truth_json,
 )
 
-from seod.drivers import ActuatorCommand, Frame
+from seod.drivers import ActuatorCommand, CameraFrame, Frame, GroundTruth, LidarFrame
 
 
 class RecordingWriter:
-    """Writes one recording directory; use as a context manager (files are closed and finished)."""
+    """Writes one recording directory; use as a context manager (files are closed and finished).
 
-    def __init__(self, out_dir: Path | str, chunk_size: int = 256 * 1024) -> None:
-        from mcap.writer import CompressionType, Writer
+    sensors.mcap is written by the Foxglove SDK's MCAP writer on a context of its own (so two
+    recordings in one process never share a channel); `start_unix_ns` is the drive's wall-clock start
+    (default: now), the origin of every MCAP timestamp.
+    """
+
+    def __init__(
+        self, out_dir: Path | str, chunk_size: int = 256 * 1024, start_unix_ns: int | None = None
+    ) -> None:
+        import foxglove
+        from foxglove.channels import LaserScanChannel, RawImageChannel
+        from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
         self.dir = Path(out_dir)
         self.dir.mkdir(parents=True, exist_ok=True)
+        self.start_unix_ns = time.time_ns() if start_unix_ns is None else start_unix_ns
         self.can_logger = can.Logger(str(self.dir / CAN_LOG))
-        self._mcap_file = open(self.dir / SENSORS_MCAP, "wb")  # noqa: SIM115 (closed in close())
-        self.mcap = Writer(self._mcap_file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
-        self.mcap.start(profile="", library="seod")
-        self._channels: dict[str, int] = {}
-        for stream, (name, schema) in SCHEMAS.items():
-            sid = self.mcap.register_schema(name, "jsonschema", json.dumps(schema).encode())
-            self._channels[stream] = self.mcap.register_channel(TOPICS[stream], "json", sid)
-        self._seq: dict[str, int] = dict.fromkeys(SCHEMAS, 0)
-        self.counts: dict[str, int] = {"can_frames": 0, **dict.fromkeys(SCHEMAS, 0)}
+        self._context = foxglove.Context()
+        options = MCAPWriteOptions(
+            compression=MCAPCompression.Zstd, profile="", chunk_size=chunk_size, compression_threads=0
+        )
+        self.mcap = foxglove.open_mcap(
+            self.dir / SENSORS_MCAP, allow_overwrite=True, context=self._context, writer_options=options
+        )
+        self.mcap.write_metadata(METADATA_NAME, {"format": FORMAT, "start_unix_ns": str(self.start_unix_ns)})
+        ctx = self._context
+        self._info = foxglove.Channel(INFO_TOPIC, schema=INFO_SCHEMA, context=ctx)
+        self._channels: dict[str, Any] = {
+            "camera": RawImageChannel(TOPICS["camera"], context=ctx),
+            "lidar": LaserScanChannel(TOPICS["lidar"], context=ctx),
+            "truth": foxglove.Channel(TOPICS["truth"], schema=TRUTH_SCHEMA, context=ctx),
+        }
+        self.counts: dict[str, int] = {"can_frames": 0, **dict.fromkeys(STREAMS, 0)}
 
     def write_can(self, msg: can.Message) -> None:
         msg.channel = CAN_CHANNEL
@@ -68,22 +99,21 @@ class RecordingWriter:
         self.counts["can_frames"] += 1
 
     def write_frame(self, frame: Frame) -> None:
-        stream, message = frame_to_json(frame)
-        stamp = ns(frame.timestamp)
-        self.mcap.add_message(
-            self._channels[stream],
-            log_time=stamp,
-            data=json.dumps(message).encode(),
-            publish_time=stamp,
-            sequence=self._seq[stream],
-        )
-        self._seq[stream] += 1
+        stream = stream_of(frame)
+        stamp = self.start_unix_ns + ns(frame.timestamp)
+        if isinstance(frame, GroundTruth):
+            self._channels[stream].log(truth_json(frame), log_time=stamp)
+        else:
+            assert isinstance(frame, CameraFrame | LidarFrame)
+            self._info.log(frame_info(frame, TOPICS[stream]), log_time=stamp)
+            self._channels[stream].log(foxglove_message(frame, stamp), log_time=stamp)
         self.counts[stream] += 1
 
     def close(self) -> None:
         self.can_logger.stop()
-        self.mcap.finish()  # type: ignore[no-untyped-call]
-        self._mcap_file.close()
+        for channel in (self._info, *self._channels.values()):
+            channel.close()
+        self.mcap.close()
 
     def __enter__(self) -> RecordingWriter:
         return self
@@ -198,6 +228,71 @@ def _chunk_records(chunk: Any) -> list[Any]:
     return list(breakup_chunk(inflated))
 
 
+class _StreamDecoder:
+    """Turns the records of sensors.mcap, in file order, into the frames of one stream.
+
+    Camera and LiDAR messages are decoded with the file's own schema record and paired with the
+    seod.FrameInfo logged just before them (same topic and log_time); anything else is a ValueError,
+    which the reader reports as damage at the record holding it.
+    """
+
+    def __init__(self, stream: str, path: Path) -> None:
+        if stream not in STREAMS:
+            raise ValueError(f"unknown stream {stream!r}: expected one of {', '.join(STREAMS)}")
+        self.stream, self.topic, self.path = stream, TOPICS[stream], path
+        self.schemas: dict[int, tuple[str, str, bytes]] = {}
+        self.channels: dict[int, str] = {}
+        self.message_class: Any = None
+        self.pending: tuple[int, dict[str, Any]] | None = None  # (log_time, info) of our topic
+        self.sensor_channels = 0
+
+    def feed(self, r: Any) -> tuple[float, Frame] | None:
+        kind = type(r).__name__
+        if kind == "Schema":
+            self.schemas[r.id] = (r.name, r.encoding, bytes(r.data))
+        elif kind == "Channel":
+            self._channel(r)
+        elif kind == "Message":
+            topic = self.channels.get(r.channel_id)
+            if topic == INFO_TOPIC and self.stream != "truth":
+                info = json.loads(r.data)
+                if isinstance(info, dict) and info.get("topic") == self.topic:
+                    self.pending = (r.log_time, info)
+            elif topic == self.topic:
+                return self._frame(r)
+        return None
+
+    def _channel(self, r: Any) -> None:
+        self.channels[r.id] = r.topic
+        name, encoding, data = self.schemas.get(r.schema_id, ("", "", b""))
+        streams = {TOPICS[s]: s for s in FOXGLOVE_SCHEMAS}
+        if r.topic in streams:
+            self.sensor_channels += 1
+            if name.startswith("foxglove.") and encoding == "jsonschema":  # the old layout's copies
+                raise OldLayoutError(
+                    f"{self.path}: recorded in the old layout {OLD_FORMAT} (hand-written JSON copies of "
+                    f"the Foxglove schemas); this seod reads {FORMAT}: record the drive again with seo-record"
+                )
+        expected = FOXGLOVE_SCHEMAS.get(self.stream) or TRUTH_SCHEMA["title"]
+        if r.topic == self.topic:
+            if name != expected:
+                raise ValueError(f"channel {r.topic}: schema {name!r:.60}, expected {expected!r}")
+            if self.stream != "truth":
+                self.message_class = message_class(name, encoding, data)
+        elif r.topic == INFO_TOPIC and name != INFO_SCHEMA["title"]:
+            raise ValueError(f"channel {r.topic}: schema {name!r:.60}, expected {INFO_SCHEMA['title']!r}")
+
+    def _frame(self, r: Any) -> tuple[float, Frame]:
+        if self.stream == "truth":
+            frame: Frame = decode_truth(json.loads(r.data))
+        else:
+            if self.pending is None or self.pending[0] != r.log_time:
+                raise ValueError(f"a {self.topic} message without its {INFO_TOPIC} record")
+            frame = decode_sensor(self.stream, self.message_class.FromString(bytes(r.data)), self.pending[1])
+            self.pending = None
+        return ns(frame.timestamp) / 1e9, frame  # the recorded instant, at the log's ns resolution
+
+
 @functools.lru_cache(maxsize=8)
 def _codec(dbc: str | None) -> CanCodec:
     return CanCodec(dbc)
@@ -302,16 +397,16 @@ class RecordingReader:
         """Frames of one MCAP stream (camera, lidar, truth) in log order, up to any damage.
 
         Chunks are inflated here (`_inflate`, bounded) and their frames kept only once the whole
-        chunk has checked out, so `damage.offset` is the start of the first record that did not.
+        chunk has checked out, so `damage.offset` is the start of the first record that did not. A
+        recording of the old layout raises `OldLayoutError` (it is not damage: nothing of it reads).
         """
         from mcap.exceptions import EndOfFile
         from mcap.stream_reader import StreamReader
 
-        topic = TOPICS[stream]
         result = ReadResult()
         path = self.dir / SENSORS_MCAP
         size = path.stat().st_size
-        channels: dict[int, str] = {}
+        decoder = _StreamDecoder(stream, path)
         good = 0
         footer = False
         with open(path, "rb") as raw:
@@ -321,17 +416,12 @@ class RecordingReader:
                 for record in reader.records:
                     kind = type(record).__name__
                     records: list[Any] = _chunk_records(record) if kind == "Chunk" else [record]
-                    frames = []
-                    for r in records:
-                        name = type(r).__name__
-                        if name == "Channel":
-                            channels[r.id] = r.topic
-                        elif name == "Message" and channels.get(r.channel_id) == topic:
-                            t = r.log_time / 1e9
-                            frames.append((t, frame_from_json(stream, json.loads(r.data))))
+                    frames = [frame for r in records if (frame := decoder.feed(r)) is not None]
                     result.frames.extend(frames)
                     good = f.tell()
                     footer = footer or kind == "Footer"
+            except OldLayoutError:
+                raise
             except EndOfFile:
                 result.damage = Damage(SENSORS_MCAP, good, "file ends inside a record (truncated)")
             except Exception as exc:  # the mcap reader raises many kinds on damage; the reason is kept
@@ -342,6 +432,29 @@ class RecordingReader:
         if result.damage is not None:
             self._note(result.damage)
         return result
+
+    def check_layout(self) -> None:
+        """`OldLayoutError` when sensors.mcap is of the old layout (read up to its first channels; a
+        damaged or unreadable file is left to `sensors`, which reports where)."""
+        from mcap.stream_reader import StreamReader
+
+        path = self.dir / SENSORS_MCAP
+        decoder = _StreamDecoder("truth", path)
+        try:
+            size = path.stat().st_size
+            with open(path, "rb") as raw:
+                f = _ClampedReads(raw, size)
+                reader = StreamReader(f, emit_chunks=True, validate_crcs=True, record_size_limit=size)  # type: ignore[arg-type]  # a file-like clamp
+                for record in reader.records:
+                    records = _chunk_records(record) if type(record).__name__ == "Chunk" else [record]
+                    for r in records:
+                        decoder.feed(r)
+                    if decoder.sensor_channels >= len(FOXGLOVE_SCHEMAS):
+                        return
+        except OldLayoutError:
+            raise
+        except Exception:  # damage: `sensors` says what and where
+            return
 
     def read(self, stream: str) -> ReadResult:
         return self.radar() if stream == "radar" else self.sensors(stream)

@@ -4,7 +4,7 @@ vehicle's buses would carry is written to a recording directory (see seod_driver
 Per tick of `dt`: the policy's command is encoded as an ActuatorCommand frame (timestamp = the time
 it is sent), the simulator steps, and the radar scan due at the end of the step is encoded into
 EgoSpeed / RadarStatus / RadarObject frames; camera, LiDAR (when due) and ground truth (every tick)
-go to sensors.mcap. The run ends with the episode (finish, collision, road departure), at
+go to sensors.mcap, stamped with the drive's wall-clock start plus the simulated time. The run ends with the episode (finish, collision, road departure), at
 `max_time_s`, or when `stop` is set (seo-record sets it on SIGTERM/SIGINT) — the files are finished
 in every case: can.log flushed, the MCAP summary and footer written, meta.yaml saying why it ended.
 
@@ -15,6 +15,7 @@ drive's own time (one tick of `dt` per `dt` of wall time), as the buses of a veh
 from __future__ import annotations
 
 import dataclasses
+import datetime
 import importlib.metadata
 import platform
 import threading
@@ -28,7 +29,7 @@ from seod_drivers.ars408_codec import Ars408Options
 from seod_drivers.ars408_emulator import Ars408Emulator
 from seod_drivers.can_codec import ActuatorCodec, CanCodec, RadarScanEncoder
 from seod_drivers.recording import RecordingWriter
-from seod_drivers.recording_format import CAN_LOG, META, SENSORS_MCAP, asdict_scenario
+from seod_drivers.recording_format import CAN_LOG, FORMAT, META, SENSORS_MCAP, asdict_scenario
 from seod_sim.autopilot import GroundTruthPolicy
 from seod_sim.scenario import Scenario
 from seod_sim.worlds import make_world
@@ -88,7 +89,8 @@ def record_scenario(
     ticks = 0
     interrupted = False
     wall_start = time.monotonic()
-    with RecordingWriter(out) as writer:
+    start_unix_ns = time.time_ns()  # the drive's wall-clock start: the origin of sensors.mcap's stamps
+    with RecordingWriter(out, start_unix_ns=start_unix_ns) as writer:
         writer.write_frame(truth)
         while not truth.done and sim.t < max_time_s - 1e-9:
             if stop is not None and stop.is_set():
@@ -111,7 +113,9 @@ def record_scenario(
             ticks += 1
         counts = dict(writer.counts)
     meta: dict[str, Any] = {
-        "format": "seod-recording/1",
+        "format": FORMAT,
+        "start_unix_ns": start_unix_ns,
+        "start_utc": datetime.datetime.fromtimestamp(start_unix_ns / 1e9, datetime.UTC).isoformat(),
         "scenario": {"name": scenario.name, "file": portable_name(scenario.source) if scenario.source else None},
         "scenario_parameters": asdict_scenario(sim.scenario),  # as the world drove it
         "seed": sim.seed,
@@ -139,6 +143,7 @@ def record_scenario(
             "python-can": _version("python-can"),
             "cantools": _version("cantools"),
             "mcap": _version("mcap"),
+            "foxglove-sdk": _version("foxglove-sdk"),
         },
         "dbc": portable_name(codec.path),
     }

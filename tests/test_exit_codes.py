@@ -197,7 +197,7 @@ def test_meta_yaml_of_another_shape_or_format_is_named(tmp_path: Path) -> None:
     (drive / "meta.yaml").write_text("- 1\n")
     assert "meta.yaml: expected a mapping, got list" in str(meta_problem(drive))
     (drive / "meta.yaml").write_text("format: other/9\n")
-    assert "meta.yaml: format: expected 'seod-recording/1', got 'other/9'" in str(meta_problem(drive))
+    assert "meta.yaml: format: expected 'seod-recording/2', got 'other/9'" in str(meta_problem(drive))
 
 
 def test_a_replay_that_matches_is_0_and_one_that_differs_is_1(tmp_path: Path) -> None:

@@ -3,9 +3,11 @@ and mcap, damage reported with its offset."""
 
 from __future__ import annotations
 
+import json
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import can
@@ -25,6 +27,7 @@ from seod.config import load_config
 from seod.drivers import CameraFrame, DriverContext, GroundTruth, LidarFrame, RadarScan, create_driver
 
 SEED = 5
+DATA = Path(__file__).parent / "data" / "drive"
 
 
 @pytest.fixture(scope="module")
@@ -110,30 +113,77 @@ def test_can_log_plays_with_can_player(recording: Path, tmp_path: Path) -> None:
     assert done.returncode == 0, done.stderr
 
 
-def test_mcap_opens_with_the_mcap_reader(recording: Path) -> None:
+def test_mcap_holds_the_canonical_foxglove_schemas_with_real_timestamps(recording: Path) -> None:
+    """Camera and LiDAR in foxglove-sdk's own schemas (byte for byte), stamped from the drive's start."""
+    from foxglove.messages import LaserScan, RawImage
+    from seod_drivers.recording_format import message_class
+
+    meta = yaml.safe_load((recording / "meta.yaml").read_text())
+    start = meta["start_unix_ns"]
+    assert meta["format"] == "seod-recording/2" and abs(start / 1e9 - time.time()) < 600  # this test's drive
     with open(recording / "sensors.mcap", "rb") as f:
         reader = make_reader(f)
         summary = reader.get_summary()
         assert summary is not None
         topics = {c.topic: c for c in summary.channels.values()}
-        assert set(topics) == {"/camera", "/lidar", "/ground_truth"}
-        assert {summary.schemas[c.schema_id].name for c in topics.values()} == {
-            "foxglove.RawImage",
-            "foxglove.LaserScan",
-            "seod.GroundTruth",
-        }
+        assert set(topics) == {"/camera", "/lidar", "/ground_truth", "/seod/frames"}
+        for topic, canonical in (("/camera", RawImage), ("/lidar", LaserScan)):
+            schema = summary.schemas[topics[topic].schema_id]
+            expected = canonical.get_schema()
+            assert (schema.name, schema.encoding, schema.data) == (expected.name, "protobuf", expected.data)
+            assert topics[topic].message_encoding == "protobuf"
         counts = summary.statistics.channel_message_counts  # type: ignore[union-attr]
-        meta = yaml.safe_load((recording / "meta.yaml").read_text())
         assert counts[topics["/camera"].id] == meta["counts"]["camera"]
-        first = next(reader.iter_messages(topics=["/camera"]))
-        assert first[1].message_encoding == "json" and b'"encoding": "rgb8"' in first[2].data
+        assert counts[topics["/seod/frames"].id] == meta["counts"]["camera"] + meta["counts"]["lidar"]
+        assert summary.statistics.message_start_time == start  # type: ignore[union-attr]  # t = 0: ground truth
+        assert {m.name: m.metadata for m in reader.iter_metadata()} == {
+            "seod.recording": {"format": "seod-recording/2", "start_unix_ns": str(start)}
+        }
+        schema, _, message = next(reader.iter_messages(topics=["/camera"]))
+        image = message_class(schema.name, schema.encoding, schema.data).FromString(message.data)
+        stamp = image.timestamp.seconds * 10**9 + image.timestamp.nanos
+        assert stamp == message.log_time == message.publish_time == start + 20_000_000  # t = 0.02 s
+        assert (image.encoding, image.frame_id, image.step) == ("rgb8", "camera", 3 * image.width)
+        # the replay data is in a channel of its own, not in the Foxglove messages
+        _, _, info = next(reader.iter_messages(topics=["/seod/frames"]))
+        assert info.log_time == message.log_time
+        assert json.loads(info.data) == {"topic": "/camera", "seq": 0, "t_s": 0.02}
+
+
+def test_a_recording_of_the_old_layout_is_refused_by_name(tmp_path: Path) -> None:
+    """seod-recording/1: JSON copies of foxglove.RawImage/LaserScan with extra fields (mcap's writer)."""
+    from mcap.writer import Writer
+    from seod_drivers.recording_format import OldLayoutError
+
+    old = tmp_path / "old"
+    shutil.copytree(DATA, old)
+    with open(old / "sensors.mcap", "wb") as f:
+        writer = Writer(f)
+        writer.start(profile="", library="seod")
+        for topic, name in (("/camera", "foxglove.RawImage"), ("/lidar", "foxglove.LaserScan")):
+            sid = writer.register_schema(name, "jsonschema", b'{"type": "object"}')
+            channel = writer.register_channel(topic, "json", sid)
+            data = b'{"seq": 0, "t": 0.02}'
+            writer.add_message(channel, log_time=20_000_000, data=data, publish_time=20_000_000)
+        writer.finish()
+    for stream in ("camera", "lidar", "truth"):
+        with pytest.raises(OldLayoutError, match=r"old layout seod-recording/1.*record the drive again"):
+            RecordingReader(old).sensors(stream)
+    done = subprocess.run(
+        [sys.executable, "-m", "seod_tools.replay", str(old), "--out", str(tmp_path / "d.jsonl")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 3, done.stderr
+    assert "old layout seod-recording/1" in done.stderr and not (tmp_path / "d.jsonl").exists()
 
 
 def test_meta_names_scenario_seed_and_versions(recording: Path) -> None:
     meta = yaml.safe_load((recording / "meta.yaml").read_text())
     assert meta["scenario"]["name"] == "straight_2" and meta["seed"] == SEED
     assert meta["result"]["finished"] and not meta["result"]["collided"]
-    assert {"seod", "python", "python-can", "cantools", "mcap"} <= set(meta["versions"])
+    assert {"seod", "python", "python-can", "cantools", "mcap", "foxglove-sdk"} <= set(meta["versions"])
     assert len(meta["obstacles"]) == 2
 
 

@@ -7,7 +7,8 @@ current directory, never into the recording) and never over an existing file wit
 --ref the log is compared with a reference, ignoring timing fields (like openpilot's process replay):
 any difference is printed and the exit code is 1. A damaged recording replays up to the damage, says
 where, and exits 3; so does a recording whose meta.yaml is missing or damaged (the drive itself
-replays from can.log and sensors.mcap).
+replays from can.log and sensors.mcap). A recording of the old layout (seod-recording/1: JSON copies
+of the Foxglove schemas) replays not at all: exit 3, saying so.
 """
 
 from __future__ import annotations
@@ -43,7 +44,8 @@ def meta_problem(recording: Path) -> str | None:
         meta = RecordingReader(recording).meta()
     except RecordingError as exc:
         return str(exc)
-    expected = "seod-recording/1"
+    from seod_drivers.recording_format import FORMAT as expected
+
     if meta.get("format") != expected:
         return f"{recording / 'meta.yaml'}: format: expected {expected!r}, got {meta.get('format')!r}"
     return None
@@ -53,6 +55,13 @@ def run_replay(args: argparse.Namespace) -> int:
     out: Path = args.out
     if out.exists() and not args.force:
         raise cli.UsageError(f"{out} exists; pass --force to replace it")
+    from seod_drivers.recording import RecordingReader
+    from seod_drivers.recording_format import OldLayoutError
+
+    try:  # before anything runs: a drive of the old layout cannot replay at all
+        RecordingReader(args.recording).check_layout()
+    except OldLayoutError as exc:
+        raise cli.DamagedInput(str(exc)) from None
     try:
         summary = replay(args.recording, out, args.config)
     except (FileNotFoundError, ValueError) as exc:  # not a recording (no meta.yaml, an unknown format)

@@ -909,6 +909,16 @@ def _small_mcap(path: Path) -> bytes:
     return data
 
 
+def _first_chunk(mcap: bytes) -> int:
+    """Offset of the first chunk record (opcode 0x06), walking the records (opcode, u64 length) after
+    the magic: the Foxglove SDK writes a metadata record before it."""
+    at = 8
+    while mcap[at] != 0x06:
+        (length,) = struct.unpack_from("<Q", mcap, at + 1)
+        at += 9 + length
+    return at
+
+
 class SensorsMcap(_FileBoundary):
     name = "sensors_mcap"
     file = "sensors.mcap"
@@ -929,7 +939,7 @@ class SensorsMcap(_FileBoundary):
         from mcap.data_stream import ReadDataStream, RecordBuilder
         from mcap.records import Chunk
 
-        at = self.seed.index(b"\x06", 8)  # the first chunk record (opcode 0x06) after the header
+        at = _first_chunk(self.seed)
         stream = ReadDataStream(io.BytesIO(self.seed[at + 9 :]))
         chunk = Chunk.read(stream)
         end = at + 9 + stream.count
@@ -965,12 +975,17 @@ class SensorsMcap(_FileBoundary):
 
     def feed(self, data: bytes) -> str:
         from seod_drivers.recording import RecordingReader
+        from seod_drivers.recording_format import OldLayoutError
 
         self.write(data)
         reader = RecordingReader(self.dir)
         outcomes = set()
-        for stream in ("camera", "lidar", "truth"):
-            result = reader.sensors(stream)
+        try:  # seo-replay's check before a replay; the old layout is refused by name, not damage
+            reader.check_layout()
+            results = [reader.sensors(stream) for stream in ("camera", "lidar", "truth")]
+        except OldLayoutError:
+            return "refused:old_layout"
+        for result in results:
             outcomes.add(
                 "clean" if result.damage is None else "damage:" + result.damage.reason.split(":")[0][:40]
             )

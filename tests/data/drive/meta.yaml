@@ -1,4 +1,6 @@
-format: seod-recording/1
+format: seod-recording/2
+start_unix_ns: 1797584130888818167
+start_utc: '2026-12-18T08:55:30.888818+00:00'
 scenario:
   name: short_drive
   file: short_drive.yaml
@@ -55,6 +57,7 @@ scenario_parameters:
     ego_speed_noise_std_mps: 0.02
   source: short_drive.yaml
 seed: 5
+world: sim
 dt_s: 0.02
 pace: asap
 target_speed_mps: 10.495365817665645
@@ -89,4 +92,5 @@ versions:
   python-can: 4.6.1
   cantools: 45.1.0
   mcap: 1.6.0
+  foxglove-sdk: 0.30.3
 dbc: shipped:config/seod.dbc
