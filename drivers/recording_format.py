@@ -38,6 +38,8 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import json
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -190,6 +192,71 @@ def decode_sensor(stream: str, message: Any, info: dict[str, Any]) -> CameraFram
 def decode_truth(m: Any) -> GroundTruth:
     _check(isinstance(m, dict), "ground truth is not a JSON object")
     return truth_from_meta(float(m["t"]), int(m["seq"]), m)
+
+
+class StreamDecoder:
+    """Turns the records of sensors.mcap, in file order, into the frames of one stream.
+
+    Camera and LiDAR messages are decoded with the file's own schema record and paired with the
+    seod.FrameInfo logged just before them (same topic and log_time); anything else is a ValueError,
+    which the reader reports as damage at the record holding it.
+    """
+
+    def __init__(self, stream: str, path: Path) -> None:
+        if stream not in STREAMS:
+            raise ValueError(f"unknown stream {stream!r}: expected one of {', '.join(STREAMS)}")
+        self.stream, self.topic, self.path = stream, TOPICS[stream], path
+        self.schemas: dict[int, tuple[str, str, bytes]] = {}
+        self.channels: dict[int, str] = {}
+        self.message_class: Any = None
+        self.pending: tuple[int, dict[str, Any]] | None = None  # (log_time, info) of our topic
+        self.sensor_channels = 0
+
+    def feed(self, r: Any) -> tuple[float, Frame] | None:
+        kind = type(r).__name__
+        if kind == "Schema":
+            self.schemas[r.id] = (r.name, r.encoding, bytes(r.data))
+        elif kind == "Channel":
+            self._channel(r)
+        elif kind == "Message":
+            topic = self.channels.get(r.channel_id)
+            if topic == INFO_TOPIC and self.stream != "truth":
+                info = json.loads(r.data)
+                if isinstance(info, dict) and info.get("topic") == self.topic:
+                    self.pending = (r.log_time, info)
+            elif topic == self.topic:
+                return self._frame(r)
+        return None
+
+    def _channel(self, r: Any) -> None:
+        self.channels[r.id] = r.topic
+        name, encoding, data = self.schemas.get(r.schema_id, ("", "", b""))
+        streams = {TOPICS[s]: s for s in FOXGLOVE_SCHEMAS}
+        if r.topic in streams:
+            self.sensor_channels += 1
+            if name.startswith("foxglove.") and encoding == "jsonschema":  # the old layout's copies
+                raise OldLayoutError(
+                    f"{self.path}: recorded in the old layout {OLD_FORMAT} (hand-written JSON copies of "
+                    f"the Foxglove schemas); this seod reads {FORMAT}: record the drive again with seo-record"
+                )
+        expected = FOXGLOVE_SCHEMAS.get(self.stream) or TRUTH_SCHEMA["title"]
+        if r.topic == self.topic:
+            if name != expected:
+                raise ValueError(f"channel {r.topic}: schema {name!r:.60}, expected {expected!r}")
+            if self.stream != "truth":
+                self.message_class = message_class(name, encoding, data)
+        elif r.topic == INFO_TOPIC and name != INFO_SCHEMA["title"]:
+            raise ValueError(f"channel {r.topic}: schema {name!r:.60}, expected {INFO_SCHEMA['title']!r}")
+
+    def _frame(self, r: Any) -> tuple[float, Frame]:
+        if self.stream == "truth":
+            frame: Frame = decode_truth(json.loads(r.data))
+        else:
+            if self.pending is None or self.pending[0] != r.log_time:
+                raise ValueError(f"a {self.topic} message without its {INFO_TOPIC} record")
+            frame = decode_sensor(self.stream, self.message_class.FromString(bytes(r.data)), self.pending[1])
+            self.pending = None
+        return ns(frame.timestamp) / 1e9, frame  # the recorded instant, at the log's ns resolution
 
 
 def asdict_scenario(scenario: Any) -> dict[str, Any]:
