@@ -143,7 +143,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True, help="PNG file to write")
     p.add_argument("--size", default="1600x1000", help="viewport WIDTHxHEIGHT in pixels (default: 1600x1000)")
     p.add_argument(
-        "--settle-s", type=cli.positive_float, default=40.0, help="time the viewer gets to load and draw"
+        "--settle-s",
+        type=cli.positive_float,
+        default=90.0,
+        help="time the viewer gets to load and draw (on SwiftShader with other work on the machine, 40 s drew half the panels)",
     )
     p.add_argument("--chromium", default=shutil.which("chromium") or "chromium", help="browser binary")
     return p

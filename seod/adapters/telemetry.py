@@ -5,8 +5,10 @@ Entity paths (all scalars are `rr.Scalars`, on the timelines `tick` (sequence) a
     seo/delta_max_ticks           δmax of the current window (ticks)
     seo/delta_max_s               Δmax sampled at a window's start (s; capped at max_window·τ when ∞)
     seo/window_tick               n, the tick inside the window
-    seo/stale                     1 when the fail-safe forced δmax = 0
+    seo/stale                     1 when the fail-safe forced δmax = 0; also a state lane: fresh / stale
     decision/<model>              the model's decision code (DECISION_CODES; labels in the annotation context)
+                                  and a state lane (`rr.StateChange`, sent when it changes): the decision
+                                  on the model's latest frame, named and coloured (idle ticks continue it)
     energy/<model>/seo            cumulative SEO energy (J)
     energy/<model>/baseline       cumulative baseline energy (J)
     energy/total/seo, energy/total/baseline;  energy/gain: 1 − SEO/baseline so far
@@ -14,7 +16,7 @@ Entity paths (all scalars are `rr.Scalars`, on the timelines `tick` (sequence) a
     timing/inference_ms/<model>   local inference latency, when it ran
     timing/offload_ms/<model>     offload round trip, when a reply arrived
     safety/h/<j>                  barrier value h per obstacle j (radar order)
-    safety/intervention           1 when Ψ changed the controller's steering
+    safety/intervention           1 when Ψ changed the controller's steering; a state lane: passed / intervened
     control/steering_rad          Ψ's output;  control/steering_desired_rad: the controller's
     control/throttle, control/brake   the command sent
     scene/world/road              road edges, lane lines and the finish line, true to size (static)
@@ -24,10 +26,11 @@ Entity paths (all scalars are `rr.Scalars`, on the timelines `tick` (sequence) a
     camera/image                  the camera frame, when one was computed or offloaded this tick
     events                        text log: stale critical state, overruns, dropped frames
 
-`scene/world` is in the world frame (x along the road, y to the left, metres); a static transform on it
-flips y for the 2-D view, whose y axis points down, so the picture is not mirrored. Every recording
-carries a default blueprint (`blueprint()`) and, at the root, the annotation context that names and
-colours the decision codes. The codes are fixed here, not derived from the enum's order: a recording
+`scene/world` is in the world frame (x along the road, y to the left, metres); its transform, logged
+every tick, shifts it by the ego's x (the view follows the ego) and flips y for the 2-D view, whose y
+axis points down, so the picture is not mirrored. Every recording carries a default blueprint
+(`blueprint()`: the decisions as state lanes, then one panel per unit, each legend in a corner the data
+leave free or none) and, at the root, the annotation context that names and colours the decision codes. The codes are fixed here, not derived from the enum's order: a recording
 keeps its meaning when `Decision` is reordered or extended.
 """
 
@@ -49,96 +52,20 @@ import numpy.typing as npt
 import rerun as rr
 import rerun.blueprint as rrb
 
+from seod.adapters.telemetry_layout import DECISION_CODES as DECISION_CODES
+from seod.adapters.telemetry_layout import (
+    DECISION_COLORS,
+    FLAG_COLORS,
+    FLAG_STATES,
+    blueprint,
+    decision_annotations,
+    decision_legend,
+    series_name,
+)
 from seod.records import RoadGeometry, Scene, TickRecord
 from seod.scheduler import Decision
 
 log = logging.getLogger(__name__)
-
-# Stable codes: never renumber one; a new decision gets the next free code (and a test fails until it has one).
-DECISION_CODES: dict[str, int] = {
-    Decision.IDLE.value: 0,
-    Decision.COMPUTE.value: 1,
-    Decision.GATE.value: 2,
-    Decision.SENSOR_GATE.value: 3,
-    Decision.OFFLOAD_START.value: 4,
-    Decision.ACCEPT_OFFLOAD.value: 5,
-    Decision.FALLBACK.value: 6,
-}
-DECISION_COLORS: dict[str, tuple[int, int, int]] = {
-    "idle": (130, 130, 130),
-    "compute": (66, 133, 244),
-    "gate": (52, 168, 83),
-    "sensor_gate": (0, 110, 60),
-    "offload_start": (251, 140, 0),
-    "accept_offload": (253, 216, 53),
-    "fallback": (219, 50, 54),
-}
-
-
-def decision_legend() -> rr.TextDocument:
-    """The decision codes as a table, for the viewer's legend panel."""
-    rows = "\n".join(f"| {code} | {name} |" for name, code in DECISION_CODES.items())
-    return rr.TextDocument(
-        "Decision codes (`decision/<model>`; markers in the scene):\n\n| code | decision |\n|---|---|\n"
-        + rows,
-        media_type=rr.MediaType.MARKDOWN,
-    )
-
-
-def decision_annotations() -> rr.AnnotationContext:
-    """The legend of the decision codes: label and colour per code."""
-    return rr.AnnotationContext(
-        [
-            rr.ClassDescription(info=rr.AnnotationInfo(id=code, label=name, color=DECISION_COLORS[name]))
-            for name, code in DECISION_CODES.items()
-        ]
-    )
-
-
-def blueprint(models: Sequence[str] = ()) -> rrb.Blueprint:
-    """The default layout: the scene, the camera and the event log on the left; time series grouped
-    by concern on the right. `models` (the Λ' pipeline names) only orders the decision legend."""
-    del models  # the panels select by entity path; every model of the run shows up in them
-    scene = rrb.Spatial2DView(
-        name="scene (top view, m; x along the road, y left)", origin="/scene", background=(40, 40, 40)
-    )
-    left = rrb.Vertical(
-        scene,
-        rrb.Spatial2DView(name="camera", origin="/camera"),
-        rrb.Horizontal(
-            rrb.TextLogView(name="events", origin="/events"),
-            rrb.TextDocumentView(name="legend", origin="/legend"),
-            column_shares=[3, 2],
-        ),
-        row_shares=[2, 3, 2],
-    )
-    right = rrb.Grid(
-        rrb.TimeSeriesView(name="δmax and window", origin="/seo"),
-        rrb.TimeSeriesView(name="decisions (codes: see legend)", origin="/decision"),
-        rrb.TimeSeriesView(name="energy (J, cumulative)", contents=["+ /energy/**", "- /energy/gain"]),
-        rrb.TimeSeriesView(name="energy gain", origin="/energy/gain"),
-        rrb.TimeSeriesView(name="timing (ms)", origin="/timing"),
-        rrb.TimeSeriesView(name="safety and control", contents=["+ /safety/**", "+ /control/**"]),
-        grid_columns=2,
-    )
-    return rrb.Blueprint(
-        rrb.Horizontal(left, right, column_shares=[2, 3]),
-        rrb.TimePanel(timeline="tick", state="collapsed", play_state="following"),  # opens at the end
-        collapse_panels=True,
-    )
-
-
-# Series names in the plot legends (the last path element is ambiguous: `energy/camera/seo`).
-def _series_name(path: str) -> str:
-    parts = path.split("/")
-    if parts[0] in ("decision", "energy") and len(parts) >= 2:
-        return " ".join(parts[1:])
-    if parts[0] == "timing" and len(parts) == 3:
-        return f"{parts[1].removesuffix('_ms')} {parts[2]}"
-    if parts[0] == "safety" and parts[1] == "h":
-        return f"h obstacle {parts[2]}"
-    return "/".join(parts[1:]) or path
-
 
 @dataclass
 class _Series:
@@ -147,7 +74,9 @@ class _Series:
     slot: int
     ticks: list[int] = field(default_factory=list)
     times: list[float] = field(default_factory=list)
-    values: list[float] = field(default_factory=list)
+    values: list[Any] = field(default_factory=list)  # floats (Scalars) or state names (StateChange)
+    state: bool = False
+    last: Any = None  # a state series keeps only changes
 
 
 class RerunTelemetry:
@@ -189,7 +118,6 @@ class RerunTelemetry:
         self._obstacles: Sequence[tuple[float, float, float]] | None = None
         self.stream.log("/", decision_annotations(), static=True)
         self.stream.log("legend", decision_legend(), static=True)
-        self.stream.log("scene/world", rr.Transform3D(scale=[1.0, -1.0, 1.0]), static=True)  # y left → up
         self.dropped = 0  # ticks (and events) the writer could not take: the queue was full
         self.written = 0
         self.error: BaseException | None = None  # the writer's failure, if any (logged once)
@@ -277,20 +205,43 @@ class RerunTelemetry:
             series = self._series[path] = _Series(slot=len(self._series) % self.batch_ticks)
             mode = rr.components.InterpolationMode.StepAfter if stepped else None
             self.stream.log(
-                path, rr.SeriesLines(names=_series_name(path), interpolation_mode=mode), static=True
+                path, rr.SeriesLines(names=series_name(path), interpolation_mode=mode), static=True
             )
         series.ticks.append(self._tick)
         series.times.append(self._time)
         series.values.append(float(value))
 
-    def _send(self, path: str, series: _Series) -> None:
+    def _state(self, path: str, state: str, colors: Mapping[str, tuple[int, int, int]]) -> None:
+        """A lane of the state timeline: `state` from this tick on (sent only when it changes)."""
+        key = path + "#state"
+        series = self._series.get(key)
+        if series is None:
+            series = self._series[key] = _Series(slot=len(self._series) % self.batch_ticks, state=True)
+            self.stream.log(
+                path,
+                rr.StateConfiguration(values=list(colors), labels=list(colors), colors=list(colors.values())),
+                static=True,
+            )
+        if state != series.last:
+            series.last = state
+            series.ticks.append(self._tick)
+            series.times.append(self._time)
+            series.values.append(state)
+
+    def _send(self, key: str, series: _Series) -> None:
+        path, _, _ = key.partition("#")
+        columns = (
+            rr.StateChange.columns(state=series.values)
+            if series.state
+            else rr.Scalars.columns(scalars=series.values)
+        )
         self.stream.send_columns(
             path,
             indexes=[
                 rr.TimeColumn("tick", sequence=series.ticks),
                 rr.TimeColumn("time", duration=series.times),
             ],
-            columns=rr.Scalars.columns(scalars=series.values),
+            columns=columns,
         )
         series.ticks, series.times, series.values = [], [], []
 
@@ -315,6 +266,10 @@ class RerunTelemetry:
             self._scalar("seo/delta_max_s", record.delta_max_s, stepped=True)
         for model, decision in record.decisions.items():
             self._scalar(f"decision/{model}", DECISION_CODES[decision], stepped=True)
+            if decision != Decision.IDLE.value or f"decision/{model}#state" not in self._series:
+                # the lane shows what the model did with its latest frame: a tick with no frame due
+                # (idle) continues it, or a 40 ms sensor's lane would flicker at every 20 ms tick
+                self._state(f"decision/{model}", decision, DECISION_COLORS)
         for model, energy in record.energy_seo_j.items():
             self._scalar(f"energy/{model}/seo", energy)
             self._scalar(f"energy/{model}/baseline", record.energy_baseline_j[model])
@@ -333,6 +288,8 @@ class RerunTelemetry:
         for j, h in enumerate(record.barrier_h):
             self._scalar(f"safety/h/{j}", h)
         self._scalar("safety/intervention", 1.0 if record.intervened else 0.0, stepped=True)
+        for path, flag in (("seo/stale", record.stale), ("safety/intervention", record.intervened)):
+            self._state(path, FLAG_STATES[path][flag], FLAG_COLORS)
         self._scalar("control/steering_rad", record.steering_rad)
         self._scalar("control/steering_desired_rad", record.steering_desired_rad)
         self._scalar("control/throttle", record.throttle)
@@ -367,6 +324,8 @@ class RerunTelemetry:
         half_l = (road.vehicle_length_m if road else 4.6) / 2.0
         half_w = (road.vehicle_width_m if road else 1.8) / 2.0
         x, y = scene.ego_xy
+        # The view follows the ego: the world shifted by its x (and y flipped: the view's y points down).
+        s.log("scene/world", rr.Transform3D(translation=[-x, 0.0, 0.0], scale=[1.0, -1.0, 1.0]))
         c, sn = math.cos(scene.ego_yaw), math.sin(scene.ego_yaw)
         corners = [
             (half_l, half_w),
@@ -385,11 +344,11 @@ class RerunTelemetry:
             # One marker per model beside the road (left of it), level with the ego: coloured and
             # labelled by the decision through the annotation context, clear of the ego and obstacles.
             names = list(decisions)
-            base = (road.width_m / 2.0 if road else 5.0) + 1.5
+            base = (road.width_m / 2.0 if road else 5.0) + 2.0
             s.log(
                 "scene/world/decisions",
                 rr.Points2D(
-                    [[x, base + 1.6 * k] for k in range(len(names))],
+                    [[x - 10.0 + 14.0 * k, base] for k in range(len(names))],
                     radii=0.6,
                     class_ids=[DECISION_CODES[decisions[n]] for n in names],
                     labels=[f"{n}: {decisions[n]}" for n in names],
