@@ -94,18 +94,20 @@ def test_the_recording_carries_the_blueprint_the_labels_and_a_true_to_size_scene
 
     views = blueprint_views(path)
     kinds = sorted(kind for kind, _ in views.values())
-    assert kinds.count("TimeSeries") == 6 and kinds.count("2D") == 2
+    assert kinds.count("TimeSeries") == 8 and kinds.count("2D") == 2 and kinds.count("StateTimeline") == 1
     assert {"TextLog", "TextDocument"} <= set(kinds)
     origins = {origin for _, origin in views.values()}
-    assert {"/scene", "/camera", "/events", "/seo", "/decision", "/timing"} <= origins
+    assert {"/scene", "/camera", "/events", "/legend"} <= origins
 
     labels = annotation_labels(path)
     assert labels == {code: name for name, code in DECISION_CODES.items()}
     markers = read_components(path, "scene/world/decisions", "Points2D:class_ids")
     assert markers[0] == [DECISION_CODES["gate"]]
 
-    # The y axis of the 2-D view points down; the world's y points left: a static flip, not mirrored data.
-    assert read_components(path, "scene/world", "Transform3D:scale")[-1] == [[1.0, -1.0, 1.0]]
+    # The view follows the ego (the world shifted by its x), and its y axis points down while the
+    # world's y points left: a flip in the same transform, not mirrored data.
+    assert read_components(path, "scene/world", "Transform3D:scale")[0] == [[1.0, -1.0, 1.0]]
+    assert read_components(path, "scene/world", "Transform3D:translation")[0] == [[-10.0, 0.0, 0.0]]
     road = read_components(path, "scene/world/road", "LineStrips2D:strips")[-1]
     edge_ys = sorted({round(y, 6) for strip in road for _, y in strip})
     assert edge_ys[0] == pytest.approx(-5.25) and edge_ys[-1] == pytest.approx(5.25)
@@ -171,3 +173,94 @@ def test_an_unreadable_scenario_only_costs_the_road_drawing(tmp_path: Path) -> N
     config = load_config(resources.default_config())
     config = config.replace(scenario=tmp_path / "absent.yaml")
     assert scenario_road(config) is None  # a ground-truth driver without a road (a separate plant)
+
+
+def test_decisions_are_state_lanes_named_and_coloured_per_model(tmp_path: Path) -> None:
+    """decision/<model> carries its state as rr.StateChange, sent when it changes; an idle tick (no frame
+    due) continues the state of the model's latest frame; the fail-safe and Ψ have lanes of their own."""
+    from seod.adapters.telemetry_layout import DECISION_COLORS
+
+    path = tmp_path / "run.rrd"
+    telemetry = RerunTelemetry(path, recording_id="test", threaded=False)
+    lidar = ["idle", "compute", "idle", "gate", "idle", "gate", "idle", "compute"]
+    for tick in range(8):
+        r = record(tick)
+        r.decisions["lidar"] = lidar[tick]
+        r.stale, r.intervened = tick == 0, tick in (5, 6)
+        telemetry.log_tick(r)
+    telemetry.close()
+    assert read_components(path, "decision/camera", "StateChange:state") == {
+        0: ["gate"], 3: ["compute"], 4: ["gate"], 7: ["compute"]
+    }
+    assert read_components(path, "decision/lidar", "StateChange:state") == {
+        0: ["idle"], 1: ["compute"], 3: ["gate"], 7: ["compute"]
+    }
+    assert read_components(path, "seo/stale", "StateChange:state") == {0: ["stale"], 1: ["fresh"]}
+    assert read_components(path, "safety/intervention", "StateChange:state") == {
+        0: ["passed"], 5: ["intervened"], 7: ["passed"]
+    }
+    values = read_components(path, "decision/camera", "StateConfiguration:values")[-1]
+    assert values == list(DECISION_CODES) == list(DECISION_COLORS)  # every decision has a label and colour
+    assert read_scalars(path, "decision/lidar")[2] == DECISION_CODES["idle"]  # the codes stay per tick
+
+
+# The unit of every scalar series the telemetry writes, and how a panel's title names it.
+UNITS = [
+    ("/seo/delta_max_ticks", "ticks"),
+    ("/seo/window_tick", "ticks"),
+    ("/seo/delta_max_s", "(s)"),
+    ("/energy/gain", "1 − SEO/baseline"),
+    ("/energy/total/", "J"),
+    ("/energy/", "J"),
+    ("/timing/", "ms"),
+    ("/safety/h/", "1/m"),
+    ("/control/steering", "rad"),
+    ("/control/throttle", "0–1"),
+    ("/control/brake", "0–1"),
+]
+
+
+def _unit(entity: str) -> str:
+    return next(unit for prefix, unit in UNITS if entity.startswith(prefix))
+
+
+def _shows(contents: str | list[str], entity: str) -> bool:
+    """Rerun's view query: `+ rule` / `- rule` (a bare rule includes); `/**` the subtree; the last
+    matching rule decides."""
+    shown = False
+    for rule in [contents] if isinstance(contents, str) else contents:
+        sign, _, expr = rule.rpartition(" ")
+        root = expr.removesuffix("/**")
+        if entity == root or (expr.endswith("/**") and entity.startswith(root + "/")):
+            shown = sign != "-"
+    return shown
+
+
+def test_each_time_series_panel_has_one_unit_named_in_its_title(tmp_path: Path) -> None:
+    import rerun.blueprint as rrb
+
+    from seod.adapters.telemetry_layout import blueprint
+
+    path = tmp_path / "run.rrd"
+    telemetry = RerunTelemetry(path, recording_id="test", threaded=False)
+    for tick in range(4):
+        r = record(tick)
+        r.inference_ms, r.offload_ms, r.lag_ms = {"camera": 1.0}, {"camera": 9.0}, 0.1
+        telemetry.log_tick(r)
+    telemetry.close()
+    scalars = {
+        e for e in entity_paths(path) if not e.startswith(("/scene", "/camera", "/events", "/legend", "/decision"))
+    } - {"/", "/__properties", "/seo/stale", "/safety/intervention"}  # the codes and flags: state lanes
+
+    def views(part: object) -> list[object]:
+        return [v for c in part.contents for v in views(c)] if isinstance(part, rrb.Container) else [part]
+
+    plots = [v for v in views(blueprint().root_container) if isinstance(v, rrb.TimeSeriesView)]
+    seen = set()
+    for view in plots:
+        shown = {e for e in scalars if _shows(view.contents, e)}
+        units = {_unit(e) for e in shown}
+        assert len(units) == 1 and next(iter(units)) in str(view.name), (view.name, shown)
+        seen |= shown
+    # every series is drawn but the totals (their ratio is the gain panel)
+    assert seen == scalars - {"/energy/total/seo", "/energy/total/baseline"}
