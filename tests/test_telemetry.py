@@ -264,3 +264,9 @@ def test_each_time_series_panel_has_one_unit_named_in_its_title(tmp_path: Path) 
         seen |= shown
     # every series is drawn but the totals (their ratio is the gain panel)
     assert seen == scalars - {"/energy/total/seo", "/energy/total/baseline"}
+    # a model keeps its hue across panels: SEO energy and inference full, baseline and offload lighter
+    def color(entity: str) -> object:
+        return read_components(path, entity, "SeriesLines:colors")[-1]
+
+    assert color("energy/camera/seo") == color("timing/inference_ms/camera") != color("energy/camera/baseline")
+    assert color("energy/camera/baseline") == color("timing/offload_ms/camera")

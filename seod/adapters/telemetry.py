@@ -22,7 +22,8 @@ Entity paths (all scalars are `rr.Scalars`, on the timelines `tick` (sequence) a
     scene/world/road              road edges, lane lines and the finish line, true to size (static)
     scene/world/ego               the vehicle's body outline, rotated by its yaw
     scene/world/obstacles         obstacles as discs of their true radius
-    scene/world/decisions         one labelled marker per model, beside the road level with the ego
+    scene/world/decisions         one marker per model, beside the road level with the ego, coloured
+                                  by its decision; scene/world/decision_labels: its label, in white
     camera/image                  the camera frame, when one was computed or offloaded this tick
     events                        text log: stale critical state, overruns, dropped frames
 
@@ -30,8 +31,9 @@ Entity paths (all scalars are `rr.Scalars`, on the timelines `tick` (sequence) a
 every tick, shifts it by the ego's x (the view follows the ego) and flips y for the 2-D view, whose y
 axis points down, so the picture is not mirrored. Every recording carries a default blueprint
 (`blueprint()`: the decisions as state lanes, then one panel per unit, each legend in a corner the data
-leave free or none) and, at the root, the annotation context that names and colours the decision codes. The codes are fixed here, not derived from the enum's order: a recording
-keeps its meaning when `Decision` is reordered or extended.
+leave free or none) and, at the root, the annotation context that names and colours the decision
+codes. The codes are fixed here, not derived from the enum's order: a recording keeps its meaning when
+`Decision` is reordered or extended.
 """
 
 from __future__ import annotations
@@ -60,6 +62,7 @@ from seod.adapters.telemetry_layout import (
     blueprint,
     decision_annotations,
     decision_legend,
+    series_color,
     series_name,
 )
 from seod.records import RoadGeometry, Scene, TickRecord
@@ -112,6 +115,7 @@ class RerunTelemetry:
             self.stream.send_blueprint(default_blueprint)
         self.batch_ticks = max(1, batch_ticks)
         self._series: dict[str, _Series] = {}
+        self._models: list[str] = []  # in order of appearance: their colours
         self._tick = 0
         self._time = 0.0
         self._road: RoadGeometry | None = None
@@ -204,9 +208,11 @@ class RerunTelemetry:
         if series is None:
             series = self._series[path] = _Series(slot=len(self._series) % self.batch_ticks)
             mode = rr.components.InterpolationMode.StepAfter if stepped else None
-            self.stream.log(
-                path, rr.SeriesLines(names=series_name(path), interpolation_mode=mode), static=True
+            color = series_color(path, self._models)
+            style = rr.SeriesLines(
+                names=series_name(path), interpolation_mode=mode, colors=None if color is None else [color]
             )
+            self.stream.log(path, style, static=True)
         series.ticks.append(self._tick)
         series.times.append(self._time)
         series.values.append(float(value))
@@ -264,6 +270,7 @@ class RerunTelemetry:
         self._scalar("seo/stale", 1.0 if record.stale else 0.0, stepped=True)
         if record.delta_max_s is not None and math.isfinite(record.delta_max_s):
             self._scalar("seo/delta_max_s", record.delta_max_s, stepped=True)
+        self._models.extend(m for m in record.decisions if m not in self._models)
         for model, decision in record.decisions.items():
             self._scalar(f"decision/{model}", DECISION_CODES[decision], stepped=True)
             if decision != Decision.IDLE.value or f"decision/{model}#state" not in self._series:
@@ -343,17 +350,25 @@ class RerunTelemetry:
         if decisions:
             # One marker per model beside the road (left of it), level with the ego: coloured and
             # labelled by the decision through the annotation context, clear of the ego and obstacles.
+            # The label is a white point of its own: a label takes its point's colour, and the
+            # decision colours read poorly on the viewer's grey label box.
             names = list(decisions)
             base = (road.width_m / 2.0 if road else 5.0) + 2.0
+            spots = [[x - 10.0 + 14.0 * k, base] for k in range(len(names))]
+            labels = [f"{n}: {decisions[n]}" for n in names]
             s.log(
                 "scene/world/decisions",
                 rr.Points2D(
-                    [[x - 10.0 + 14.0 * k, base] for k in range(len(names))],
+                    spots,
                     radii=0.6,
                     class_ids=[DECISION_CODES[decisions[n]] for n in names],
-                    labels=[f"{n}: {decisions[n]}" for n in names],
-                    show_labels=True,
+                    labels=labels,
+                    show_labels=False,
                 ),
+            )
+            s.log(
+                "scene/world/decision_labels",
+                rr.Points2D(spots, radii=0.01, colors=(235, 235, 235), labels=labels, show_labels=True),
             )
         if scene.obstacles and scene.obstacles != self._obstacles:  # static: log when they change
             self._obstacles = scene.obstacles

@@ -139,3 +139,35 @@ def series_name(path: str) -> str:
     if parts[0] == "safety" and parts[1] == "h":
         return f"h obstacle {parts[2]}"
     return "/".join(parts[1:]) or path
+
+
+# Series colours: a model keeps one hue in every panel (its SEO energy and inference full, its baseline
+# and offload round trips lighter); the rest fixed, so a title or legend can be read the same way on
+# every run. Anything else gets the viewer's own colour.
+MODEL_HUES = [(30, 110, 230), (235, 120, 0), (140, 40, 170), (0, 137, 123), (120, 85, 72)]
+FIXED_COLORS = {
+    "seo/delta_max_ticks": (235, 120, 0),
+    "seo/window_tick": (30, 110, 230),
+    "timing/tick_ms": (60, 60, 60),
+    "timing/lag_ms": (200, 40, 40),
+    "control/steering_rad": (30, 110, 230),
+    "control/steering_desired_rad": (150, 150, 150),
+    "control/throttle": (40, 160, 70),
+    "control/brake": (210, 40, 40),
+}
+
+
+def series_color(path: str, models: Sequence[str]) -> tuple[int, int, int] | None:
+    """The colour of a series (`models`: the run's models in order of appearance)."""
+    if path in FIXED_COLORS:
+        return FIXED_COLORS[path]
+    parts = path.split("/")
+    model, light = None, False
+    if parts[0] == "energy" and len(parts) == 3 and parts[1] != "total":
+        model, light = parts[1], parts[2] == "baseline"
+    elif parts[0] == "timing" and len(parts) == 3:
+        model, light = parts[2], parts[1] == "offload_ms"
+    if model is None or model not in models:
+        return None
+    r, g, b = MODEL_HUES[list(models).index(model) % len(MODEL_HUES)]
+    return (r + (255 - r) * 11 // 20, g + (255 - g) * 11 // 20, b + (255 - b) * 11 // 20) if light else (r, g, b)
