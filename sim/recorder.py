@@ -4,9 +4,10 @@ vehicle's buses would carry is written to a recording directory (see seod_driver
 Per tick of `dt`: the policy's command is encoded as an ActuatorCommand frame (timestamp = the time
 it is sent), the simulator steps, and the radar scan due at the end of the step is encoded into
 EgoSpeed / RadarStatus / RadarObject frames; camera, LiDAR (when due) and ground truth (every tick)
-go to sensors.mcap, stamped with the drive's wall-clock start plus the simulated time. The run ends with the episode (finish, collision, road departure), at
-`max_time_s`, or when `stop` is set (seo-record sets it on SIGTERM/SIGINT) — the files are finished
-in every case: can.log flushed, the MCAP summary and footer written, meta.yaml saying why it ended.
+go to sensors.mcap, stamped with the drive's wall-clock start plus the simulated time. The run ends
+with the episode (finish, collision, road departure), at `max_time_s`, or when `stop` is set
+(seo-record sets it on SIGTERM/SIGINT) — the files are finished in every case: can.log flushed, the
+MCAP summary and footer written, meta.yaml saying why it ended.
 
 Pacing: ``asap`` (default) runs the simulator as fast as it goes; ``realtime`` holds each tick to the
 drive's own time (one tick of `dt` per `dt` of wall time), as the buses of a vehicle would carry it.

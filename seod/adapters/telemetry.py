@@ -30,10 +30,10 @@ Entity paths (all scalars are `rr.Scalars`, on the timelines `tick` (sequence) a
 `scene/world` is in the world frame (x along the road, y to the left, metres); its transform, logged
 every tick, shifts it by the ego's x (the view follows the ego) and flips y for the 2-D view, whose y
 axis points down, so the picture is not mirrored. Every recording carries a default blueprint
-(`blueprint()`: the decisions as state lanes, then one panel per unit, each legend in a corner the data
-leave free or none) and, at the root, the annotation context that names and colours the decision
-codes. The codes are fixed here, not derived from the enum's order: a recording keeps its meaning when
-`Decision` is reordered or extended.
+(`seod.adapters.telemetry_layout.blueprint`: the decisions as state lanes, then one panel per unit,
+each legend in a corner the data leave free or none; a model keeps one hue in every panel) and, at the
+root, the annotation context that names and colours the decision codes. The codes are fixed here, not
+derived from the enum's order: a recording keeps its meaning when `Decision` is reordered or extended.
 """
 
 from __future__ import annotations
