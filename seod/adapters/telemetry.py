@@ -332,6 +332,7 @@ class RerunTelemetry:
         half_w = (road.vehicle_width_m if road else 1.8) / 2.0
         x, y = scene.ego_xy
         # The view follows the ego: the world shifted by its x (and y flipped: the view's y points down).
+        # (one transform with both: a temporal translation beside a static scale loses the flip)
         s.log("scene/world", rr.Transform3D(translation=[-x, 0.0, 0.0], scale=[1.0, -1.0, 1.0]))
         c, sn = math.cos(scene.ego_yaw), math.sin(scene.ego_yaw)
         corners = [
@@ -362,7 +363,7 @@ class RerunTelemetry:
                     spots,
                     radii=0.6,
                     class_ids=[DECISION_CODES[decisions[n]] for n in names],
-                    labels=labels,
+                    labels=labels,  # on hover; shown, they would be drawn in the marker's colour
                     show_labels=False,
                 ),
             )
