@@ -6,25 +6,18 @@ config (shared memory on), as the red team did.
 from __future__ import annotations
 
 import json
-import os
-import shutil
-import socket
 import subprocess
 import sys
 import textwrap
 import threading
-import time
 from pathlib import Path
 from typing import Any
 
 import pytest
 import zenoh
-from test_inference_models import detector_model
 
-from seod.offload.process import EdgeProcess
 from seod.offload.session import (
     FRAMES_ZENOH,
-    VEHICLE_ZENOH,
     ZENOH_CONFIG_DIR,
     Security,
     load_zenoh_config,
@@ -134,82 +127,4 @@ def test_a_same_host_peer_cannot_pass_the_size_cap_through_shared_memory(
     )
 
 
-# --- connection churn (issue 23, item 3) ------------------------------------------------------------
-
-
-@pytest.fixture(scope="module")
-def model_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return detector_model(tmp_path_factory.mktemp("sec_edge_models") / "camera.onnx", side=32, seed=0)
-
-
-class LimitedEdge(EdgeProcess):
-    """seo-edge started with the soft file limit most hosts give a service (1,024), as in the red-team run."""
-
-    def command(self) -> list[str]:
-        return ["prlimit", f"--nofile={SOFT_NOFILE}:", "--", *super().command()]
-
-
-SOFT_NOFILE = 1024
-CHURN = 1500
-
-
-def open_fds(pid: int) -> int:
-    return len(os.listdir(f"/proc/{pid}/fd"))
-
-
-def fresh_session_answers(edge: EdgeProcess, test_pki: Any, timeout_s: float) -> float | None:
-    """Seconds until a new vehicle session opens and gets the edge's health answer (None: not within timeout_s)."""
-    start = time.monotonic()
-    while time.monotonic() - start < timeout_s:
-        try:
-            session = open_session(VEHICLE_ZENOH, connect=[edge.endpoint], security=test_pki.vehicle("ego1"))
-        except Exception:
-            time.sleep(0.2)
-            continue
-        try:
-            if edge.health(session, timeout_s=1.0) is not None:
-                return time.monotonic() - start
-        finally:
-            session.close()
-    return None
-
-
-def close_wait(port: int) -> int:
-    out = subprocess.run(
-        ["ss", "-Htan", "state", "close-wait", f"( sport = :{port} )"], capture_output=True, text=True
-    )
-    return len(out.stdout.splitlines())
-
-
-@pytest.mark.skipif(
-    shutil.which("prlimit") is None or shutil.which("ss") is None, reason="needs prlimit and ss"
-)
-def test_connect_close_churn_is_bounded_and_drains(test_pki: Any, model_path: Path) -> None:
-    """1,500 TCP connect+close on the edge's port in about a second, no certificate needed (the red team:
-    the edge stuck at 1,024 descriptors, no vehicle session for over 4 minutes). seo-edge now raises its
-    soft file limit to the hard one at start, so the churn no longer exhausts descriptors: the sockets
-    drain from CLOSE-WAIT and the edge lives. Zenoh's TLS acceptor still works through them at ~10 per
-    second (upstream eclipse-zenoh/zenoh#2685, #2734), so new sessions wait until it is through: the
-    README gives the figure (`SEOD_CHURN_WAIT_S=200 pytest -s -k churn`)."""
-    wait_s = float(os.environ.get("SEOD_CHURN_WAIT_S", "0"))
-    with LimitedEdge({"camera": model_path}) as edge:
-        assert edge.pid is not None
-        port = int(edge.endpoint.rpartition(":")[2])
-        start = time.monotonic()
-        for _ in range(CHURN):
-            with socket.create_connection(("127.0.0.1", port), timeout=2):
-                pass
-        churn_s = time.monotonic() - start
-        time.sleep(0.5)
-        before, held = close_wait(port), open_fds(edge.pid)
-        time.sleep(4.0)
-        after = close_wait(port)
-        rate = (before - after) / 4.0
-        recovered = fresh_session_answers(edge, test_pki, timeout_s=wait_s) if wait_s else None
-        print(f"\nchurn: {CHURN} connect+close in {churn_s:.2f} s; {before} in CLOSE-WAIT, edge holds {held} "
-              f"descriptors (soft limit given {SOFT_NOFILE}, raised by seo-edge); drains {rate:.1f}/s; a fresh "
-              f"vehicle session answered after {'(not measured)' if not wait_s else recovered}")  # fmt: skip
-        assert rate > 2.0, "the half-open connections do not drain"
-        assert edge.alive()
-        if wait_s:
-            assert recovered is not None, f"no fresh session within {wait_s} s"
+# Connection churn (issue 23, item 3): tests/test_security_churn.py.

@@ -27,6 +27,7 @@ from seod.config import DEFAULT_CONFIG, Config, load_config
 from seod.daemon import write_summary
 from seod.inference import InferenceError, OnnxRunner
 from seod.names import check_name
+from seod.offload.listen_backlog import DEFAULT_BACKLOG, shorten_accept_queue
 from seod.offload.server import EdgeServer, FaultInjection, ServerLimits, health_key
 from seod.offload.session import ZenohConfigError, node_security, open_session, roster_of
 from seod.service import ServiceNotifier, SignalFlags
@@ -132,6 +133,13 @@ def parser() -> argparse.ArgumentParser:
         default=3,
         help="misses in a row that make it unhealthy",
     )
+    p.add_argument(
+        "--listen-backlog",
+        type=cli.non_negative_int,
+        default=DEFAULT_BACKLOG,
+        help=f"accept queue of the listeners (default {DEFAULT_BACKLOG}; 0: Zenoh's 1,024): a short one bounds "
+        "a connect+close churn (seod.offload.listen_backlog)",
+    )
     faults = p.add_argument_group("fault injection (tests only; off by default)")
     faults.add_argument(
         "--fault-delay-ms", type=cli.non_negative_float, default=0.0, help="hold every reply back this long"
@@ -194,6 +202,8 @@ def serve(args: argparse.Namespace) -> int:
         )
     except (InferenceError, ZenohConfigError, ValueError) as exc:  # a model file, a Zenoh file, a name
         raise cli.UsageError(str(exc)) from None
+    if args.listen_backlog:
+        _shorten_backlog(args, config)
 
     flags = SignalFlags().install()
     server = EdgeServer(
@@ -247,6 +257,23 @@ def serve(args: argparse.Namespace) -> int:
             write_summary(args.summary_json, server.counters())
     print(f"seo-edge: stopped; {server.counters()['received']} requests received", flush=True)
     return 0
+
+
+def _shorten_backlog(args: argparse.Namespace, config: Config) -> None:
+    from seod_tools.service_probe import listen_endpoints
+
+    from seod.endpoints import parse_locator
+
+    endpoints = listen_endpoints(
+        args.zenoh_config or config.offload.edge_zenoh, args.zenoh_listen, config.security.remote_endpoints
+    )
+    ports = {parse_locator(e).port for e in endpoints} - {0}
+    changed = shorten_accept_queue(ports, args.listen_backlog)
+    log = logging.getLogger("seod.offload.server")
+    if ports and changed < len(ports):
+        log.warning("accept queue shortened on %d of the listeners on ports %s", changed, sorted(ports))
+    else:
+        log.info("accept queue of %d listener(s) set to %d", changed, args.listen_backlog)
 
 
 def _health_probe(args: argparse.Namespace, config: Config, edge_id: str) -> Any:

@@ -1,0 +1,178 @@
+"""The connect+close churn attack of issue 23 against a real seo-edge, with Zenoh's accept queue (1,024)
+and with the edge's short one (`--listen-backlog`, seod.offload.listen_backlog), in the same run.
+
+Per case: a seo-edge on a free loopback port, started with the soft file limit most services get (1,024,
+as in the red-team run); the attacker, its own process and no certificate, opens `--churn` TCP
+connections to the edge's port in about a second and closes each at once (non-blocking, in batches:
+what a SYN the kernel drops does not stall it); then a vehicle (ego1's certificate) opens fresh sessions
+until one gets the edge's health answer. Figures: connections the kernel completed for the attacker,
+sockets left in CLOSE-WAIT and descriptors the edge holds 0.5 s after the burst, seconds from the end of
+the burst to the first answered fresh session (`recovery_s`; null: none within `--wait-s`).
+
+    .venv/bin/python bench/churn.py                  # both cases, 1,500 connections, prints the JSON
+    .venv/bin/python bench/churn.py --write          # and writes bench/results/churn.json
+    .venv/bin/python bench/churn.py attack PORT N    # the attacker alone (the tests run it so)
+
+Last line: one JSON object, keys `cases` (per backlog) and `ratio_recovery` (Zenoh's queue / the short one).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import select
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+RESULT = Path(__file__).parent / "results" / "churn.json"
+SOFT_NOFILE = 1024
+
+
+def attack(port: int, count: int, batch: int = 100, settle_s: float = 0.05) -> dict[str, Any]:
+    """`count` connect+close to 127.0.0.1:`port`, `batch` at a time; how many the kernel completed."""
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    resource.setrlimit(resource.RLIMIT_NOFILE, (max(soft, min(hard, batch + 64)), hard))
+    completed = 0
+    start = time.monotonic()
+    for first in range(0, count, batch):
+        socks = []
+        for _ in range(min(batch, count - first)):
+            s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            s.setblocking(False)
+            s.connect_ex(("127.0.0.1", port))
+            socks.append(s)
+        _, writable, _ = select.select([], socks, [], settle_s)
+        completed += sum(1 for s in writable if s.getsockopt(socket.SOL_SOCKET, socket.SO_ERROR) == 0)
+        for s in socks:
+            s.close()
+    return {"attempted": count, "completed": completed, "seconds": round(time.monotonic() - start, 3)}
+
+
+def run_attacker(port: int, count: int) -> dict[str, Any]:
+    """The attack as its own process; its JSON line."""
+    out = subprocess.run(
+        [sys.executable, __file__, "attack", str(port), str(count)],
+        capture_output=True, text=True, timeout=120, check=True,
+    )  # fmt: skip
+    result: dict[str, Any] = json.loads(out.stdout.strip().splitlines()[-1])
+    return result
+
+
+def close_wait(port: int) -> int:
+    out = subprocess.run(
+        ["ss", "-Htan", "state", "close-wait", f"( sport = :{port} )"], capture_output=True, text=True
+    )
+    return len(out.stdout.splitlines())
+
+
+def open_fds(pid: int) -> int:
+    return len(os.listdir(f"/proc/{pid}/fd"))
+
+
+def fresh_session_s(endpoint: str, security: Any, health: Any, timeout_s: float) -> float | None:
+    """Seconds until a new vehicle session opens and `health(session)` answers (None: not within timeout_s)."""
+    from seod.offload.session import VEHICLE_ZENOH, open_session
+
+    start = time.monotonic()
+    while time.monotonic() - start < timeout_s:
+        try:
+            session = open_session(VEHICLE_ZENOH, connect=[endpoint], security=security)
+        except Exception:
+            time.sleep(0.2)
+            continue
+        try:
+            if health(session) is not None:
+                return time.monotonic() - start
+        finally:
+            session.close()
+    return None
+
+
+def limited_edge(models: dict[str, Path], backlog: int) -> Any:
+    """A seo-edge started with a soft file limit of 1,024 and `--listen-backlog backlog`."""
+    from seod.offload.process import EdgeProcess
+
+    class LimitedEdge(EdgeProcess):
+        def command(self) -> list[str]:
+            return ["prlimit", f"--nofile={SOFT_NOFILE}:", "--", *super().command()]
+
+    return LimitedEdge(models, extra_args=["--listen-backlog", str(backlog)])
+
+
+def measure(
+    models: dict[str, Path], security: Any, backlog: int, churn: int, wait_s: float
+) -> dict[str, Any]:
+    with limited_edge(models, backlog) as edge:
+        assert edge.pid is not None
+        port = int(edge.endpoint.rpartition(":")[2])
+        attacker = run_attacker(port, churn)
+        burst_end = time.monotonic()
+        time.sleep(0.5)
+        queued, held = close_wait(port), open_fds(edge.pid)
+        answered = fresh_session_s(
+            edge.endpoint, security, lambda s: edge.health(s, timeout_s=1.0), wait_s - 0.5
+        )
+        recovered = None if answered is None else time.monotonic() - burst_end  # from the burst's end
+        return {
+            "listen_backlog": backlog or 1024,
+            "attacker": attacker,
+            "close_wait_after_0.5s": queued,
+            "edge_fds_after_0.5s": held,
+            "recovery_s": None if recovered is None else round(recovered, 1),
+            "edge_alive": edge.alive(),
+        }
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = sys.argv[1:] if argv is None else argv
+    if args[:1] == ["attack"]:
+        print(json.dumps(attack(int(args[1]), int(args[2]))), flush=True)
+        return 0
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--churn", type=int, default=1500)
+    p.add_argument("--wait-s", type=float, default=240.0)
+    p.add_argument(
+        "--backlog", type=int, default=4, help="the edge's short accept queue (seo-edge's default)"
+    )
+    p.add_argument("--short-only", action="store_true", help="only the short queue (no baseline, no ratio)")
+    p.add_argument("--write", action="store_true", help="write bench/results/churn.json")
+    opts = p.parse_args(args)
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from test_inference_models import detector_model
+
+    from seod import pki
+    from seod.offload.session import PKI_ENV, ROSTER_ENV, Security
+    from seod.roster import load_roster, vehicle_acl
+
+    with tempfile.TemporaryDirectory() as tmp:
+        base = Path(tmp)
+        roster_path = base / "fleet.yaml"
+        roster_path.write_text("key_prefix: seo\nvehicles: [ego1]\nedges: [edge0]\nplants: [plant]\n")
+        roster = load_roster(roster_path)
+        pki.ensure(base / "pki", roster.nodes())
+        os.environ[PKI_ENV], os.environ[ROSTER_ENV] = str(base / "pki"), str(roster_path)
+        security = Security(pki.Identity.of(base / "pki", "ego1"), vehicle_acl(roster, "ego1"))
+        models = {"camera": detector_model(base / "camera.onnx", side=32, seed=0)}
+        cases = []
+        for backlog in (opts.backlog,) if opts.short_only else (0, opts.backlog):
+            case = measure(models, security, backlog, opts.churn, opts.wait_s)
+            print(f"backlog {case['listen_backlog']}: {json.dumps(case)}", flush=True)
+            cases.append(case)
+    before, after = cases[0]["recovery_s"], cases[-1]["recovery_s"]
+    ratio = round(before / after, 1) if before and after and len(cases) == 2 else None
+    result = {"bench": "churn", "churn": opts.churn, "cases": cases, "ratio_recovery": ratio}
+    if opts.write:
+        RESULT.write_text(json.dumps(result, indent=2) + "\n")
+    print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
