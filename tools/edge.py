@@ -30,6 +30,7 @@ from seod.names import check_name
 from seod.offload.listen_backlog import DEFAULT_BACKLOG, shorten_accept_queue
 from seod.offload.server import EdgeServer, FaultInjection, ServerLimits, health_key
 from seod.offload.session import ZenohConfigError, node_security, open_session, roster_of
+from seod.offload.session_cap import DEFAULT_PER_IDENTITY, SessionCap, sizing_problem
 from seod.service import ServiceNotifier, SignalFlags
 
 
@@ -134,6 +135,13 @@ def parser() -> argparse.ArgumentParser:
         help="misses in a row that make it unhealthy",
     )
     p.add_argument(
+        "--sessions-per-identity",
+        type=cli.non_negative_int,
+        default=DEFAULT_PER_IDENTITY,
+        help=f"Zenoh sessions one certificate may hold here (default {DEFAULT_PER_IDENTITY}; 0: no cap); "
+        "the newest past it are closed (seod.offload.session_cap)",
+    )
+    p.add_argument(
         "--listen-backlog",
         type=cli.non_negative_int,
         default=DEFAULT_BACKLOG,
@@ -221,8 +229,18 @@ def serve(args: argparse.Namespace) -> int:
         roster=None if args.allow_plaintext else roster_of(config),
     )
     prober = None
+    cap = None
+    if args.sessions_per_identity and not args.allow_plaintext:
+        cap = SessionCap(session, args.sessions_per_identity)
+        _check_sizing(args, config)
+
+    def summary() -> dict[str, Any]:
+        return server.counters() | (cap.counters() if cap is not None else {})
+
     try:
         server.start()
+        if cap is not None:
+            cap.start()
         if args.health_probe_s > 0:
             prober = _health_probe(args, config, edge_id)
         notifier = ServiceNotifier()  # after the environment is final: it connects to $NOTIFY_SOCKET now
@@ -234,7 +252,7 @@ def serve(args: argparse.Namespace) -> int:
         while not flags.stop.wait(wait_s):
             if args.summary_json is not None and time.monotonic() - last_summary >= 1.0:
                 last_summary = time.monotonic()
-                write_summary(args.summary_json, server.counters())
+                write_summary(args.summary_json, summary())
             if flags.reload.is_set():
                 flags.reload.clear()
                 logging.getLogger("seod.offload.server").info(
@@ -251,12 +269,33 @@ def serve(args: argparse.Namespace) -> int:
     finally:
         if prober is not None:
             prober.stop()
+        if cap is not None:
+            cap.stop()
         server.stop()
         session.close()
         if args.summary_json is not None:
-            write_summary(args.summary_json, server.counters())
+            write_summary(args.summary_json, summary())
     print(f"seo-edge: stopped; {server.counters()['received']} requests received", flush=True)
     return 0
+
+
+def _check_sizing(args: argparse.Namespace, config: Config) -> None:
+    """Warn when max_sessions cannot give every roster id its session cap."""
+    import json
+
+    import zenoh
+
+    path = Path(args.zenoh_config or config.offload.edge_zenoh)
+    try:
+        raw = zenoh.Config.from_json5(path.read_text(encoding="utf-8")).get_json(
+            "transport/unicast/max_sessions"
+        )
+        max_sessions = int(json.loads(raw))
+    except (OSError, ValueError, TypeError, zenoh.ZError):  # the session opened with it: Zenoh's default then
+        max_sessions = 1000
+    problem = sizing_problem(len(roster_of(config).nodes()), args.sessions_per_identity, max_sessions)
+    if problem is not None:
+        logging.getLogger("seod.offload.session_cap").warning("%s (%s)", problem, path)
 
 
 def _shorten_backlog(args: argparse.Namespace, config: Config) -> None:

@@ -1,0 +1,132 @@
+"""One certificate holding the edge's sessions (issue 23: one vehicle's certificate held 63 of 64, and a
+new ego1 session failed). A real seo-edge; the attacker is its own process holding many sessions under
+ego2's valid certificate, as the red team did.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from test_inference_models import detector_model
+
+from seod.offload.process import EdgeProcess
+from seod.offload.session import ZENOH_CONFIG_DIR
+from seod.offload.session_cap import DEFAULT_PER_IDENTITY
+
+pytestmark = pytest.mark.integration
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "bench"))
+import churn  # noqa: E402  (bench/churn.py: fresh_session_s)
+
+MAX_SESSIONS = 6  # the edge's max_sessions in these tests, so that a dozen sessions exhaust it
+HOLD = 12
+
+HOLDER = textwrap.dedent(
+    """
+    import json, sys, time, zenoh
+    endpoint, cert, key, ca, count = sys.argv[1:6]
+    tls = {"root_ca_certificate": ca, "connect_certificate": cert, "connect_private_key": key,
+           "enable_mtls": True}
+    conf = {"mode": "peer", "listen": {"endpoints": []}, "connect": {"endpoints": [endpoint]},
+            "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+            "transport": {"shared_memory": {"enabled": False}, "link": {"tls": tls}}}
+    sessions = []
+    for _ in range(int(count)):
+        try:
+            sessions.append(zenoh.open(zenoh.Config.from_json5(json.dumps(conf))))
+        except Exception:
+            pass
+    print("holding", len(sessions), flush=True)
+    sys.stdin.read()  # until the test closes our stdin
+    """
+)
+
+
+@pytest.fixture(scope="module")
+def models(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    path = tmp_path_factory.mktemp("cap_models") / "camera.onnx"
+    return {"camera": detector_model(path, side=32, seed=0)}
+
+
+@pytest.fixture(scope="module")
+def small_edge_config(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    text = (ZENOH_CONFIG_DIR / "edge.json5").read_text()
+    assert "max_sessions: 64," in text
+    path = tmp_path_factory.mktemp("cap_zenoh") / "edge.json5"
+    path.write_text(text.replace("max_sessions: 64,", f"max_sessions: {MAX_SESSIONS},"))
+    return path
+
+
+@pytest.fixture
+def holder(test_pki: Any) -> Iterator[Any]:
+    procs: list[subprocess.Popen[str]] = []
+
+    def start(endpoint: str, identity: str = "ego2", count: int = HOLD) -> subprocess.Popen[str]:
+        ident = test_pki.identity(identity)
+        proc = subprocess.Popen(
+            [sys.executable, "-c", HOLDER, endpoint, str(ident.certificate), str(ident.private_key),
+             str(test_pki.dir / "ca.pem"), str(count)],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        procs.append(proc)
+        assert proc.stdout is not None
+        assert proc.stdout.readline().startswith("holding")
+        return proc
+
+    yield start
+    for proc in procs:
+        assert proc.stdin is not None
+        proc.stdin.close()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def summary(path: Path, wait_s: float = 1.5) -> dict[str, Any]:
+    time.sleep(wait_s)  # seo-edge rewrites it every second
+    result: dict[str, Any] = json.loads(path.read_text())
+    return result
+
+
+def ego1_answer_s(edge: EdgeProcess, test_pki: Any, timeout_s: float) -> float | None:
+    return churn.fresh_session_s(
+        edge.endpoint, test_pki.vehicle("ego1"), lambda s: edge.health(s, timeout_s=1.0), timeout_s
+    )
+
+
+def test_one_certificate_holds_at_most_its_cap_and_another_vehicle_still_gets_in(
+    test_pki: Any, models: dict[str, Path], small_edge_config: Path, holder: Any, tmp_path: Path
+) -> None:
+    out = tmp_path / "summary.json"
+    args = ["--zenoh-config", str(small_edge_config), "--summary-json", str(out)]
+    with EdgeProcess(models, extra_args=args) as edge:
+        holder(edge.endpoint)
+        counts = summary(out)
+        assert counts["sessions_by_identity"].get("ego2", 0) <= DEFAULT_PER_IDENTITY, counts
+        assert counts["sessions_evicted"]["ego2"] >= 1, counts
+        print(f"\n{counts['sessions_by_identity']}, evicted {counts['sessions_evicted']}")
+        took = ego1_answer_s(edge, test_pki, 10.0)
+        assert took is not None and took < 5.0, f"ego1 got no session beside ego2's {HOLD} ({took})"
+        assert any("session cap: closed ego2's session" in line for line in edge.lines)
+        assert edge.alive()
+
+
+def test_without_the_cap_the_same_holder_locks_another_vehicle_out(
+    test_pki: Any, models: dict[str, Path], small_edge_config: Path, holder: Any
+) -> None:
+    """The control: the test above can tell a cap from none."""
+    args = ["--zenoh-config", str(small_edge_config), "--sessions-per-identity", "0"]
+    with EdgeProcess(models, extra_args=args) as edge:
+        holder(edge.endpoint)
+        assert ego1_answer_s(edge, test_pki, 3.0) is None, "max_sessions did not lock ego1 out: no control"
