@@ -6,6 +6,7 @@ ego2's valid certificate, as the red team did.
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import textwrap
@@ -130,3 +131,54 @@ def test_without_the_cap_the_same_holder_locks_another_vehicle_out(
     with EdgeProcess(models, extra_args=args) as edge:
         holder(edge.endpoint)
         assert ego1_answer_s(edge, test_pki, 3.0) is None, "max_sessions did not lock ego1 out: no control"
+
+
+# --- revocation by id (roster `revoked:`), at the edge ----------------------------------------------------
+
+
+def raw_vehicle_session(test_pki: Any, name: str, endpoint: str) -> Any:
+    """A session as an attacker writes it: its own config (no access control), the named certificate."""
+    import zenoh
+
+    ident = test_pki.identity(name)
+    tls = {"root_ca_certificate": str(test_pki.dir / "ca.pem"), "connect_certificate": str(ident.certificate),
+           "connect_private_key": str(ident.private_key), "enable_mtls": True}  # fmt: skip
+    conf = {"mode": "peer", "listen": {"endpoints": []}, "connect": {"endpoints": [endpoint]},
+            "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+            "transport": {"shared_memory": {"enabled": False}, "link": {"tls": tls}}}  # fmt: skip
+    return zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
+
+
+def test_a_revoked_vehicles_still_valid_certificate_gets_no_session_at_the_edge(
+    test_pki: Any, models: dict[str, Path], tmp_path: Path
+) -> None:
+    """ego3's certificate is valid and of the fleet CA; the edge's roster revokes ego3. The edge closes
+    every link of ego3's certificate as it opens and serves it nothing, while ego2 (same CA, not revoked)
+    is served by the same edge."""
+    import yaml
+    from conftest import TEST_FLEET
+
+    from seod.offload.session import ROSTER_ENV, get_as_self
+
+    roster = tmp_path / "fleet.yaml"
+    roster.write_text(yaml.safe_dump({**TEST_FLEET, "revoked": ["ego3"]}))
+    out = tmp_path / "summary.json"
+    env = {**os.environ, ROSTER_ENV: str(roster)}
+    with EdgeProcess(models, extra_args=["--summary-json", str(out)], env=env) as edge:
+        honest, revoked = (raw_vehicle_session(test_pki, n, edge.endpoint) for n in ("ego2", "ego3"))
+        try:
+            assert edge.wait_reachable(honest, timeout_s=5.0)["served_to_you"] == 0
+            time.sleep(1.0)
+            assert not list(revoked.info.peers_zid()), "the revoked certificate kept a session"
+            for key in ("seo/ego3/offload/camera", "seo/edge0/health"):
+                replies = list(get_as_self(revoked, key, payload=b"{}", timeout=1.0))
+                assert not [r for r in replies if r.ok is not None], f"{key} answered a revoked vehicle"
+            counts = summary(out)
+            assert (
+                counts["sessions_refused"].get("ego3", 0) >= 1
+                and "ego3" not in counts["sessions_by_identity"]
+            )
+            assert any("closed a session of ego3, not a roster id" in line for line in edge.lines)
+        finally:
+            honest.close()
+            revoked.close()

@@ -230,9 +230,11 @@ def serve(args: argparse.Namespace) -> int:
     )
     prober = None
     cap = None
-    if args.sessions_per_identity and not args.allow_plaintext:
-        cap = SessionCap(session, args.sessions_per_identity)
-        _check_sizing(args, config)
+    if not args.allow_plaintext:
+        roster = roster_of(config)
+        cap = SessionCap(session, args.sessions_per_identity or None, allowed=roster.nodes())
+        if args.sessions_per_identity:
+            _check_sizing(args, config)
 
     def summary() -> dict[str, Any]:
         return server.counters() | (cap.counters() if cap is not None else {})

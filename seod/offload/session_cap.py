@@ -21,6 +21,7 @@ import queue
 import socket
 import threading
 from collections import Counter
+from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
 
@@ -80,14 +81,24 @@ def sizing_problem(identities: int, per_identity: int, max_sessions: int) -> str
 
 
 class SessionCap:
-    """At most `per_identity` sessions per certificate name on `session` (the edge's); see the module."""
+    """At most `per_identity` sessions per certificate name on `session` (the edge's; None: no cap), and
+    none for a certificate whose name is not `allowed`; see the module."""
 
-    def __init__(self, session: Any, per_identity: int = DEFAULT_PER_IDENTITY) -> None:
-        if per_identity < 1:
+    def __init__(
+        self,
+        session: Any,
+        per_identity: int | None = DEFAULT_PER_IDENTITY,
+        allowed: Iterable[str] | None = None,
+    ) -> None:
+        if per_identity is not None and per_identity < 1:
             raise ValueError(f"per_identity must be at least 1, got {per_identity}")
         self.session = session
         self.per_identity = per_identity
+        # The roster's ids (revoked ones left out): any other certificate's link is closed at once, so a
+        # revoked or unlisted certificate of the fleet CA gets no session, not only nothing through one.
+        self.allowed = frozenset(allowed) if allowed is not None else None
         self.evicted: Counter[str] = Counter()
+        self.refused: Counter[str] = Counter()
         self._events: queue.Queue[Any] = queue.Queue()
         self._links: dict[tuple[str, str], _Link] = {}  # (zid, dst) → link, in the order they appeared
         self._order: dict[str, int] = {}  # zid → when its first link appeared
@@ -121,8 +132,12 @@ class SessionCap:
 
     def counters(self) -> dict[str, Any]:
         with self._lock:
-            evicted = dict(self.evicted)
-        return {"sessions_by_identity": self.sessions(), "sessions_evicted": evicted}
+            evicted, refused = dict(self.evicted), dict(self.refused)
+        return {
+            "sessions_by_identity": self.sessions(),
+            "sessions_evicted": evicted,
+            "sessions_refused": refused,
+        }
 
     def _run(self) -> None:
         while not self._stop.is_set():
@@ -149,8 +164,21 @@ class SessionCap:
             self._links[(item.zid, item.dst)] = item
             self._order.setdefault(item.zid, self._seq)
             self._seq += 1
-            if item.identity is None:
+            if self.allowed is not None and item.identity not in self.allowed:
+                self._closing.add(item.zid)
+                self.refused[item.identity or "?"] += 1
+                refuse = True
+            elif item.identity is None or self.per_identity is None:
                 return
+            else:
+                refuse = False
+        if refuse:
+            closed = shutdown_socket(_address(item.src), _address(item.dst))
+            log.warning(
+                "session cap: closed a session of %s, not a roster id (%d sockets)", item.identity, closed
+            )
+            return
+        with self._lock:
             zids = sorted(
                 {lk.zid for lk in self._links.values() if lk.identity == item.identity},
                 key=self._order.__getitem__,
