@@ -164,6 +164,10 @@ def test_seo_pki_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None
 
     fleet = run("dev", d, "--fleet", "--roster", str(DEFAULT_ROSTER))  # the shipped fleet has a router
     assert fleet.returncode == 0 and "router" in fleet.stdout
+    revoking = tmp_path / "revoking.yaml"
+    revoking.write_text("vehicles: [ego1, ego9]\nedges: [edge0]\nplants: [plant]\nrevoked: [ego9]\n")
+    revoked = run("issue", d, "ego9", "--role", "vehicle", "--roster", str(revoking))
+    assert revoked.returncode == 2 and "revoked" in revoked.stderr and not Path(d, "ego9").exists()
 
 
 def test_a_revoked_id_is_in_no_access_rule_and_cannot_start(tmp_path: Path) -> None:
