@@ -35,12 +35,25 @@ RESULT = Path(__file__).parent / "results" / "churn.json"
 SOFT_NOFILE = 1024
 
 
-def attack(port: int, count: int, batch: int = 100, settle_s: float = 0.05) -> dict[str, Any]:
-    """`count` connect+close to 127.0.0.1:`port`, `batch` at a time; how many the kernel completed."""
+def attack(
+    port: int, count: int, batch: int = 100, settle_s: float = 0.05, for_s: float = 0.0
+) -> dict[str, Any]:
+    """`count` connect+close to 127.0.0.1:`port`, `batch` at a time (again and again for `for_s` seconds
+    when given); how many the kernel completed."""
     soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
     resource.setrlimit(resource.RLIMIT_NOFILE, (max(soft, min(hard, batch + 64)), hard))
-    completed = 0
+    completed = attempted = 0
     start = time.monotonic()
+    while True:
+        completed += _burst(port, count, batch, settle_s)
+        attempted += count
+        if time.monotonic() - start >= for_s:
+            break
+    return {"attempted": attempted, "completed": completed, "seconds": round(time.monotonic() - start, 3)}
+
+
+def _burst(port: int, count: int, batch: int, settle_s: float) -> int:
+    completed = 0
     for first in range(0, count, batch):
         socks = []
         for _ in range(min(batch, count - first)):
@@ -52,7 +65,7 @@ def attack(port: int, count: int, batch: int = 100, settle_s: float = 0.05) -> d
         completed += sum(1 for s in writable if s.getsockopt(socket.SOL_SOCKET, socket.SO_ERROR) == 0)
         for s in socks:
             s.close()
-    return {"attempted": count, "completed": completed, "seconds": round(time.monotonic() - start, 3)}
+    return completed
 
 
 def run_attacker(port: int, count: int) -> dict[str, Any]:
@@ -63,6 +76,31 @@ def run_attacker(port: int, count: int) -> dict[str, Any]:
     )  # fmt: skip
     result: dict[str, Any] = json.loads(out.stdout.strip().splitlines()[-1])
     return result
+
+
+def during(models: dict[str, Path], security: Any, backlog: int, seconds: float) -> dict[str, Any]:
+    """A churn sustained for `seconds` (bursts of 100 back to back); meanwhile a vehicle tries fresh
+    sessions one after another (each given 3 s). How many of its tries got the health answer."""
+    with limited_edge(models, backlog) as edge:
+        port = int(edge.endpoint.rpartition(":")[2])
+        proc = subprocess.Popen(
+            [sys.executable, __file__, "attack", str(port), "100", str(seconds)],
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        time.sleep(1.0)
+        tries = ok = 0
+        while proc.poll() is None:
+            tries += 1
+            took = fresh_session_s(edge.endpoint, security, lambda s: edge.health(s, timeout_s=1.0), 3.0)
+            ok += took is not None
+        attacker = json.loads((proc.communicate()[0] or "{}").strip().splitlines()[-1])
+        return {
+            "listen_backlog": backlog or 1024,
+            "attacker": attacker,
+            "vehicle_tries": tries,
+            "vehicle_ok": ok,
+        }
 
 
 def close_wait(port: int) -> int:
@@ -133,7 +171,8 @@ def measure(
 def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else argv
     if args[:1] == ["attack"]:
-        print(json.dumps(attack(int(args[1]), int(args[2]))), flush=True)
+        for_s = float(args[3]) if len(args) > 3 else 0.0
+        print(json.dumps(attack(int(args[1]), int(args[2]), for_s=for_s)), flush=True)
         return 0
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--churn", type=int, default=1500)
@@ -142,6 +181,7 @@ def main(argv: list[str] | None = None) -> int:
         "--backlog", type=int, default=4, help="the edge's short accept queue (seo-edge's default)"
     )
     p.add_argument("--short-only", action="store_true", help="only the short queue (no baseline, no ratio)")
+    p.add_argument("--sustain-s", type=float, default=20.0, help="the sustained churn's length (0: not run)")
     p.add_argument("--write", action="store_true", help="write bench/results/churn.json")
     opts = p.parse_args(args)
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
@@ -165,9 +205,20 @@ def main(argv: list[str] | None = None) -> int:
             case = measure(models, security, backlog, opts.churn, opts.wait_s)
             print(f"backlog {case['listen_backlog']}: {json.dumps(case)}", flush=True)
             cases.append(case)
+        sustained = []
+        for backlog in ((opts.backlog,) if opts.short_only else (0, opts.backlog)) if opts.sustain_s else ():
+            case = during(models, security, backlog, opts.sustain_s)
+            print(f"sustained, backlog {case['listen_backlog']}: {json.dumps(case)}", flush=True)
+            sustained.append(case)
     before, after = cases[0]["recovery_s"], cases[-1]["recovery_s"]
     ratio = round(before / after, 1) if before and after and len(cases) == 2 else None
-    result = {"bench": "churn", "churn": opts.churn, "cases": cases, "ratio_recovery": ratio}
+    result = {
+        "bench": "churn",
+        "churn": opts.churn,
+        "cases": cases,
+        "sustained": sustained,
+        "ratio_recovery": ratio,
+    }
     if opts.write:
         RESULT.write_text(json.dumps(result, indent=2) + "\n")
     print(json.dumps(result))
