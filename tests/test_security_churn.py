@@ -16,6 +16,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -67,62 +68,56 @@ def test_shortening_changes_only_the_backlog_of_this_process_listeners_on_the_po
 
 
 @pytest.fixture(scope="module")
-def models(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    return {
-        "camera": detector_model(tmp_path_factory.mktemp("churn_models") / "camera.onnx", side=32, seed=0)
-    }
+def edge(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Any]:
+    """One seo-edge with a soft file limit of 1,024 and the default short queue, for both tests below: the
+    fleet test first, then the burst (which ends once a fresh session answers again)."""
+    path = tmp_path_factory.mktemp("churn_models") / "camera.onnx"
+    with churn.limited_edge({"camera": detector_model(path, side=32, seed=0)}, DEFAULT_BACKLOG) as process:
+        yield process
 
 
 @needs_tools
-def test_after_a_connect_close_burst_new_sessions_open_again_within_seconds(
-    test_pki: Any, models: dict[str, Path]
-) -> None:
-    """1,500 connect+close in about half a second against an edge given a soft file limit of 1,024 (as in
-    the red-team run: stuck at 1,024 descriptors, no vehicle session for over 4 minutes). The short queue
-    leaves few dead connections ahead of the next vehicle: a fresh session answers within seconds."""
-    with churn.limited_edge(models, DEFAULT_BACKLOG) as edge:
-        assert edge.pid is not None
-        port = int(edge.endpoint.rpartition(":")[2])
-        assert listen_backlog(port) == DEFAULT_BACKLOG
-        attacker = churn.run_attacker(port, CHURN)
-        burst_end = time.monotonic()
-        time.sleep(0.5)
-        queued, held = churn.close_wait(port), churn.open_fds(edge.pid)
-        answered = churn.fresh_session_s(
-            edge.endpoint, test_pki.vehicle("ego1"), lambda s: edge.health(s, timeout_s=1.0), RECOVERY_BOUND_S
-        )
-        recovered = time.monotonic() - burst_end
-        print(f"\nchurn: {attacker}; {queued} in CLOSE-WAIT, edge holds {held} descriptors; "
-              f"a fresh vehicle session answered {recovered:.1f} s after the burst")  # fmt: skip
-        assert attacker["completed"] < 400, (
-            "the kernel queued most of the burst: the short queue is not in force"
-        )
-        assert queued < 400 and held < 600
-        assert answered is not None, f"no fresh session within {RECOVERY_BOUND_S} s of the burst"
-        assert edge.alive()
-
-
-@needs_tools
-def test_a_fleet_reconnecting_at_once_gets_in_through_the_short_queue(
-    test_pki: Any, models: dict[str, Path]
-) -> None:
+def test_a_fleet_reconnecting_at_once_gets_in_through_the_short_queue(test_pki: Any, edge: Any) -> None:
     """The short queue drops SYNs beyond it; honest vehicles that dial at the same moment (the edge
     restarted) retry and all get in: their handshakes succeed, so the acceptor never stalls."""
     vehicles = ["ego1", "ego2", "ego3", "v0", "v1", "v2", "v3", "v4", "v5", "bench", "fz", "truck-7"]
-    with churn.limited_edge(models, DEFAULT_BACKLOG) as edge:
-        times: dict[str, float | None] = {}
+    times: dict[str, float | None] = {}
 
-        def dial(name: str) -> None:
-            times[name] = churn.fresh_session_s(
-                edge.endpoint, test_pki.vehicle(name), lambda s: edge.health(s, timeout_s=2.0), 15.0
-            )
-
-        threads = [threading.Thread(target=dial, args=(v,)) for v in vehicles]
-        for t in threads:
-            t.start()
-        for t in threads:
-            t.join()
-        print(
-            f"\n{len(vehicles)} vehicles at once: slowest answered after {max(t or 99.0 for t in times.values()):.1f} s"
+    def dial(name: str) -> None:
+        times[name] = churn.fresh_session_s(
+            edge.endpoint, test_pki.vehicle(name), lambda s: edge.health(s, timeout_s=2.0), 15.0
         )
-        assert all(t is not None for t in times.values()), times
+
+    threads = [threading.Thread(target=dial, args=(v,)) for v in vehicles]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    print(
+        f"\n{len(vehicles)} vehicles at once: slowest answered after {max(t or 99.0 for t in times.values()):.1f} s"
+    )
+    assert all(t is not None for t in times.values()), times
+
+
+@needs_tools
+def test_after_a_connect_close_burst_new_sessions_open_again_within_seconds(test_pki: Any, edge: Any) -> None:
+    """1,500 connect+close in about half a second against an edge given a soft file limit of 1,024 (as in
+    the red-team run: stuck at 1,024 descriptors, no vehicle session for over 4 minutes). The short queue
+    leaves few dead connections ahead of the next vehicle: a fresh session answers within seconds."""
+    assert edge.pid is not None
+    port = int(edge.endpoint.rpartition(":")[2])
+    assert listen_backlog(port) == DEFAULT_BACKLOG
+    attacker = churn.run_attacker(port, CHURN)
+    burst_end = time.monotonic()
+    time.sleep(0.5)
+    queued, held = churn.close_wait(port), churn.open_fds(edge.pid)
+    answered = churn.fresh_session_s(
+        edge.endpoint, test_pki.vehicle("ego1"), lambda s: edge.health(s, timeout_s=1.0), RECOVERY_BOUND_S
+    )
+    recovered = time.monotonic() - burst_end
+    print(f"\nchurn: {attacker}; {queued} in CLOSE-WAIT, edge holds {held} descriptors; "
+          f"a fresh vehicle session answered {recovered:.1f} s after the burst")  # fmt: skip
+    assert attacker["completed"] < 400, "the kernel queued most of the burst: the short queue is not in force"
+    assert queued < 400 and held < 600
+    assert answered is not None, f"no fresh session within {RECOVERY_BOUND_S} s of the burst"
+    assert edge.alive()

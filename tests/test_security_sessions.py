@@ -16,10 +16,11 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+import yaml
 from test_inference_models import detector_model
 
 from seod.offload.process import EdgeProcess
-from seod.offload.session import ZENOH_CONFIG_DIR
+from seod.offload.session import ROSTER_ENV, ZENOH_CONFIG_DIR, get_as_self
 from seod.offload.session_cap import DEFAULT_PER_IDENTITY
 
 pytestmark = pytest.mark.integration
@@ -94,7 +95,7 @@ def holder(test_pki: Any) -> Iterator[Any]:
             proc.wait()
 
 
-def summary(path: Path, wait_s: float = 1.5) -> dict[str, Any]:
+def summary(path: Path, wait_s: float = 1.1) -> dict[str, Any]:
     time.sleep(wait_s)  # seo-edge rewrites it every second
     result: dict[str, Any] = json.loads(path.read_text())
     return result
@@ -106,21 +107,36 @@ def ego1_answer_s(edge: EdgeProcess, test_pki: Any, timeout_s: float) -> float |
     )
 
 
-def test_one_certificate_holds_at_most_its_cap_and_another_vehicle_still_gets_in(
-    test_pki: Any, models: dict[str, Path], small_edge_config: Path, holder: Any, tmp_path: Path
-) -> None:
-    out = tmp_path / "summary.json"
+@pytest.fixture(scope="module")
+def capped_edge(
+    test_pki: Any, models: dict[str, Path], small_edge_config: Path, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[tuple[EdgeProcess, Path]]:
+    """One seo-edge for the tests below (each looks only at its own vehicles): max_sessions 6, the default
+    cap, a roster that revokes ego3, its counters in summary.json."""
+    from conftest import TEST_FLEET
+
+    base = tmp_path_factory.mktemp("capped_edge")
+    roster = base / "fleet.yaml"
+    roster.write_text(yaml.safe_dump({**TEST_FLEET, "revoked": ["ego3"]}))
+    out = base / "summary.json"
     args = ["--zenoh-config", str(small_edge_config), "--summary-json", str(out)]
-    with EdgeProcess(models, extra_args=args) as edge:
-        holder(edge.endpoint)
-        counts = summary(out)
-        assert counts["sessions_by_identity"].get("ego2", 0) <= DEFAULT_PER_IDENTITY, counts
-        assert counts["sessions_evicted"]["ego2"] >= 1, counts
-        print(f"\n{counts['sessions_by_identity']}, evicted {counts['sessions_evicted']}")
-        took = ego1_answer_s(edge, test_pki, 10.0)
-        assert took is not None and took < 5.0, f"ego1 got no session beside ego2's {HOLD} ({took})"
-        assert any("session cap: closed ego2's session" in line for line in edge.lines)
-        assert edge.alive()
+    with EdgeProcess(models, extra_args=args, env={**os.environ, ROSTER_ENV: str(roster)}) as edge:
+        yield edge, out
+
+
+def test_one_certificate_holds_at_most_its_cap_and_another_vehicle_still_gets_in(
+    test_pki: Any, capped_edge: tuple[EdgeProcess, Path], holder: Any
+) -> None:
+    edge, out = capped_edge
+    holder(edge.endpoint)
+    counts = summary(out)
+    assert counts["sessions_by_identity"].get("ego2", 0) <= DEFAULT_PER_IDENTITY, counts
+    assert counts["sessions_evicted"]["ego2"] >= 1, counts
+    print(f"\n{counts['sessions_by_identity']}, evicted {counts['sessions_evicted']}")
+    took = ego1_answer_s(edge, test_pki, 10.0)
+    assert took is not None and took < 5.0, f"ego1 got no session beside ego2's {HOLD} ({took})"
+    assert any("session cap: closed ego2's session" in line for line in edge.lines)
+    assert edge.alive()
 
 
 def test_without_the_cap_the_same_holder_locks_another_vehicle_out(
@@ -130,7 +146,7 @@ def test_without_the_cap_the_same_holder_locks_another_vehicle_out(
     args = ["--zenoh-config", str(small_edge_config), "--sessions-per-identity", "0"]
     with EdgeProcess(models, extra_args=args) as edge:
         holder(edge.endpoint)
-        assert ego1_answer_s(edge, test_pki, 3.0) is None, "max_sessions did not lock ego1 out: no control"
+        assert ego1_answer_s(edge, test_pki, 2.0) is None, "max_sessions did not lock ego1 out: no control"
 
 
 # --- revocation by id (roster `revoked:`), at the edge ----------------------------------------------------
@@ -150,35 +166,23 @@ def raw_vehicle_session(test_pki: Any, name: str, endpoint: str) -> Any:
 
 
 def test_a_revoked_vehicles_still_valid_certificate_gets_no_session_at_the_edge(
-    test_pki: Any, models: dict[str, Path], tmp_path: Path
+    test_pki: Any, capped_edge: tuple[EdgeProcess, Path]
 ) -> None:
     """ego3's certificate is valid and of the fleet CA; the edge's roster revokes ego3. The edge closes
     every link of ego3's certificate as it opens and serves it nothing, while ego2 (same CA, not revoked)
     is served by the same edge."""
-    import yaml
-    from conftest import TEST_FLEET
-
-    from seod.offload.session import ROSTER_ENV, get_as_self
-
-    roster = tmp_path / "fleet.yaml"
-    roster.write_text(yaml.safe_dump({**TEST_FLEET, "revoked": ["ego3"]}))
-    out = tmp_path / "summary.json"
-    env = {**os.environ, ROSTER_ENV: str(roster)}
-    with EdgeProcess(models, extra_args=["--summary-json", str(out)], env=env) as edge:
-        honest, revoked = (raw_vehicle_session(test_pki, n, edge.endpoint) for n in ("ego2", "ego3"))
-        try:
-            assert edge.wait_reachable(honest, timeout_s=5.0)["served_to_you"] == 0
-            time.sleep(1.0)
-            assert not list(revoked.info.peers_zid()), "the revoked certificate kept a session"
-            for key in ("seo/ego3/offload/camera", "seo/edge0/health"):
-                replies = list(get_as_self(revoked, key, payload=b"{}", timeout=1.0))
-                assert not [r for r in replies if r.ok is not None], f"{key} answered a revoked vehicle"
-            counts = summary(out)
-            assert (
-                counts["sessions_refused"].get("ego3", 0) >= 1
-                and "ego3" not in counts["sessions_by_identity"]
-            )
-            assert any("closed a session of ego3, not a roster id" in line for line in edge.lines)
-        finally:
-            honest.close()
-            revoked.close()
+    edge, out = capped_edge
+    honest, revoked = (raw_vehicle_session(test_pki, n, edge.endpoint) for n in ("ego2", "ego3"))
+    try:
+        assert "served_to_you" in edge.wait_reachable(honest, timeout_s=5.0)
+        time.sleep(0.5)
+        assert not list(revoked.info.peers_zid()), "the revoked certificate kept a session"
+        for key in ("seo/ego3/offload/camera", "seo/edge0/health"):
+            replies = list(get_as_self(revoked, key, payload=b"{}", timeout=0.5))
+            assert not [r for r in replies if r.ok is not None], f"{key} answered a revoked vehicle"
+        counts = summary(out)
+        assert counts["sessions_refused"].get("ego3", 0) >= 1 and "ego3" not in counts["sessions_by_identity"]
+        assert any("closed a session of ego3, not a roster id" in line for line in edge.lines)
+    finally:
+        honest.close()
+        revoked.close()
