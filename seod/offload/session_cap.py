@@ -103,7 +103,7 @@ class SessionCap:
         self._links: dict[tuple[str, str], _Link] = {}  # (zid, dst) → link, in the order they appeared
         self._order: dict[str, int] = {}  # zid → when its first link appeared
         self._seq = 0
-        self._closing: set[str] = set()  # zids shut down, until their links are gone
+        self._closing: set[tuple[str, str]] = set()  # links shut down, until their DELETE event
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="seo-edge-session-cap", daemon=True)
@@ -125,10 +125,11 @@ class SessionCap:
     def sessions(self) -> dict[str, int]:
         """Sessions held per certificate name, those being closed left out (the edge's summary)."""
         with self._lock:
-            zids = {
-                (lk.identity or "?", lk.zid) for lk in self._links.values() if lk.zid not in self._closing
-            }
-        return dict(Counter(identity for identity, _ in zids))
+            return dict(Counter(identity for identity, _ in self._held()))
+
+    def _held(self) -> set[tuple[str, str]]:
+        """(certificate name, zid) of every session with a link not being closed (under the lock)."""
+        return {(lk.identity or "?", lk.zid) for key, lk in self._links.items() if key not in self._closing}
 
     def counters(self) -> dict[str, Any]:
         with self._lock:
@@ -154,42 +155,34 @@ class SessionCap:
 
         link = event.link
         item = _Link(str(link.zid), link.auth_identifier, str(link.src), str(link.dst))
+        key = (item.zid, item.dst)
         with self._lock:
             if event.kind == zenoh.SampleKind.DELETE:
-                self._links.pop((item.zid, item.dst), None)
+                self._links.pop(key, None)
+                self._closing.discard(key)
                 if not any(k[0] == item.zid for k in self._links):
                     self._order.pop(item.zid, None)
-                    self._closing.discard(item.zid)
                 return
-            self._links[(item.zid, item.dst)] = item
+            self._links[key] = item
             self._order.setdefault(item.zid, self._seq)
             self._seq += 1
             if self.allowed is not None and item.identity not in self.allowed:
-                self._closing.add(item.zid)
+                victims, why = [item], "not a roster id"
                 self.refused[item.identity or "?"] += 1
-                refuse = True
             elif item.identity is None or self.per_identity is None:
                 return
             else:
-                refuse = False
-        if refuse:
-            closed = shutdown_socket(_address(item.src), _address(item.dst))
-            log.warning(
-                "session cap: closed a session of %s, not a roster id (%d sockets)", item.identity, closed
-            )
-            return
-        with self._lock:
-            zids = sorted(
-                {lk.zid for lk in self._links.values() if lk.identity == item.identity},
-                key=self._order.__getitem__,
-            )
-            extra = [z for z in zids[self.per_identity :] if z not in self._closing]
-            victims = [lk for lk in self._links.values() if lk.zid in extra]
-            self._closing.update(extra)
-            self.evicted[item.identity] += len(extra)
+                held = sorted(
+                    {zid for name, zid in self._held() if name == item.identity}, key=self._order.__getitem__
+                )
+                extra = set(held[self.per_identity :])
+                victims = [lk for k, lk in self._links.items() if lk.zid in extra and k not in self._closing]
+                why = f"{len(held)} open, cap {self.per_identity}"
+                self.evicted[item.identity] += len(extra)
+            self._closing.update((v.zid, v.dst) for v in victims)
         for victim in victims:
             closed = shutdown_socket(_address(victim.src), _address(victim.dst))
             log.warning(
-                "session cap: closed %s's session %s (%d open, cap %d; %d socket%s)",
-                victim.identity, victim.zid, len(zids), self.per_identity, closed, "" if closed == 1 else "s",
+                "session cap: closed %s's session %s (%s; %d socket%s)",
+                victim.identity, victim.zid, why, closed, "" if closed == 1 else "s",
             )  # fmt: skip
