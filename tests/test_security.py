@@ -664,6 +664,11 @@ def test_a_flooding_vehicle_does_not_starve_another(model: Path, test_pki: Any) 
             flooding = threading.Thread(target=flood, daemon=True)
             flooding.start()
             time.sleep(1.0)
+            # A flood is more than the edge serves (~200/s): under CPU load the flooder itself may be slow
+            # to get there, so ego1's measurement starts once it has; a wait, not a weaker bound.
+            deadline = time.monotonic() + 10.0
+            while sent[0] < 500 and time.monotonic() < deadline:
+                time.sleep(0.05)
             config = OffloadConfig(encoding="raw", channel="measured", retry_after_ms=0.0, edge_id="edge1")
             from seod.inference import OnnxRunner
 

@@ -118,10 +118,19 @@ def test_a_same_host_peer_cannot_pass_the_size_cap_through_shared_memory(
     loader's default (shared memory off) only the frames under the cap arrive; with shared memory
     allowed knowingly, the same attack gets through — the test can tell the two apart."""
     on = shm_on(tmp_path)  # even a file that asks for it: the loader turns it off
-    guarded = received_sizes(test_pki, on, allow_shared_memory=False, seconds=2.5)
+    results: dict[bool, list[int]] = {}
+
+    def case(allow: bool) -> None:  # the two cases are independent (own ports, own attacker): at once
+        results[allow] = received_sizes(test_pki, on, allow_shared_memory=allow, seconds=2.5)
+
+    threads = [threading.Thread(target=case, args=(allow,)) for allow in (False, True)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    guarded, allowed = results[False], results[True]
     assert SMALL in guarded, "the control frames under the cap must arrive"
     assert max(guarded) < 1 << 20, f"a {max(guarded)} B payload passed the 1 MiB cap"
-    allowed = received_sizes(test_pki, on, allow_shared_memory=True, seconds=2.5)
     assert BIG in allowed, (
         "with shared memory on, the attack is expected to get through (else this test shows nothing)"
     )

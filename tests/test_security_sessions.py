@@ -145,7 +145,7 @@ def test_without_the_cap_the_same_holder_locks_another_vehicle_out(
     """The control: the test above can tell a cap from none."""
     args = ["--zenoh-config", str(small_edge_config), "--sessions-per-identity", "0"]
     with EdgeProcess(models, extra_args=args) as edge:
-        holder(edge.endpoint)
+        holder(edge.endpoint, count=MAX_SESSIONS)  # enough to fill max_sessions when nothing caps them
         assert ego1_answer_s(edge, test_pki, 2.0) is None, "max_sessions did not lock ego1 out: no control"
 
 
