@@ -278,17 +278,16 @@ def test_without_a_valid_certificate_of_the_fleet_ca_there_is_no_connection(
         session = rogue_session(endpoint.replace("tls/", "tcp/"), None, None)
     else:
         session = rogue_session(endpoint, rogues[who], ours if who == "expired" else rogues[who].ca)
-    try:
-        assert links_after(session) == []
-        assert list(session.get(health_key("seo", edge.edge_id), timeout=0.5)) == []
-    finally:
-        session.close()
-    # the edge itself is fine and serves the fleet
+    # A vehicle of the fleet dials at the same moment: once it is served, the rogue had as long to get a
+    # link as an honest peer needs (and more: 0.2 s on top), and the edge is shown fine and serving.
     good = open_session(VEHICLE_ZENOH, connect=[endpoint], security=test_pki.vehicle("ego1"))
     try:
         assert edge.wait_reachable(good)["edge"] == edge.edge_id
+        assert links_after(session, wait_s=0.2) == []
+        assert list(session.get(health_key("seo", edge.edge_id), timeout=0.5)) == []
     finally:
         good.close()
+        session.close()
 
 
 def test_the_vehicle_opens_no_listener(test_pki: Any) -> None:

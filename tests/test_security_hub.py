@@ -269,18 +269,28 @@ def test_credential_files_must_be_private(hub: CanHub, tmp_path: Path) -> None:
 
 
 def test_the_hub_binds_only_private_sockets_and_loopback(tmp_path: Path) -> None:
-    def start(listen: str) -> subprocess.CompletedProcess[str]:
-        keys = json.dumps({"version": 1, "roles": {"seod": new_key().hex()}})
-        return subprocess.run([sys.executable, "-m", "seod_drivers.can_hub", "--listen", listen], input=keys,
-                              capture_output=True, text=True, timeout=30)  # fmt: skip
+    def start(listen: str) -> subprocess.Popen[str]:
+        proc = subprocess.Popen([sys.executable, "-m", "seod_drivers.can_hub", "--listen", listen],
+                                stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+        assert proc.stdin is not None
+        proc.stdin.write(json.dumps({"version": 1, "roles": {"seod": new_key().hex()}}))
+        proc.stdin.close()
+        return proc
+
+    def result(proc: subprocess.Popen[str]) -> tuple[int, str]:
+        assert proc.stderr is not None and proc.stdout is not None
+        err = proc.stderr.read()  # the hub exits at once: its few lines fit any pipe
+        proc.stdout.close()
+        proc.stderr.close()
+        return proc.wait(timeout=30), err
 
     shared = tmp_path / "shared"
     shared.mkdir(mode=0o755)
     shared.chmod(0o755)
-    refused = start(f"unix:{shared / 'hub.sock'}")
-    assert refused.returncode == 2 and "expected a directory of uid" in refused.stderr
-    wildcard = start("tcp/0.0.0.0:0")
-    assert wildcard.returncode == 2 and "loopback" in wildcard.stderr
+    started = start(f"unix:{shared / 'hub.sock'}"), start("tcp/0.0.0.0:0")  # both at once: independent
+    (refused, refused_err), (wildcard, wildcard_err) = (result(p) for p in started)
+    assert refused == 2 and "expected a directory of uid" in refused_err
+    assert wildcard == 2 and "loopback" in wildcard_err
     with pytest.raises(ValueError, match="loopback"):
         parse_address("tcp/10.0.0.1:5")
 
@@ -378,4 +388,6 @@ def test_the_hub_carries_can_fd_frames(hub: CanHub) -> None:
     finally:
         seod.shutdown()
         plant.shutdown()
-    assert got is not None and got.is_fd and got.bitrate_switch and bytes(got.data) == payload and got.dlc == 64
+    assert (
+        got is not None and got.is_fd and got.bitrate_switch and bytes(got.data) == payload and got.dlc == 64
+    )
