@@ -191,3 +191,44 @@ def test_a_revoked_vehicles_still_valid_certificate_gets_no_session_at_the_edge(
     finally:
         honest.close()
         revoked.close()
+
+
+# --- the cap's bookkeeping, fed link events in order (the real-process tests above show it acting) -------
+
+
+class _Kind:
+    PUT, DELETE = "put", "delete"
+
+
+class _Link:
+    def __init__(self, zid: str, who: str, port: int) -> None:
+        self.zid, self.auth_identifier = zid, who
+        self.src, self.dst = "tls/127.0.0.1:7447", f"tls/127.0.0.1:{port}"
+
+
+class _Event:
+    def __init__(self, kind: str, link: _Link) -> None:
+        self.kind, self.link = kind, link
+
+
+def test_the_cap_keeps_the_first_sessions_and_closes_each_newer_one_and_every_unlisted_one() -> None:
+    from seod.offload.session_cap import SessionCap
+
+    cap = SessionCap(None, 2, allowed=["ego1", "ego2"], delete_kind=_Kind.DELETE)
+    a, b, c = _Link("A", "ego1", 40001), _Link("B", "ego1", 40002), _Link("C", "ego1", 40003)
+    for link in (a, b, c):
+        cap._on_event(_Event(_Kind.PUT, link))
+    assert cap.sessions() == {"ego1": 2} and cap.evicted["ego1"] == 1  # C, the newest, not A
+    cap._on_event(_Event(_Kind.PUT, _Link("B", "ego1", 40004)))  # a second link of a kept session: kept
+    assert cap.evicted["ego1"] == 1
+    cap._on_event(_Event(_Kind.DELETE, c))
+    cap._on_event(_Event(_Kind.PUT, _Link("C", "ego1", 40005)))  # C dials again: closed again
+    assert cap.evicted["ego1"] == 2 and cap.sessions() == {"ego1": 2}
+    cap._on_event(_Event(_Kind.DELETE, a))  # A leaves: a newcomer may take its place
+    cap._on_event(_Event(_Kind.PUT, _Link("D", "ego1", 40006)))
+    assert cap.evicted["ego1"] == 2 and cap.sessions() == {"ego1": 2}
+    cap._on_event(_Event(_Kind.PUT, _Link("E", "ego2", 40007)))
+    cap._on_event(_Event(_Kind.PUT, _Link("M", "mallory", 40008)))
+    assert cap.refused == {"mallory": 1} and cap.sessions() == {"ego1": 2, "ego2": 1}
+    with pytest.raises(ValueError, match="at least 1"):
+        SessionCap(None, 0, delete_kind=_Kind.DELETE)

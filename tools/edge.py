@@ -232,7 +232,14 @@ def serve(args: argparse.Namespace) -> int:
     cap = None
     if not args.allow_plaintext:
         roster = roster_of(config)
-        cap = SessionCap(session, args.sessions_per_identity or None, allowed=roster.nodes())
+        import zenoh
+
+        cap = SessionCap(
+            session,
+            args.sessions_per_identity or None,
+            allowed=roster.nodes(),
+            delete_kind=zenoh.SampleKind.DELETE,
+        )
         if args.sessions_per_identity:
             _check_sizing(args, config)
 

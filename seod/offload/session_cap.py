@@ -89,10 +89,13 @@ class SessionCap:
         session: Any,
         per_identity: int | None = DEFAULT_PER_IDENTITY,
         allowed: Iterable[str] | None = None,
+        *,
+        delete_kind: Any,
     ) -> None:
         if per_identity is not None and per_identity < 1:
             raise ValueError(f"per_identity must be at least 1, got {per_identity}")
         self.session = session
+        self.delete_kind = delete_kind  # zenoh.SampleKind.DELETE: given, so that this module needs no Zenoh
         self.per_identity = per_identity
         # The roster's ids (revoked ones left out): any other certificate's link is closed at once, so a
         # revoked or unlisted certificate of the fleet CA gets no session, not only nothing through one.
@@ -151,13 +154,11 @@ class SessionCap:
                 log.exception("session cap: could not handle a link event")
 
     def _on_event(self, event: Any) -> None:
-        import zenoh
-
         link = event.link
         item = _Link(str(link.zid), link.auth_identifier, str(link.src), str(link.dst))
         key = (item.zid, item.dst)
         with self._lock:
-            if event.kind == zenoh.SampleKind.DELETE:
+            if event.kind == self.delete_kind:
                 self._links.pop(key, None)
                 self._closing.discard(key)
                 if not any(k[0] == item.zid for k in self._links):
