@@ -365,8 +365,14 @@ def test_a_rogue_cannot_read_the_health_key(
         edge.endpoint, rogues["unlisted"], test_pki.dir / "ca.pem"
     )  # our CA, not in the roster
     try:
-        assert [link.auth_identifier for link in links_after(rogue)] == ["edge0"]  # connected…
-        assert list(rogue.get(key, timeout=1.0)) == []  # …but refused
+        # The TLS handshake passes (our CA), then seo-edge closes every link of a certificate that is no
+        # roster id as it opens (Zenoh re-dials at once): never continuously connected, nothing answered.
+        samples = []
+        for _ in range(10):
+            samples.append([link.auth_identifier for link in rogue.info.links()])
+            time.sleep(0.1)
+        assert not all(samples) and all(s in ([], ["edge0"]) for s in samples), samples
+        assert list(rogue.get(key, timeout=1.0)) == []  # refused
     finally:
         rogue.close()
     vehicle = open_session(VEHICLE_ZENOH, connect=[edge.endpoint], security=test_pki.vehicle("ego1"))
@@ -664,10 +670,12 @@ def test_a_flooding_vehicle_does_not_starve_another(model: Path, test_pki: Any) 
             flooding.start()
             time.sleep(1.0)
             # A flood is more than the edge serves (~200/s): under CPU load the flooder itself may be slow
-            # to get there, so ego1's measurement starts once it has; a wait, not a weaker bound.
-            deadline = time.monotonic() + 10.0
-            while sent[0] < 500 and time.monotonic() < deadline:
+            # to get there (985 of 1,000 in one run), so ego1's measurement starts once it has.
+            deadline = time.monotonic() + 15.0
+            while sent[0] <= 1000 and time.monotonic() < deadline:
                 time.sleep(0.05)
+            assert sent[0] > 1000, "the flood was not a flood"
+            before = sent[0]
             config = OffloadConfig(encoding="raw", channel="measured", retry_after_ms=0.0, edge_id="edge1")
             from seod.inference import OnnxRunner
 
@@ -686,7 +694,7 @@ def test_a_flooding_vehicle_does_not_starve_another(model: Path, test_pki: Any) 
             time.sleep(0.3)
             flooder.close()
             victim.close()
-    assert sent[0] > 1000, "the flood was not a flood"
+    assert sent[0] - before > 5 * len(outcomes), "the flood did not go on while ego1 offloaded"
     assert outcomes.count("accepted") >= 0.95 * len(outcomes), outcomes
 
 
