@@ -17,48 +17,42 @@ from __future__ import annotations
 
 import os
 import socket
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 
 # 1,500 connect+close: recovery 6 s (128 s at 1,024); honest SYNs dropped meanwhile retry (~1 s).
 DEFAULT_BACKLOG = 4
 
 
-def listening_sockets(ports: Iterable[int]) -> list[int]:
-    """This process's file descriptors of TCP sockets that listen on one of `ports`."""
-    wanted = set(ports)
-    found = []
+def own_sockets() -> Iterator[socket.socket]:
+    """A duplicate of each of this process's sockets, closed once the caller moves on (the original
+    descriptor, Zenoh's, stays open; socket options and shutdown() act on the socket both share)."""
     for name in os.listdir("/proc/self/fd"):
-        fd = int(name)
         try:
-            if not os.readlink(f"/proc/self/fd/{fd}").startswith("socket:"):
+            if not os.readlink(f"/proc/self/fd/{name}").startswith("socket:"):
                 continue
-            sock = socket.socket(fileno=os.dup(fd))
+            sock = socket.socket(fileno=os.dup(int(name)))
         except OSError:  # closed meanwhile, or not a socket Python knows
             continue
         try:
-            if (
-                sock.type == socket.SOCK_STREAM
-                and sock.getsockopt(socket.SOL_SOCKET, socket.SO_ACCEPTCONN)
-                and sock.getsockname()[1] in wanted
-            ):
-                found.append(fd)
-        except OSError:
-            pass
+            yield sock
         finally:
-            sock.close()  # the duplicate only: the listener stays open
-    return found
+            sock.close()
 
 
 def shorten_accept_queue(ports: Iterable[int], backlog: int = DEFAULT_BACKLOG) -> int:
     """Set the backlog of this process's TCP listeners on `ports`; returns how many were changed."""
     if backlog < 1:
         raise ValueError(f"backlog must be at least 1, got {backlog}")
-    changed = 0
-    for fd in listening_sockets(ports):
-        sock = socket.socket(fileno=os.dup(fd))
+    wanted, changed = set(ports), 0
+    for sock in own_sockets():
         try:
-            sock.listen(backlog)
-            changed += 1
-        finally:
-            sock.close()
+            if (
+                sock.type == socket.SOCK_STREAM
+                and sock.getsockopt(socket.SOL_SOCKET, socket.SO_ACCEPTCONN)
+                and sock.getsockname()[1] in wanted
+            ):
+                sock.listen(backlog)
+                changed += 1
+        except OSError:
+            pass
     return changed

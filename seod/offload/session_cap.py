@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import os
 import queue
 import socket
 import threading
@@ -26,6 +25,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from seod.endpoints import parse_locator
+from seod.offload.listen_backlog import own_sockets
 
 log = logging.getLogger("seod.offload.session_cap")
 
@@ -48,25 +48,17 @@ def _address(locator: str) -> tuple[str, int]:
 def shutdown_socket(local: tuple[str, int], peer: tuple[str, int]) -> int:
     """Shut down this process's TCP sockets from `local` to `peer`; returns how many."""
     done = 0
-    for name in os.listdir("/proc/self/fd"):
-        try:
-            if not os.readlink(f"/proc/self/fd/{name}").startswith("socket:"):
-                continue
-            sock = socket.socket(fileno=os.dup(int(name)))
-        except OSError:
-            continue
+    for sock in own_sockets():
         try:
             if (
                 sock.type == socket.SOCK_STREAM
                 and sock.getpeername()[:2] == peer
                 and sock.getsockname()[1] == local[1]
             ):
-                sock.shutdown(socket.SHUT_RDWR)
+                sock.shutdown(socket.SHUT_RDWR)  # Zenoh then drops the link and closes its descriptor
                 done += 1
         except OSError:  # not connected, or another family
             pass
-        finally:
-            sock.close()  # the duplicate; Zenoh closes its own descriptor when it drops the link
     return done
 
 
