@@ -232,3 +232,11 @@ def test_the_cap_keeps_the_first_sessions_and_closes_each_newer_one_and_every_un
     assert cap.refused == {"mallory": 1} and cap.sessions() == {"ego1": 2, "ego2": 1}
     with pytest.raises(ValueError, match="at least 1"):
         SessionCap(None, 0, delete_kind=_Kind.DELETE)
+
+
+def test_seo_edge_warns_when_max_sessions_cannot_give_every_roster_id_its_cap() -> None:
+    from seod.offload.session_cap import sizing_problem
+
+    assert sizing_problem(8, 2, 64) is None  # the shipped roster and edge.json5
+    problem = sizing_problem(19, 2, 6)
+    assert problem is not None and "max_sessions 6 < 19 roster ids" in problem
