@@ -136,6 +136,7 @@ def test_one_certificate_holds_at_most_its_cap_and_another_vehicle_still_gets_in
     took = ego1_answer_s(edge, test_pki, 10.0)
     assert took is not None and took < 5.0, f"ego1 got no session beside ego2's {HOLD} ({took})"
     assert any("session cap: closed ego2's session" in line for line in edge.lines)
+    assert any("max_sessions 6 < 18 roster ids" in line for line in edge.lines)  # said at start
     assert edge.alive()
 
 
