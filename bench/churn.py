@@ -11,6 +11,7 @@ the burst to the first answered fresh session (`recovery_s`; null: none within `
 
     .venv/bin/python bench/churn.py                  # both cases, 1,500 connections, prints the JSON
     .venv/bin/python bench/churn.py --write          # and writes bench/results/churn.json
+    .venv/bin/python bench/churn.py --knobs --churn 300 --write   # Zenoh's settings tried → churn_knobs.json
     .venv/bin/python bench/churn.py attack PORT N    # the attacker alone (the tests run it so)
 
 Last line: one JSON object, keys `cases` (per backlog) and `ratio_recovery` (Zenoh's queue / the short one).
@@ -32,6 +33,7 @@ from pathlib import Path
 from typing import Any
 
 RESULT = Path(__file__).parent / "results" / "churn.json"
+KNOBS_RESULT = Path(__file__).parent / "results" / "churn_knobs.json"
 SOFT_NOFILE = 1024
 
 
@@ -133,21 +135,26 @@ def fresh_session_s(endpoint: str, security: Any, health: Any, timeout_s: float)
     return None
 
 
-def limited_edge(models: dict[str, Path], backlog: int) -> Any:
-    """A seo-edge started with a soft file limit of 1,024 and `--listen-backlog backlog`."""
+def limited_edge(models: dict[str, Path], backlog: int, extra: list[str] | None = None) -> Any:
+    """A seo-edge started with a soft file limit of 1,024 and `--listen-backlog backlog` (and `extra`)."""
     from seod.offload.process import EdgeProcess
 
     class LimitedEdge(EdgeProcess):
         def command(self) -> list[str]:
             return ["prlimit", f"--nofile={SOFT_NOFILE}:", "--", *super().command()]
 
-    return LimitedEdge(models, extra_args=["--listen-backlog", str(backlog)])
+    return LimitedEdge(models, extra_args=["--listen-backlog", str(backlog), *(extra or [])])
 
 
 def measure(
-    models: dict[str, Path], security: Any, backlog: int, churn: int, wait_s: float
+    models: dict[str, Path],
+    security: Any,
+    backlog: int,
+    churn: int,
+    wait_s: float,
+    extra: list[str] | None = None,
 ) -> dict[str, Any]:
-    with limited_edge(models, backlog) as edge:
+    with limited_edge(models, backlog, extra) as edge:
         assert edge.pid is not None
         port = int(edge.endpoint.rpartition(":")[2])
         attacker = run_attacker(port, churn)
@@ -168,6 +175,36 @@ def measure(
         }
 
 
+#: Zenoh settings tried against the churn with Zenoh's own queue (edge.json5 edited): none acts before TLS.
+KNOBS = {
+    "shipped edge.json5 (accept_timeout 2000, accept_pending 32, max_sessions 64)": {},
+    "accept_timeout 200, accept_pending 4": {"accept_timeout: 2000": "accept_timeout: 200",
+                                              "accept_pending: 32": "accept_pending: 4"},
+    "accept_pending 1000, max_sessions 1000": {"accept_pending: 32": "accept_pending: 1000",
+                                               "max_sessions: 64": "max_sessions: 1000"},
+}  # fmt: skip
+
+
+def knobs(
+    models: dict[str, Path], security: Any, churn: int, wait_s: float, tmp: Path
+) -> list[dict[str, Any]]:
+    from seod.offload.session import ZENOH_CONFIG_DIR
+
+    shipped = (ZENOH_CONFIG_DIR / "edge.json5").read_text()
+    out = []
+    for i, (name, edits) in enumerate(KNOBS.items()):
+        text = shipped
+        for old, new in edits.items():
+            assert old in text, old
+            text = text.replace(old, new)
+        path = tmp / f"edge_knob{i}.json5"
+        path.write_text(text)
+        case = measure(models, security, 0, churn, wait_s, ["--zenoh-config", str(path)])
+        out.append({"zenoh": name, **case})
+        print(f"knob: {json.dumps(out[-1])}", flush=True)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else argv
     if args[:1] == ["attack"]:
@@ -182,7 +219,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--short-only", action="store_true", help="only the short queue (no baseline, no ratio)")
     p.add_argument("--sustain-s", type=float, default=20.0, help="the sustained churn's length (0: not run)")
-    p.add_argument("--write", action="store_true", help="write bench/results/churn.json")
+    p.add_argument("--write", action="store_true", help="write bench/results/churn.json (churn_knobs.json)")
+    p.add_argument("--knobs", action="store_true", help="instead: Zenoh's settings tried, with Zenoh's queue")
     opts = p.parse_args(args)
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
     from test_inference_models import detector_model
@@ -200,6 +238,16 @@ def main(argv: list[str] | None = None) -> int:
         os.environ[PKI_ENV], os.environ[ROSTER_ENV] = str(base / "pki"), str(roster_path)
         security = Security(pki.Identity.of(base / "pki", "ego1"), vehicle_acl(roster, "ego1"))
         models = {"camera": detector_model(base / "camera.onnx", side=32, seed=0)}
+        if opts.knobs:
+            tried = {
+                "bench": "churn_knobs",
+                "churn": opts.churn,
+                "cases": knobs(models, security, opts.churn, opts.wait_s, base),
+            }
+            if opts.write:
+                KNOBS_RESULT.write_text(json.dumps(tried, indent=2) + "\n")
+            print(json.dumps(tried))
+            return 0
         cases = []
         for backlog in (opts.backlog,) if opts.short_only else (0, opts.backlog):
             case = measure(models, security, backlog, opts.churn, opts.wait_s)

@@ -16,6 +16,7 @@ from typing import Any
 
 ROOT = Path(__file__).resolve().parent.parent.parent
 RESULT = ROOT / "bench" / "results" / "churn.json"
+KNOBS = ROOT / "bench" / "results" / "churn_knobs.json"
 BEGIN, END = "<!-- churn:begin -->", "<!-- churn:end -->"
 
 
@@ -50,6 +51,17 @@ def section(r: dict[str, Any]) -> str:
     )
 
 
+def knobs_section(k: dict[str, Any] | None) -> list[str]:
+    if k is None:
+        return ["", "*(bench/results/churn_knobs.json missing)*"]
+    tried = "; ".join(f"{c['zenoh']}: {_recovery(c)}" for c in k["cases"])
+    return [
+        "",
+        f"Zenoh's own settings, tried with its queue (`bench/churn.py --knobs`, {k['churn']} connect+close, "
+        f"bench/results/churn_knobs.json), time to a fresh session: {tried}.",
+    ]
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--check", action="store_true")
@@ -58,7 +70,9 @@ def main() -> int:
     text = readme.read_text(encoding="utf-8")
     head, _, rest = text.partition(BEGIN)
     _, _, tail = rest.partition(END)
-    new = f"{head}{BEGIN}\n{section(json.loads(RESULT.read_text(encoding='utf-8')))}\n{END}{tail}"
+    knobs = json.loads(KNOBS.read_text(encoding="utf-8")) if KNOBS.exists() else None
+    body = "\n".join([section(json.loads(RESULT.read_text(encoding="utf-8"))), *knobs_section(knobs)])
+    new = f"{head}{BEGIN}\n{body}\n{END}{tail}"
     if args.check:
         return 0 if new == text else 1
     readme.write_text(new, encoding="utf-8")
