@@ -173,12 +173,16 @@ def test_seo_run_hands_each_role_its_own_file_and_stops_when_the_hub_dies(tmp_pa
             line = proc.stdout.readline()
             assert line, proc.stderr.read() if proc.stderr else ""
         by_name: dict[str, int] = {}
-        for child in children(proc.pid):
-            cmdline = Path(f"/proc/{child}/cmdline").read_bytes().decode(errors="replace")
-            for name in ("seod_drivers.can_hub", "seo-edge", "seo-plant", "bin/seod\0"):
-                if name in cmdline:
-                    by_name[name.strip("\0").removeprefix("bin/")] = child
-        assert set(by_name) == {"seod_drivers.can_hub", "seo-edge", "seo-plant", "seod"}, by_name
+        wanted = {"seod_drivers.can_hub", "seo-edge", "seo-plant", "seod"}
+        deadline = time.monotonic() + 5.0
+        while set(by_name) != wanted and time.monotonic() < deadline:  # a child just forked shows
+            for child in children(proc.pid):  # seo-run's command line until its exec
+                cmdline = Path(f"/proc/{child}/cmdline").read_bytes().decode(errors="replace")
+                for name in ("seod_drivers.can_hub", "seo-edge", "seo-plant", "bin/seod\0"):
+                    if name in cmdline:
+                        by_name[name.strip("\0").removeprefix("bin/")] = child
+            time.sleep(0.05)
+        assert set(by_name) == wanted, by_name
         envs = {name: proc_env(pid) for name, pid in by_name.items()}
         assert CREDENTIAL_ENV not in envs["seo-edge"] and CREDENTIAL_ENV not in envs["seod_drivers.can_hub"]
         seod_cred = load_credential(Path(envs["seod"][CREDENTIAL_ENV]))
