@@ -149,8 +149,12 @@ def test_seo_run_stops_when_the_hub_cannot_bind_its_port(
 
 
 def children(pid: int) -> list[int]:
-    text = Path(f"/proc/{pid}/task/{pid}/children").read_text()
-    return [int(c) for c in text.split()]
+    """Children of every thread of `pid` (a child started from another thread is listed under it)."""
+    found = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        with contextlib.suppress(OSError):  # a thread that ended meanwhile
+            found += [int(c) for c in (task / "children").read_text().split()]
+    return found
 
 
 def proc_env(pid: int) -> dict[str, str]:
@@ -175,8 +179,8 @@ def test_seo_run_hands_each_role_its_own_file_and_stops_when_the_hub_dies(tmp_pa
         by_name: dict[str, int] = {}
         wanted = {"seod_drivers.can_hub", "seo-edge", "seo-plant", "seod"}
         deadline = time.monotonic() + 5.0
-        while set(by_name) != wanted and time.monotonic() < deadline:  # a child just forked shows
-            for child in children(proc.pid):  # seo-run's command line until its exec
+        while set(by_name) != wanted and time.monotonic() < deadline:  # once seo-plant was missing
+            for child in children(proc.pid):
                 cmdline = Path(f"/proc/{child}/cmdline").read_bytes().decode(errors="replace")
                 for name in ("seod_drivers.can_hub", "seo-edge", "seo-plant", "bin/seod\0"):
                     if name in cmdline:
