@@ -222,6 +222,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--write", action="store_true", help="write bench/results/churn.json (churn_knobs.json)")
     p.add_argument("--knobs", action="store_true", help="instead: Zenoh's settings tried, with Zenoh's queue")
     opts = p.parse_args(args)
+    import shutil
+
+    if shutil.which("prlimit") is None or shutil.which("ss") is None:
+        print(json.dumps({"bench": "churn", "skipped": "needs prlimit and ss (util-linux, iproute2)"}))
+        return 0
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
     from test_inference_models import detector_model
 
