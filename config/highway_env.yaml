@@ -10,6 +10,6 @@ safety:
   delta_f_max_rad: 0.7853981633974483   # π/4, highway-env's steering_range
   lut: ../models/luts/highway_path.npz  # built by `make luts`; lipschitz: highway_lipschitz.npz beside it
   fallback:
-    road_half_width_m: 6.0
+    road_half_width_m: 5.25
     body_length_m: 5.0
     body_width_m: 2.0

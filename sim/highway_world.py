@@ -16,8 +16,14 @@ What comes from where:
 * **Motion**: `highway-v0` with `ContinuousAction`, `simulation_frequency = policy_frequency = 1/τ`,
   no other traffic. Its `Vehicle` is a kinematic bicycle with β = arctan(½·tan δ) about the centre
   (l_f = l_r = LENGTH/2 = 2.5 m, body 5 × 2 m), integrated by explicit Euler at τ. The scenario's
-  vehicle is replaced by that one (`highway_scenario`), and the road by its lanes (4 m each,
-  `lanes` of them), so the safety parameters of `config/highway_env.yaml` are highway-env's.
+  vehicle is replaced by that one (`highway_scenario`), so the safety parameters of
+  `config/highway_env.yaml` are highway-env's.
+* **Road**: highway-env's straight road (`StraightLane`s, its lane lines, its `on_road` test) with the
+  scenario's lanes: `lanes` of road_width/lanes each (3.5 m in the shipped scenarios), the road both
+  worlds drive. Not highway-v0's fixed 4 m: seod's camera lane detector is trained on 3.5-m lanes, and on
+  4-m lanes its lane estimate is off by up to 0.9 m and 0.037 rad (the same in `sim` on a 12-m road),
+  which misleads the braking fallback (README, "Results in both worlds"). A scenario with
+  `road_width_m: 12` drives highway-v0's 4-m lanes in both worlds.
 * **Obstacles**: the scenario's (seeded by the same rule as in the simulator, on highway-env's road,
   or listed in the file) become `highway_env.vehicle.objects.Obstacle`s, squares of side 2·radius
   (the box around the cylinder the sensors see), checked by highway-env's polygon test.
@@ -33,9 +39,9 @@ What comes from where:
   steering after every step; `collided` = `vehicle.crashed`, `off_road` = `not vehicle.on_road` (its
   test: the centre on a lane), `finished` = the centre past the scenario's road length.
 
-Coordinates: highway-env's lane i has its centre at y = 4·i; our y is measured from the road's
-centre line, positive to the left, as in highway-env's (right-handed) frame: y_env = y + 2·(lanes − 1),
-x_env = x. After the episode ends the vehicle stands still and the sensors keep sampling, as in the
+Coordinates: highway-env's lane i has its centre at y = w·i (w the lane width); our y is measured from
+the road's centre line, positive to the left, as in highway-env's (right-handed) frame:
+y_env = y + w·(lanes − 1)/2, x_env = x. After the episode ends the vehicle stands still and the sensors keep sampling, as in the
 simulator. `view()` is highway-env's own top-down rendering (`render_mode="rgb_array"`).
 """
 
@@ -59,12 +65,14 @@ os.environ.setdefault("SDL_VIDEODRIVER", "dummy")  # headless: highway-env's ren
 
 import gymnasium as gym
 import highway_env  # type: ignore[import-untyped]  # noqa: F401  (registers highway-v0)
-from highway_env.road.lane import StraightLane  # type: ignore[import-untyped]
+from highway_env.road.lane import LineType, StraightLane  # type: ignore[import-untyped]
+from highway_env.road.road import RoadNetwork  # type: ignore[import-untyped]
 from highway_env.vehicle.kinematics import Vehicle  # type: ignore[import-untyped]
 from highway_env.vehicle.objects import Obstacle as HighwayObstacle  # type: ignore[import-untyped]
 
 ENV_ID = "highway-v0"
-LANE_WIDTH_M = float(StraightLane.DEFAULT_WIDTH)
+ROAD_LENGTH_M = 10_000.0  # highway-v0's straight road; the scenario's end is a line on it (`finished`)
+SPEED_LIMIT_MPS = 30.0  # highway-v0's
 STEERING_RANGE = (-math.pi / 4, math.pi / 4)  # ContinuousAction's default, rad
 ACCELERATION_RANGE = (-5.0, 5.0)  # ContinuousAction's default, m/s²
 
@@ -85,13 +93,28 @@ def highway_vehicle(base: VehicleSpec) -> VehicleSpec:
 
 
 def highway_scenario(scenario: Scenario) -> Scenario:
-    """The scenario on highway-env's road (its lanes, 4 m each) with its vehicle; checked again, so a
-    layout without a way through on that road is refused (ConfigError)."""
-    s = dataclasses.replace(
-        scenario, road_width_m=scenario.lanes * LANE_WIDTH_M, vehicle=highway_vehicle(scenario.vehicle)
-    )
+    """The scenario with highway-env's vehicle (its road: the scenario's lanes, `straight_road`);
+    checked again, so a layout without a way through for that body is refused (ConfigError)."""
+    s = dataclasses.replace(scenario, vehicle=highway_vehicle(scenario.vehicle))
     check_scenario(s, s.source or "<scenario>")
     return s
+
+
+def straight_road(scenario: Scenario) -> Any:
+    """highway-env's straight road network (as `RoadNetwork.straight_road_network` builds it: lane 0
+    on the right, a solid line at each edge, dashed lines between) with the scenario's lane width."""
+    width = scenario.lane_width_m
+    net = RoadNetwork()
+    for i in range(scenario.lanes):
+        lines = [
+            LineType.CONTINUOUS_LINE if i == 0 else LineType.STRIPED,
+            LineType.CONTINUOUS_LINE if i == scenario.lanes - 1 else LineType.NONE,
+        ]
+        lane = StraightLane(
+            [0.0, i * width], [ROAD_LENGTH_M, i * width], width=width, line_types=lines, speed_limit=SPEED_LIMIT_MPS
+        )
+        net.add_lane("0", "1", lane)
+    return net
 
 
 class ActionMap:
@@ -168,13 +191,14 @@ class HighwayWorld:
         self.obstacles: tuple[Obstacle, ...] = self.rig.obstacles
         self.actions = ActionMap(self.scenario.vehicle)
         self.env = gym.make(ENV_ID, render_mode=render_mode, config=env_config(self.scenario, tau_s))
-        self.y_offset = LANE_WIDTH_M * (self.scenario.lanes - 1) / 2
+        self.y_offset = self.scenario.lane_width_m * (self.scenario.lanes - 1) / 2
         self.reset()
 
     def reset(self) -> None:
         self.rig.reset()
         self.env.reset(seed=self.seed)
         env: Any = self.env.unwrapped
+        env.road.network = straight_road(self.scenario)  # before anything is placed on it
         st = self.rig.vehicle
         ego = env.vehicle
         ego.position = np.array([st.x_m, st.y_m + self.y_offset], dtype=np.float64)
