@@ -85,7 +85,7 @@ def test_record_in_highway_env_then_replay_gives_identical_decisions(tmp_path: P
                "--seed", "5")  # fmt: skip
     assert done.returncode == 0, done.stderr
     meta = yaml.safe_load((drive / "meta.yaml").read_text())
-    assert meta["world"] == "highway-env" and meta["scenario_parameters"]["road_width_m"] == 12.0
+    assert meta["world"] == "highway-env" and meta["scenario_parameters"]["road_width_m"] == 10.5
     first, second = tmp_path / "a.jsonl", tmp_path / "b.jsonl"
     replay = [str(BIN / "seo-replay"), str(drive), "--config", str(HIGHWAY_CONFIG)]
     done = run(*replay, "--out", str(first))

@@ -45,9 +45,11 @@ def test_env_runs_at_tau_with_highway_vehicle_and_road() -> None:
     assert cfg["simulation_frequency"] == cfg["policy_frequency"] == pytest.approx(40.0)
     s = world.scenario
     assert (s.vehicle.l_r_m, s.vehicle.length_m, s.vehicle.width_m) == (2.5, 5.0, 2.0)
-    assert s.road_width_m == 12.0  # 3 lanes of highway-env's 4 m
+    assert s.road_width_m == 10.5  # the scenario's 3 lanes of 3.5 m, as highway-env lanes
+    lanes = world.env.unwrapped.road.network.lanes_list()
+    assert [lane.width for lane in lanes] == [3.5, 3.5, 3.5]
     ego = world.env.unwrapped.vehicle
-    assert ego.position[1] == pytest.approx(4.0)  # middle lane (lane 1 at y_env = 4) ↔ y = 0
+    assert ego.position[1] == pytest.approx(3.5)  # middle lane (lane 1 at y_env = 3.5) ↔ y = 0
     world.step(ActuatorCommand(0.0, 0.0, 0.0), 0.05)  # two highway-env steps
     assert world.env_steps == 2 and world.t == pytest.approx(0.05)
     with pytest.raises(ValueError, match="multiple"):
@@ -63,7 +65,7 @@ def test_state_comes_from_highway_env_and_matches_its_bicycle() -> None:
     ego = world.env.unwrapped.vehicle
     truth = out.truth
     assert truth.x_m == pytest.approx(float(ego.position[0]))
-    assert truth.y_m == pytest.approx(float(ego.position[1]) - 4.0)
+    assert truth.y_m == pytest.approx(float(ego.position[1]) - 3.5)
     assert truth.yaw_rad == pytest.approx(float(ego.heading))
     assert truth.steering_rad == pytest.approx(0.2)
     # highway-env's bicycle: ψ̇ = v·sin β / (LENGTH/2), β = atan(½ tan δ): after 10 Euler steps
@@ -108,8 +110,8 @@ def test_off_road_is_highway_envs_on_road() -> None:
     while not truth.done and world.t < 10:
         truth = world.step(ActuatorCommand(steering_rad=0.3), TAU).truth
     assert truth.off_road and not world.env.unwrapped.vehicle.on_road
-    # highway-env's road ends where the centre leaves the outer lane (y > 6 m); ours when a corner does
-    assert truth.y_m > 6.0
+    # highway-env's road ends where the centre leaves the outer lane (y > 5.25 m); ours when a corner does
+    assert truth.y_m > 5.25
     assert world.own_verdict["off_road"]
 
 
