@@ -111,7 +111,11 @@ def straight_road(scenario: Scenario) -> Any:
             LineType.CONTINUOUS_LINE if i == scenario.lanes - 1 else LineType.NONE,
         ]
         lane = StraightLane(
-            [0.0, i * width], [ROAD_LENGTH_M, i * width], width=width, line_types=lines, speed_limit=SPEED_LIMIT_MPS
+            [0.0, i * width],
+            [ROAD_LENGTH_M, i * width],
+            width=width,
+            line_types=lines,
+            speed_limit=SPEED_LIMIT_MPS,
         )
         net.add_lane("0", "1", lane)
     return net
