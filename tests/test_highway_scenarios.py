@@ -31,12 +31,12 @@ def test_listed_obstacles_stand_where_the_file_says_in_both_worlds() -> None:
     for world in ("sim", "highway-env"):
         w = make_world(world, scenario, seed=5)
         got = [(o.x_m, o.y_m, o.radius_m) for o in w.obstacles]
-        assert got == [(68.0, -1.4, 0.6), (78.0, -3.5, 0.6), (90.0, -2.0, 0.9)], world
+        assert got == [(68.0, -1.6, 0.6), (78.0, -3.5, 0.6), (90.0, -2.0, 0.9)], world
         truth = w.ground_truth()
         assert [(o.x_m, o.y_m) for o in truth.obstacles] == [g[:2] for g in got]
     env = make_world("highway-env", scenario, seed=5).env.unwrapped  # type: ignore[union-attr]
-    boxes = [(float(o.position[0]), float(o.position[1]) - 4.0, o.LENGTH) for o in env.road.objects]
-    expected = [(68.0, -1.4, 1.2), (78.0, -3.5, 1.2), (90.0, -2.0, 1.8)]  # squares of side 2·radius
+    boxes = [(float(o.position[0]), float(o.position[1]) - 3.5, o.LENGTH) for o in env.road.objects]  # lane 1 at 3.5
+    expected = [(68.0, -1.6, 1.2), (78.0, -3.5, 1.2), (90.0, -2.0, 1.8)]  # squares of side 2·radius
     assert [b == pytest.approx(e) for b, e in zip(boxes, expected, strict=True)] == [True] * 3
 
 
