@@ -8,10 +8,16 @@ drivers with `driver_options: {world: highway-env}`) picks it here, so the choic
 
 highway-env is the optional extra `highway` (`pip install -e '.[highway]'`); asking for it without the
 extra installed is a clear error, and `sim` never imports it.
+
+A scenario whose lanes are not 3.5 m wide drives in either world, with a warning: the camera's lane
+detector is trained on 3.5-m lanes only (models/camera_detector.md) and its lane estimate, which the
+controller and the braking fallback use, is off by up to 0.9 m / 0.037 rad on 4-m lanes (README,
+highway-env).
 """
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Collection
 from typing import TYPE_CHECKING, Any, Literal, Protocol
@@ -27,6 +33,10 @@ if TYPE_CHECKING:
 
 WorldName = Literal["sim", "highway-env"]
 WORLDS: tuple[WorldName, ...] = ("sim", "highway-env")
+TRAINED_LANE_WIDTH_M = 3.5  # the lanes of the camera detector's training data (models/camera_detector.md)
+
+log = logging.getLogger(__name__)
+_warned: set[float] = set()
 
 
 class SimulatedWorld(Protocol):
@@ -72,12 +82,28 @@ def make_world(
     render_mode: str | None = None,
 ) -> Simulator | HighwayWorld:
     """The world named `world` on `scenario`; highway-env steps at `tau_s` (its frequencies = 1/τ)."""
+    warn_lane_width(scenario)
     if world == "sim":
         return Simulator(scenario, seed=seed, sensors=sensors)
     if world == "highway-env":
         made: HighwayWorld = _highway().HighwayWorld(scenario, seed, sensors, tau_s=tau_s, render_mode=render_mode)
         return made
     raise ValueError(f"unknown world {world!r}; known: {', '.join(WORLDS)}")
+
+
+def warn_lane_width(scenario: Scenario) -> None:
+    """Log (once per lane width and process) that the camera's lane estimate is not trained for these lanes."""
+    width = scenario.lane_width_m
+    if math.isclose(width, TRAINED_LANE_WIDTH_M, rel_tol=1e-9) or width in _warned:
+        return
+    _warned.add(width)
+    log.warning(
+        "%s: lanes of %.3g m; the camera's lane detector is trained on %.3g-m lanes only, its lane estimate "
+        "(lane keeping, the braking fallback's road check) may be off by tenths of a metre",
+        scenario.source or scenario.name,
+        width,
+        TRAINED_LANE_WIDTH_M,
+    )
 
 
 def world_scenario(world: str, scenario: Scenario) -> Scenario:

@@ -8,6 +8,8 @@ the barrier. highway-env now drives the scenario's lanes (3.5 m).
 
 from __future__ import annotations
 
+import dataclasses
+import logging
 import os
 
 import numpy as np
@@ -20,6 +22,7 @@ from seod_experiments.grid import RunSpec
 from seod_experiments.runs import run_one
 from seod_sim.highway_world import HighwayWorld
 from seod_sim.scenario import load_scenario
+from seod_sim.worlds import make_world
 
 from seod import resources
 from seod.config import load_config
@@ -52,3 +55,13 @@ def test_filtered_drive_keeps_the_barrier_at_every_tick() -> None:
     result = run_one(spec, load_config(resources.config_dir() / "highway_env.yaml"))
     assert result.outcome == "finished" and not result.own_verdict["collided"]
     assert result.ticks_h_negative == 0 and result.min_barrier_h >= 0.0
+
+
+def test_lanes_the_detector_was_not_trained_on_are_warned_about(caplog: pytest.LogCaptureFixture) -> None:
+    shipped = load_scenario("straight_0")
+    with caplog.at_level(logging.WARNING, logger="seod_sim.worlds"):
+        make_world("sim", shipped, seed=0, sensors=("radar",))
+        assert not caplog.records  # 3.5-m lanes: the detector's own
+        wide = dataclasses.replace(shipped, name="wide", road_width_m=12.0)  # highway-v0's 4-m lanes
+        make_world("sim", wide, seed=0, sensors=("radar",))
+    assert len(caplog.records) == 1 and "lanes of 4 m" in caplog.text and "3.5-m lanes" in caplog.text
