@@ -41,8 +41,9 @@ What comes from where:
 
 Coordinates: highway-env's lane i has its centre at y = w·i (w the lane width); our y is measured from
 the road's centre line, positive to the left, as in highway-env's (right-handed) frame:
-y_env = y + w·(lanes − 1)/2, x_env = x. After the episode ends the vehicle stands still and the sensors keep sampling, as in the
-simulator. `view()` is highway-env's own top-down rendering (`render_mode="rgb_array"`).
+y_env = y + w·(lanes − 1)/2, x_env = x. After the episode ends the vehicle stands still and the sensors
+keep sampling, as in the simulator. `view()` is highway-env's own top-down rendering
+(`render_mode="rgb_array"`).
 """
 
 from __future__ import annotations
