@@ -24,6 +24,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
 
+from seod.counted_log import due
 from seod.endpoints import parse_locator
 from seod.offload.listen_backlog import own_sockets
 
@@ -162,6 +163,7 @@ class SessionCap:
             if self.allowed is not None and item.identity not in self.allowed:
                 victims, why = [item], "not a roster id"
                 self.refused[item.identity or "?"] += 1
+                count = self.refused[item.identity or "?"]
             elif item.identity is None or self.per_identity is None:
                 return
             else:
@@ -172,10 +174,12 @@ class SessionCap:
                 victims = [lk for k, lk in self._links.items() if lk.zid in extra and k not in self._closing]
                 why = f"{len(held)} open, cap {self.per_identity}"
                 self.evicted[item.identity] += len(extra)
+                count = self.evicted[item.identity]
             self._closing.update((v.zid, v.dst) for v in victims)
         for victim in victims:
             closed = shutdown_socket(_address(victim.src), _address(victim.dst))
-            log.warning(
-                "session cap: closed %s's session %s (%s; %d socket%s)",
-                victim.identity, victim.zid, why, closed, "" if closed == 1 else "s",
-            )  # fmt: skip
+            if due(count, first=5, every=100):  # a peer re-dials at once: the log must not flood
+                log.warning(
+                    "session cap: closed %s's session %s (%s; %d socket%s; #%d for this certificate)",
+                    victim.identity, victim.zid, why, closed, "" if closed == 1 else "s", count,
+                )  # fmt: skip
