@@ -164,6 +164,10 @@ def test_seo_pki_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None
 
     fleet = run("dev", d, "--fleet", "--roster", str(DEFAULT_ROSTER))  # the shipped fleet has a router
     assert fleet.returncode == 0 and "router" in fleet.stdout
+    revoking = tmp_path / "revoking.yaml"
+    revoking.write_text("vehicles: [ego1, ego9]\nedges: [edge0]\nplants: [plant]\nrevoked: [ego9]\n")
+    revoked = run("issue", d, "ego9", "--role", "vehicle", "--roster", str(revoking))
+    assert revoked.returncode == 2 and "revoked" in revoked.stderr and not Path(d, "ego9").exists()
 
 
 def test_a_revoked_id_is_in_no_access_rule_and_cannot_start(tmp_path: Path) -> None:
@@ -274,17 +278,16 @@ def test_without_a_valid_certificate_of_the_fleet_ca_there_is_no_connection(
         session = rogue_session(endpoint.replace("tls/", "tcp/"), None, None)
     else:
         session = rogue_session(endpoint, rogues[who], ours if who == "expired" else rogues[who].ca)
-    try:
-        assert links_after(session) == []
-        assert list(session.get(health_key("seo", edge.edge_id), timeout=0.5)) == []
-    finally:
-        session.close()
-    # the edge itself is fine and serves the fleet
+    # A vehicle of the fleet dials at the same moment: once it is served, the rogue had as long to get a
+    # link as an honest peer needs (and more: 0.2 s on top), and the edge is shown fine and serving.
     good = open_session(VEHICLE_ZENOH, connect=[endpoint], security=test_pki.vehicle("ego1"))
     try:
         assert edge.wait_reachable(good)["edge"] == edge.edge_id
+        assert links_after(session, wait_s=0.2) == []
+        assert list(session.get(health_key("seo", edge.edge_id), timeout=0.5)) == []
     finally:
         good.close()
+        session.close()
 
 
 def test_the_vehicle_opens_no_listener(test_pki: Any) -> None:
@@ -362,8 +365,14 @@ def test_a_rogue_cannot_read_the_health_key(
         edge.endpoint, rogues["unlisted"], test_pki.dir / "ca.pem"
     )  # our CA, not in the roster
     try:
-        assert [link.auth_identifier for link in links_after(rogue)] == ["edge0"]  # connected…
-        assert list(rogue.get(key, timeout=1.0)) == []  # …but refused
+        # The TLS handshake passes (our CA), then seo-edge closes every link of a certificate that is no
+        # roster id as it opens (Zenoh re-dials at once): never continuously connected, nothing answered.
+        samples = []
+        for _ in range(10):
+            samples.append([link.auth_identifier for link in rogue.info.links()])
+            time.sleep(0.1)
+        assert not all(samples) and all(s in ([], ["edge0"]) for s in samples), samples
+        assert list(rogue.get(key, timeout=1.0)) == []  # refused
     finally:
         rogue.close()
     vehicle = open_session(VEHICLE_ZENOH, connect=[edge.endpoint], security=test_pki.vehicle("ego1"))
@@ -660,6 +669,13 @@ def test_a_flooding_vehicle_does_not_starve_another(model: Path, test_pki: Any) 
             flooding = threading.Thread(target=flood, daemon=True)
             flooding.start()
             time.sleep(1.0)
+            # A flood is more than the edge serves (~200/s): under CPU load the flooder itself may be slow
+            # to get there (985 of 1,000 in one run), so ego1's measurement starts once it has.
+            deadline = time.monotonic() + 15.0
+            while sent[0] <= 1000 and time.monotonic() < deadline:
+                time.sleep(0.05)
+            assert sent[0] > 1000, "the flood was not a flood"
+            before = sent[0]
             config = OffloadConfig(encoding="raw", channel="measured", retry_after_ms=0.0, edge_id="edge1")
             from seod.inference import OnnxRunner
 
@@ -678,7 +694,7 @@ def test_a_flooding_vehicle_does_not_starve_another(model: Path, test_pki: Any) 
             time.sleep(0.3)
             flooder.close()
             victim.close()
-    assert sent[0] > 1000, "the flood was not a flood"
+    assert sent[0] - before > 5 * len(outcomes), "the flood did not go on while ego1 offloaded"
     assert outcomes.count("accepted") >= 0.95 * len(outcomes), outcomes
 
 

@@ -149,8 +149,12 @@ def test_seo_run_stops_when_the_hub_cannot_bind_its_port(
 
 
 def children(pid: int) -> list[int]:
-    text = Path(f"/proc/{pid}/task/{pid}/children").read_text()
-    return [int(c) for c in text.split()]
+    """Children of every thread of `pid` (a child started from another thread is listed under it)."""
+    found = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        with contextlib.suppress(OSError):  # a thread that ended meanwhile
+            found += [int(c) for c in (task / "children").read_text().split()]
+    return found
 
 
 def proc_env(pid: int) -> dict[str, str]:
@@ -173,12 +177,16 @@ def test_seo_run_hands_each_role_its_own_file_and_stops_when_the_hub_dies(tmp_pa
             line = proc.stdout.readline()
             assert line, proc.stderr.read() if proc.stderr else ""
         by_name: dict[str, int] = {}
-        for child in children(proc.pid):
-            cmdline = Path(f"/proc/{child}/cmdline").read_bytes().decode(errors="replace")
-            for name in ("seod_drivers.can_hub", "seo-edge", "seo-plant", "bin/seod\0"):
-                if name in cmdline:
-                    by_name[name.strip("\0").removeprefix("bin/")] = child
-        assert set(by_name) == {"seod_drivers.can_hub", "seo-edge", "seo-plant", "seod"}, by_name
+        wanted = {"seod_drivers.can_hub", "seo-edge", "seo-plant", "seod"}
+        deadline = time.monotonic() + 5.0
+        while set(by_name) != wanted and time.monotonic() < deadline:  # once seo-plant was missing
+            for child in children(proc.pid):
+                cmdline = Path(f"/proc/{child}/cmdline").read_bytes().decode(errors="replace")
+                for name in ("seod_drivers.can_hub", "seo-edge", "seo-plant", "bin/seod\0"):
+                    if name in cmdline:
+                        by_name[name.strip("\0").removeprefix("bin/")] = child
+            time.sleep(0.05)
+        assert set(by_name) == wanted, by_name
         envs = {name: proc_env(pid) for name, pid in by_name.items()}
         assert CREDENTIAL_ENV not in envs["seo-edge"] and CREDENTIAL_ENV not in envs["seod_drivers.can_hub"]
         seod_cred = load_credential(Path(envs["seod"][CREDENTIAL_ENV]))
@@ -269,18 +277,28 @@ def test_credential_files_must_be_private(hub: CanHub, tmp_path: Path) -> None:
 
 
 def test_the_hub_binds_only_private_sockets_and_loopback(tmp_path: Path) -> None:
-    def start(listen: str) -> subprocess.CompletedProcess[str]:
-        keys = json.dumps({"version": 1, "roles": {"seod": new_key().hex()}})
-        return subprocess.run([sys.executable, "-m", "seod_drivers.can_hub", "--listen", listen], input=keys,
-                              capture_output=True, text=True, timeout=30)  # fmt: skip
+    def start(listen: str) -> subprocess.Popen[str]:
+        proc = subprocess.Popen([sys.executable, "-m", "seod_drivers.can_hub", "--listen", listen],
+                                stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+        assert proc.stdin is not None
+        proc.stdin.write(json.dumps({"version": 1, "roles": {"seod": new_key().hex()}}))
+        proc.stdin.close()
+        return proc
+
+    def result(proc: subprocess.Popen[str]) -> tuple[int, str]:
+        assert proc.stderr is not None and proc.stdout is not None
+        err = proc.stderr.read()  # the hub exits at once: its few lines fit any pipe
+        proc.stdout.close()
+        proc.stderr.close()
+        return proc.wait(timeout=30), err
 
     shared = tmp_path / "shared"
     shared.mkdir(mode=0o755)
     shared.chmod(0o755)
-    refused = start(f"unix:{shared / 'hub.sock'}")
-    assert refused.returncode == 2 and "expected a directory of uid" in refused.stderr
-    wildcard = start("tcp/0.0.0.0:0")
-    assert wildcard.returncode == 2 and "loopback" in wildcard.stderr
+    started = start(f"unix:{shared / 'hub.sock'}"), start("tcp/0.0.0.0:0")  # both at once: independent
+    (refused, refused_err), (wildcard, wildcard_err) = (result(p) for p in started)
+    assert refused == 2 and "expected a directory of uid" in refused_err
+    assert wildcard == 2 and "loopback" in wildcard_err
     with pytest.raises(ValueError, match="loopback"):
         parse_address("tcp/10.0.0.1:5")
 
@@ -378,4 +396,6 @@ def test_the_hub_carries_can_fd_frames(hub: CanHub) -> None:
     finally:
         seod.shutdown()
         plant.shutdown()
-    assert got is not None and got.is_fd and got.bitrate_switch and bytes(got.data) == payload and got.dlc == 64
+    assert (
+        got is not None and got.is_fd and got.bitrate_switch and bytes(got.data) == payload and got.dlc == 64
+    )
