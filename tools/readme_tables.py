@@ -11,7 +11,8 @@ stores its output with the command line and the date (`make docs-results` re-mak
 result files so: the virtual fleet sweep and the sensor-gating table).
 
 The other generators `make docs` runs beside this one: seod_experiments.worlds_table (the two worlds),
-bench/can_auth.py --readme (CAN authentication) and bench/results/runtime_cost_readme.py (runtime cost).
+bench/can_auth.py --readme (CAN authentication), bench/results/runtime_cost_readme.py (runtime cost) and
+bench/results/churn_readme.py (session churn).
 """
 
 from __future__ import annotations

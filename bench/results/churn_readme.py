@@ -65,8 +65,11 @@ def knobs_section(k: dict[str, Any] | None) -> list[str]:
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--check", action="store_true")
+    p.add_argument(
+        "--readme", type=Path, default=ROOT / "README.md", help="the README (default: the checkout's)"
+    )
     args = p.parse_args()
-    readme = ROOT / "README.md"
+    readme = args.readme
     text = readme.read_text(encoding="utf-8")
     head, _, rest = text.partition(BEGIN)
     _, _, tail = rest.partition(END)
