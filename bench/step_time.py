@@ -7,7 +7,7 @@ the old way) and Rerun handed to the writer thread (the default). Per step: wall
 takes) and the loop thread's CPU time (`time.thread_time`: the work itself, blind to other processes;
 the writer thread's CPU is not in it, the wait for the GIL is in the wall time). `ratio_p50_to_bare` is
 the writer-thread variant's wall p50 over the baseline's. `--pace` sleeps out each tick's τ after the
-step, as the daemon does (the writer works in the slack); without it steps run back to back and the
+step, as the daemon does (telling the telemetry it sleeps: the writer works in the slack); without it steps run back to back and the
 writer competes with the loop for the GIL. Last line: one JSON object (also `--json-out FILE`).
 """
 
@@ -52,8 +52,10 @@ def drive(telemetry: Telemetry, pace: bool) -> tuple[np.ndarray, np.ndarray]:
             wall.append(w1 - w0)
             cpu.append(time.thread_time() - c0)
             daemon.keeper.keep_time()
-            if pace:
+            if pace:  # as the daemon does: the loop says it sleeps, the writer works meanwhile
+                telemetry.slack(True)
                 time.sleep(max(0.0, tau - (time.perf_counter() - w0)))
+                telemetry.slack(False)
     finally:
         daemon.close()
     return np.array(wall) * 1e3, np.array(cpu) * 1e3

@@ -42,8 +42,16 @@ def probe_section(r: dict[str, Any] | None, t: dict[str, Any] | None) -> list[st
         f"bench/results/lut_probe_timing.json`, load average {t['load_average_1min']}): median "
         f"**{t['probe_median_us']} µs** wall, **{t['probe_cpu_median_us']} µs** of the thread's CPU time per "
         f"probe (1 obstacle); φ computed directly is {t['direct_over_probe']}× the probe in the same run. The "
-        "goal (≤ 2 µs median) is not shown by this figure: the machine ran about 4× slower than when idle "
-        "(a bare Python call took 0.1–0.2 µs). Sweeps (`.venv/bin/python bench/lut_probe.py --states 200000 "
+        "goal (≤ 2 µs median) is **not met** "
+        + (
+            "on this machine: this run had it to itself (the per-tick figures of `bench/tick_overhead.py` "
+            "were 3–4× those of the first measurements on the same VM that week, so the VM itself ran "
+            "slower that day — a cause, not an excuse: the probe is about 60 interpreted operations, and "
+            "a probe under 2 µs here needs fewer of them or compiled code)."
+            if t["load_average_1min"] < 1.5
+            else "(the machine was loaded while it ran)."
+        )
+        + " Sweeps (`.venv/bin/python bench/lut_probe.py --states 200000 "
         "--drives 3 --online-states 20000 --json-out bench/results/lut_probe.json`): optimistic answers: "
         f"{r['optimistic']} of "
         f"{r['states']:,} random states (∞ where φ is finite: {r['optimistic_inf']}) and {r['drive_optimistic']} of "
@@ -87,8 +95,9 @@ def step_section(r: dict[str, Any] | None) -> list[str]:
     if r is None:
         return ["*(bench/results/step_time.json missing)*", ""]
     return [
-        "**Telemetry off the loop thread** (`.venv/bin/python bench/step_time.py --rounds 2 --json-out "
-        f"bench/results/step_time.json`, load average {r['load_average_1min']}): the loop hands each tick's "
+        "**Telemetry off the loop thread** (`.venv/bin/python bench/step_time.py --rounds 2"
+        f"{' --pace' if r.get('paced') else ''} --json-out bench/results/step_time.json`, load average "
+        f"{r['load_average_1min']}{'; paced: each step followed by the rest of its τ asleep, as in the daemon, the writer working in that slack' if r.get('paced') else ''}): the loop hands each tick's "
         "record to a bounded queue (512 ticks; a full queue drops and counts, `telemetry.dropped` in the "
         "summary) and a writer thread makes the Rerun calls (scalars column-wise, every series every 10 "
         "ticks on a slot of its own). Per step, interleaved drives of 450 ticks: without telemetry wall "
@@ -96,9 +105,17 @@ def step_section(r: dict[str, Any] | None) -> list[str]:
         f"{r['inline_p50_ms']} ms ({r['inline_ratio_p50_to_bare']}×, CPU {r['inline_cpu_p50_ms']} ms); with "
         f"the writer thread **{r['threaded_p50_ms']} ms = {r['ratio_p50_to_bare']}× at p50** (loop-thread CPU "
         f"{r['threaded_cpu_p50_ms']} ms = {r['ratio_cpu_p50_to_bare']}×), p99 {r['threaded_p99_ms']} ms; "
-        f"dropped {r['dropped_ticks']}. At this load a step's wall time is mostly waiting for a core (without "
-        f"telemetry {r['bare_p50_ms']} ms of wall for {r['bare_cpu_p50_ms']} ms of CPU), so the wall ratio is "
-        "not to be trusted either way; the loop thread's CPU ratio is the figure that carries. The two "
+        f"dropped {r['dropped_ticks']}. "
+        + (
+            "Unpaced (steps back to back, no slack) the writer competes with the loop for the GIL: on the "
+            "quiet machine, 2026-12-18, 2.75× wall and 1.53× loop-thread CPU at p50 — the writer's work "
+            "has to fit in the loop's slack, which a daemon at τ = 20 ms has. "
+            if r.get("paced")
+            else f"At this load a step's wall time is mostly waiting for a core (without telemetry "
+            f"{r['bare_p50_ms']} ms of wall for {r['bare_cpu_p50_ms']} ms of CPU), so the wall ratio is "
+            "not to be trusted either way; the loop thread's CPU ratio is the figure that carries. "
+        )
+        + "The two "
         "recordings hold the same entities with the same row counts: "
         f"{r['same_entities_and_rows']} (and `tests/test_telemetry_writer.py` reads both back: blueprint, "
         "entities, rows, values).",

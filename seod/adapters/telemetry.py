@@ -82,6 +82,25 @@ class _Series:
     last: Any = None  # a state series keeps only changes
 
 
+def _warm_up(batch_ticks: int) -> None:
+    """Run the writer's code once on a throwaway in-memory stream, before the loop's first tick: the
+    first use of each Rerun archetype builds its Arrow types (tens of ms, holding the GIL), which the
+    writer would otherwise do during the loop's first ticks (an overrun at tick 1 beside two hogs)."""
+    scratch = RerunTelemetry(None, recording_id="seod-warm-up", batch_ticks=batch_ticks, threaded=False)
+    image = np.zeros((4, 4, 3), np.uint8)
+    for tick in range(batch_ticks + 1):
+        record = TickRecord(
+            tick=tick, time_s=0.02 * tick, window=0, window_tick=tick, delta_max_ticks=4,
+            new_window=tick == 0, stale=tick == 1, decisions={"warm-up": "gate" if tick else "compute"},
+            delta_max_s=0.1, barrier_h=[0.1], energy_seo_j={"warm-up": 0.0},
+            energy_baseline_j={"warm-up": 0.0}, inference_ms={"warm-up": 0.1}, offload_ms={"warm-up": 0.1},
+        )  # fmt: skip
+        scene = Scene((0.0, 0.0), 0.0, [(10.0, 0.0, 1.0)], RoadGeometry(100.0, 10.5, lanes=3))
+        scratch._write_tick(record, scene, image)
+    scratch._write_event(0, "warm-up", "WARN")
+    scratch.close()
+
+
 class RerunTelemetry:
     """Logs each tick to a Rerun recording saved to `path` (or streamed, when `path` is None).
 
@@ -105,7 +124,10 @@ class RerunTelemetry:
         layout: rrb.Blueprint | None = None,
         threaded: bool = True,
         queue_ticks: int = 512,
+        warm_up: bool = True,
     ) -> None:
+        if threaded and warm_up:
+            _warm_up(batch_ticks)
         self.stream = rr.RecordingStream(app_id, recording_id=recording_id)
         default_blueprint = layout if layout is not None else blueprint()
         if path is not None:
