@@ -161,8 +161,9 @@ def test_a_hang_is_the_input_s_own_time_not_the_time_it_waited_for_a_cpu() -> No
 
 def test_the_edge_s_wait_for_a_cpu_is_measured_not_guessed() -> None:
     """offload_edge excuses a slow reply by the time the edge's (or the fuzzer's) threads waited for a
-    CPU: a process kept off the CPU (SIGSTOP is not a wait; two busy threads on one pinned CPU are) shows
-    that wait; an idle one shows none."""
+    CPU: a process kept off the CPU (SIGSTOP is not a wait; two busy processes on one pinned CPU are —
+    two threads would not be: the GIL lets one run at a time, the other sleeps) shows that wait; an
+    idle one shows none."""
     import subprocess
     import sys
     import time
@@ -171,9 +172,10 @@ def test_the_edge_s_wait_for_a_cpu_is_measured_not_guessed() -> None:
 
     idle = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
     busy = subprocess.Popen(
-        [sys.executable, "-c", "import os, threading\nos.sched_setaffinity(0, {min(os.sched_getaffinity(0))})\n"
-         "def spin():\n    while True: pass\nthreading.Thread(target=spin, daemon=True).start()\nspin()"]
-    )  # fmt: skip
+        [sys.executable, "-c", "import os\nos.sched_setaffinity(0, {min(os.sched_getaffinity(0))})\n"
+         "parent = os.getpid()\nif os.fork() == 0:\n    while os.getppid() == parent: pass\n    os._exit(0)\n"
+         "while True: pass"]
+    )  # fmt: skip  (the forked spinner shares the pinned CPU and ends with its parent)
     try:
         time.sleep(1.5)  # past their start-up (imports: CPU they may wait for on a loaded machine)
         t0 = time.monotonic()
@@ -188,4 +190,4 @@ def test_the_edge_s_wait_for_a_cpu_is_measured_not_guessed() -> None:
             p.kill()
             p.wait()
     assert idle_wait < 0.05
-    assert busy_wait > 0.2  # two spinning threads on one CPU: each waits about half the time
+    assert busy_wait > 0.2  # two spinning processes on one CPU: each waits about half the time
