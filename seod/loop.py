@@ -124,8 +124,6 @@ class SeoLoop:
         self._t0 = clock.now()
         self._was_stale = False
         self._offloaded: dict[str, tuple[float, float]] = {}  # name → (frame stamp, send time)
-        self._outcomes: dict[str, str] = {}  # this tick's offload outcomes and fallback reasons (TickRecord)
-        self._reasons: dict[str, str] = {}
         self._window = DueOutputs()
         self._offload_models = {m.name for m in self.scheduler.models if m.optimization == "offload"}
         self.phases = PhaseTimer()  # laps of each tick (seod.tick.run_tick, optimize_update, the daemon)
@@ -295,7 +293,7 @@ class SeoLoop:
         inference_ms: dict[str, float] = {}
         offload_ms: dict[str, float] = {}
         done: dict[str, Decision] = {}  # what actually happened (a bad edge reply becomes a fallback)
-        self._outcomes, self._reasons = {}, {}
+        self._outcomes, self._reasons = dict[str, str](), dict[str, str]()  # this tick's, for its record
         for name, decision in plan.decisions.items():
             if decision in _CONCLUDING and self._window.conclude(name) and name in self._offload_models:
                 self.counters.offload_opportunities += 1  # (a window cut short by the end is not one)
