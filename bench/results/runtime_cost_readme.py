@@ -44,10 +44,8 @@ def probe_section(r: dict[str, Any] | None, t: dict[str, Any] | None) -> list[st
         f"probe (1 obstacle); φ computed directly is {t['direct_over_probe']}× the probe in the same run. The "
         "goal (≤ 2 µs median) is **not met** "
         + (
-            "on this machine: this run had it to itself (the per-tick figures of `bench/tick_overhead.py` "
-            "were 3–4× those of the first measurements on the same VM that week, so the VM itself ran "
-            "slower that day — a cause, not an excuse: the probe is about 60 interpreted operations, and "
-            "a probe under 2 µs here needs fewer of them or compiled code)."
+            "on this machine, although this run had it to itself: the probe is about 60 interpreted "
+            "operations, and a probe under 2 µs here needs fewer of them or compiled code."
             if t["load_average_1min"] < 1.5
             else "(the machine was loaded while it ran)."
         )
@@ -107,9 +105,9 @@ def step_section(r: dict[str, Any] | None) -> list[str]:
         f"{r['threaded_cpu_p50_ms']} ms = {r['ratio_cpu_p50_to_bare']}×), p99 {r['threaded_p99_ms']} ms; "
         f"dropped {r['dropped_ticks']}. "
         + (
-            "Unpaced (steps back to back, no slack) the writer competes with the loop for the GIL: on the "
-            "quiet machine, 2026-12-18, 2.75× wall and 1.53× loop-thread CPU at p50 — the writer's work "
-            "has to fit in the loop's slack, which a daemon at τ = 20 ms has. "
+            "Unpaced (`--pace` left out: steps back to back, no slack) the writer competes with the loop "
+            "for the GIL and the step costs more — the writer's work has to fit in the loop's slack, "
+            "which a daemon at τ = 20 ms has. "
             if r.get("paced")
             else f"At this load a step's wall time is mostly waiting for a core (without telemetry "
             f"{r['bare_p50_ms']} ms of wall for {r['bare_cpu_p50_ms']} ms of CPU), so the wall ratio is "
