@@ -49,6 +49,7 @@ class DaemonStats:
     collisions: int = 0
     off_road: int = 0
     finished: bool = False
+    run_s: float = 0.0  # clock seconds from the first tick to the end of the last one
     source_stale_ticks: dict[str, int] = field(default_factory=dict)  # ticks each Λ' sensor was stale
 
 
@@ -198,31 +199,50 @@ class Seod:
         duration_s: float | None = None,
         flags: SignalFlags | None = None,
         realtime: Realtime | None = None,
+        start_gate: bool = False,
     ) -> None:
         """Tick until `duration_s` of clock time, a stop signal, or the plant says the drive is over.
 
         `realtime`: the loop thread's real-time settings (seod.realtime), applied here — on the thread
         that runs the loop, after the drivers and sessions have started theirs — and undone at the end.
+        `start_gate`: after READY, hold the first tick until `flags.start` (SIGUSR1) or a stop.
         """
         self._realtime = realtime
         if realtime is not None:
-            realtime.apply()
+            realtime.apply()  # before the gate: locking memory takes seconds on a busy machine
         try:
+            if start_gate and not self._wait_at_gate(flags):
+                return
             self._run(duration_s, flags, realtime)
         finally:
             if realtime is not None:
                 realtime.restore()
+
+    def _wait_at_gate(self, flags: SignalFlags | None) -> bool:
+        """READY, then wait for the start signal (watchdog petted); False if a stop came first."""
+        if flags is None:
+            raise ValueError("a start gate needs the signal flags that open it")
+        if self.notifier is not None:
+            self.notifier.ready("at the start gate: SIGUSR1 starts the drive")
+        log.info("at the start gate: waiting for SIGUSR1")
+        while not flags.start.wait(0.1):
+            if flags.stop.is_set():
+                return False
+            if self.notifier is not None:
+                self.notifier.watchdog(self.clock.now())
+        return not flags.stop.is_set()
 
     def _run(self, duration_s: float | None, flags: SignalFlags | None, realtime: Realtime | None) -> None:
         # The first deadline is τ after the loop starts, not after construction: the time spent
         # between the two (READY, the real-time settings) is start-up, not an overrun of tick 0.
         self.keeper = Ratekeeper(self.loop.config.runtime.tau_s, self.clock)
         start = self.clock.now()
-        if self.notifier is not None:
+        if self.notifier is not None:  # READY a second time after a start gate: systemd allows it
             self.notifier.ready(f"running, τ = {self.loop.config.runtime.tau_ms:g} ms")
         last_status = start
         while True:
             self.step()
+            self.stats.run_s = self.clock.now() - start
             if flags is not None and flags.reload.is_set():
                 flags.reload.clear()
                 log.warning(
@@ -275,6 +295,7 @@ class Seod:
         summary.update(
             {
                 "ticks": self.stats.ticks,
+                "run_s": self.stats.run_s,
                 "overruns": self.keeper.stats.overruns,
                 "tick_jitter_p50_ms": self.keeper.stats.percentile_ms(50),
                 "tick_jitter_p99_ms": self.keeper.stats.percentile_ms(99),

@@ -58,16 +58,19 @@ class ServiceNotifier:
 
 
 class SignalFlags:
-    """SIGTERM/SIGINT ask the loop to stop after the current tick; SIGHUP asks it to reload."""
+    """SIGTERM/SIGINT ask the loop to stop after the current tick; SIGHUP asks it to reload; SIGUSR1
+    opens the start gate (`seod --start-gate`: several vehicles start their drives together)."""
 
     def __init__(self) -> None:
         self.stop = threading.Event()
         self.reload = threading.Event()
+        self.start = threading.Event()
 
     def install(self) -> SignalFlags:
         signal.signal(signal.SIGTERM, self._on_stop)
         signal.signal(signal.SIGINT, self._on_stop)
         signal.signal(signal.SIGHUP, self._on_reload)
+        signal.signal(signal.SIGUSR1, self._on_start)  # without a gate: nothing waits for it
         return self
 
     def _on_stop(self, signum: int, _frame: FrameType | None) -> None:
@@ -76,3 +79,6 @@ class SignalFlags:
 
     def _on_reload(self, _signum: int, _frame: FrameType | None) -> None:
         self.reload.set()
+
+    def _on_start(self, _signum: int, _frame: FrameType | None) -> None:
+        self.start.set()

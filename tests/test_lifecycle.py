@@ -3,9 +3,11 @@ hangs, restarts — real processes, real files read back."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import textwrap
@@ -33,13 +35,32 @@ def seod(*args: str) -> subprocess.Popen[bytes]:
     )
 
 
-@pytest.mark.parametrize("after_s", [0.15, 0.4])
+def catches(pid: int, signum: int) -> bool:
+    """Whether process `pid` has a handler for `signum`: its SigCgt mask in /proc (Linux)."""
+    status = Path(f"/proc/{pid}/status").read_text()
+    mask = next(line.split()[1] for line in status.splitlines() if line.startswith("SigCgt:"))
+    return bool(int(mask, 16) >> (signum - 1) & 1)
+
+
+def wait_until_it_catches(process: subprocess.Popen[bytes], signum: int, timeout_s: float = 30.0) -> None:
+    # Before seod's first line runs, the interpreter is starting and the kernel's default action (die)
+    # applies to any program: "during start-up" begins when its handler is in place, seen from outside.
+    deadline = time.monotonic() + timeout_s
+    while not catches(process.pid, signum):
+        assert process.poll() is None, "seod exited before it installed its SIGTERM handler"
+        assert time.monotonic() < deadline, f"no SIGTERM handler after {timeout_s} s"
+        time.sleep(0.002)
+
+
+@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="reads the handler mask in /proc (Linux)")
+@pytest.mark.parametrize("after_s", [0.0, 0.25])
 def test_sigterm_during_start_up_exits_cleanly_with_summary_and_recording(
     tmp_path: Path, after_s: float
 ) -> None:
     runs = tmp_path / "runs"
     process = seod("--runs-dir", str(runs))
-    time.sleep(after_s)
+    wait_until_it_catches(process, signal.SIGTERM)
+    time.sleep(after_s)  # at once (the heavy imports are still running), and in a later start-up step
     process.send_signal(signal.SIGTERM)
     out, _ = process.communicate(timeout=60)
     assert process.returncode == 0, out.decode()
@@ -148,3 +169,53 @@ def test_seo_record_realtime_pace_takes_the_drive_s_time(tmp_path: Path) -> None
     assert json.loads(result.stdout)["finished"] is False
     assert json.loads(result.stdout)["t_s"] == pytest.approx(1.0)
     assert time.monotonic() - started >= 1.0  # a second of drive took at least a second
+
+
+def notify_socket(tmp_path: Path) -> tuple[socket.socket, dict[str, str]]:
+    path = tmp_path / "notify.sock"
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sock.bind(str(path))
+    sock.settimeout(0.05)
+    return sock, {**os.environ, "NOTIFY_SOCKET": str(path), "WATCHDOG_USEC": "400000"}
+
+
+def messages_for(sock: socket.socket, seconds: float, until: str | None = None) -> list[str]:
+    got: list[str] = []
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline and (until is None or not any(until in m for m in got)):
+        with contextlib.suppress(TimeoutError):
+            got += sock.recv(4096).decode().splitlines()
+    return got
+
+
+@pytest.mark.parametrize("opened", [True, False])
+def test_the_start_gate_holds_the_first_tick_until_sigusr1(tmp_path: Path, opened: bool) -> None:
+    sock, env = notify_socket(tmp_path)
+    summary_path = tmp_path / "summary.json"
+    process = subprocess.Popen(
+        [str(BIN / "seod"), "--config", str(INPROCESS), "--no-offload", "-q", "--start-gate",
+         "--summary-json", str(summary_path)],
+        env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+    )  # fmt: skip
+    try:
+        ready = messages_for(sock, 60.0, until="READY=1")
+        assert "READY=1" in ready and any("start gate" in m for m in ready), ready
+        held = messages_for(sock, 0.8)  # at the gate: the watchdog is petted, no tick runs
+        assert "WATCHDOG=1" in held and not any(m.startswith("STATUS=running") for m in held), held
+        if opened:
+            process.send_signal(signal.SIGUSR1)
+            released = time.monotonic()
+            assert any(m.startswith("STATUS=running") for m in messages_for(sock, 30.0, until="running"))
+            time.sleep(0.5)
+        process.send_signal(signal.SIGTERM)
+        out, _ = process.communicate(timeout=60)
+    finally:
+        if process.poll() is None:
+            process.kill()
+        sock.close()
+    assert process.returncode == 0, out.decode()
+    summary = json.loads(summary_path.read_text())
+    if opened:  # every tick ran after the gate opened: none in the 0.8 s held
+        assert summary["ticks"] > 0 and summary["run_s"] <= time.monotonic() - released
+    else:
+        assert summary["ticks"] == 0

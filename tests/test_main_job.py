@@ -57,10 +57,22 @@ def test_main_job_across_processes(tmp_path: Path) -> None:
     # sent (no frame yet when the offload was due) is reported apart, as "not_sent".
     not_sent = summary["fallback_reasons"].get("not_sent", 0)
     assert summary["accepted_offloads"] + summary["fallbacks"] - not_sent <= summary["offloads"]
-    assert summary["ticks"] == pytest.approx(4.0 / 0.02, rel=0.1), "the loop keeps τ = 20 ms in real time"
+    assert summary["ticks"] == pytest.approx(summary["run_s"] / 0.02, rel=0.1), "seod keeps τ = 20 ms"
+    # The drive is the plant's 4 s, from its own start: a slow start-up of the plant does not shorten it.
+    plant = plant_summary(out / "logs" / "seo-plant.log")
+    assert plant["ticks"] == pytest.approx(4.0 / 0.02, rel=0.1), "the plant keeps τ = 20 ms for its 4 s"
+    assert summary["ticks"] >= plant["ticks"], "seod ran through the whole drive (it starts first)"
     for port in ports:  # every process seo-run started is gone: nothing listens on its ports
         with socket.socket() as s:
             assert s.connect_ex(("127.0.0.1", port)) != 0, port
+
+
+def plant_summary(log: Path) -> dict[str, object]:
+    """The plant's last JSON line (`"event": "stopped"`): what it drove."""
+    lines = [json.loads(line) for line in log.read_text().splitlines() if line.startswith("{")]
+    stopped = [line for line in lines if line.get("event") == "stopped"]
+    assert stopped, f"the plant wrote no summary in {log}"
+    return stopped[-1]
 
 
 @pytest.mark.integration

@@ -77,6 +77,12 @@ def parser() -> argparse.ArgumentParser:
         help="auto: SCHED_FIFO for the loop thread, mlockall, gc frozen, each when permitted (default; "
         "env SEOD_REALTIME); off: none of them",
     )
+    p.add_argument(
+        "--start-gate",
+        action="store_true",
+        help="after start-up (READY), hold the first tick until SIGUSR1: seo-fleet starts its vehicles' "
+        "drives together",
+    )
     return p
 
 
@@ -202,7 +208,10 @@ def _run(
         from seod.realtime import Realtime
 
         daemon.run(
-            duration_s=args.duration_s, flags=flags, realtime=Realtime() if args.realtime == "auto" else None
+            duration_s=args.duration_s,
+            flags=flags,
+            realtime=Realtime() if args.realtime == "auto" else None,
+            start_gate=args.start_gate,
         )
     except Exception:  # the loop itself died: the evidence still goes out, and systemd restarts us
         log.exception("the loop died at tick %d", daemon.stats.ticks)

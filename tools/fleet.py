@@ -8,8 +8,8 @@ every session's access control is generated; every link is mutual TLS on 127.0.0
 Starts seo-router, M seo-edge processes (ids edge1 … edgeM, one server each whose service lasts the
 platform's T_N unless --service-ms says otherwise) and N seod daemons (ids veh1 … vehN), each with its
 own in-process simulated drive (seed --seed + i) and offloading to whichever edge answers soonest
-(liveliness discovery through the router). `--kill-edge edge1@3` SIGKILLs edge1 3 s after the vehicles
-are up. When the daemons end (S seconds, or their drive is over) every process is stopped and
+(liveliness discovery through the router). The daemons wait at their start gate (`seod --start-gate`)
+until all are up, then drive together. `--kill-edge edge1@3` SIGKILLs edge1 3 s into the drives. When the daemons end (S seconds, or their drive is over) every process is stopped and
 D/fleet.json is written: `vehicles` (each daemon's summary plus vehicle, late_outputs, edges_used),
 `edges` (edge, served, would_miss, overloaded, utilisation) and `aggregate` (gain, acceptance,
 late_outputs, fairness). Logs of every process in D/logs. Exit code 0 when every vehicle reported,
@@ -187,7 +187,7 @@ def run_fleet(args: argparse.Namespace) -> int:
                 sockets[v].settimeout(0.05)
                 vehicle_procs[v] = group.start(
                     v,
-                    [bin_path("seod"), "--config", str(config_file), "--duration-s", f"{args.duration_s:g}",
+                    [bin_path("seod"), "--config", str(config_file), "--duration-s", f"{args.duration_s:g}", "--start-gate",
                      "--summary-json", str(out / "vehicles" / f"{v}.json"), "--force"],
                     env={"NOTIFY_SOCKET": notify, **secure},
                 )  # fmt: skip
@@ -212,6 +212,10 @@ def run_fleet(args: argparse.Namespace) -> int:
                     )
             for s in sockets.values():
                 s.close()
+            # Every vehicle is at its start gate (start-up times differ by seconds here): all drive at once,
+            # so the edges see the whole fleet's load and a kill at T s hits every drive at its T s.
+            for p in vehicle_procs.values():
+                p.send_signal(signal.SIGUSR1)
             t0 = time.monotonic()
             print(
                 f"seo-fleet: router, {len(edges)} edge(s), {len(vehicles)} vehicle(s) running; logs in {out / 'logs'}",

@@ -7,8 +7,9 @@ seod_drivers.can_hub, on an AF_UNIX socket in this run's private directory or a 
 at start-up, with fresh keys; seod and seo-plant each get their own role's 0600 credential file, named
 in $SEOD_CAN_CREDENTIAL, and nobody else gets one), `seo-edge` (when a pipeline offloads), `seod` — and
 waits for its sd_notify READY on a private socket, exactly as systemd would — then `seo-plant`, the
-simulated vehicle. When the plant ends the drive, seod writes OUT/run.rrd and OUT/summary.json and
-prints the summary. Any child that fails to start or dies before the drive ends stops the run: exit 1,
+simulated vehicle. The plant ends the drive (end of road, or its --duration-s counted from its own
+start); seod, stopped then by SIGTERM if the plant's last frame did not stop it, writes OUT/run.rrd and
+OUT/summary.json and seo-run prints the summary. Any child that fails to start or dies before the drive ends stops the run: exit 1,
 naming it and its log. Every process started here is stopped at the end, on error and on Ctrl-C.
 """
 
@@ -37,6 +38,8 @@ from seod.config import Config, load_config
 from seod.daemon import format_summary
 from seod.drivers import DriverKind, is_kind
 from seod.offload.session import ZenohConfigError, load_zenoh_config, node_security, pki_dir, roster_of
+
+PLANT_GRACE_S = 30.0  # beyond the plant's --duration-s: its start-up and its stop, on a slow machine
 
 
 def plant_endpoint(config: Config) -> str | None:
@@ -131,7 +134,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--out", type=Path, default=Path("out"), help="run.rrd, summary.json and logs/ (default: out)"
     )
-    cli.add_duration(p, "safety net for the whole drive (s; default 40)")
+    cli.add_duration(p, "the plant's safety net for the drive, from its start (s; default 40)")
     p.set_defaults(duration_s=40.0)
     p.add_argument(
         "--seed", type=cli.non_negative_int, default=None, help="scenario seed for the plant (default: the scenario's)"
@@ -215,8 +218,7 @@ def run_main_job(args: argparse.Namespace) -> int:
             notify.bind(notify_path)
             seod = group.start(
                 "seod",
-                [bin_path("seod"), *config_arg, "--rrd", str(rrd), "--summary-json", str(summary), "--force",
-                 "--duration-s", str(args.duration_s)],
+                [bin_path("seod"), *config_arg, "--rrd", str(rrd), "--summary-json", str(summary), "--force"],
                 env={"NOTIFY_SOCKET": notify_path, "WATCHDOG_USEC": "2000000", **can_env["seod"]},
             )  # fmt: skip
             try:
@@ -236,16 +238,27 @@ def run_main_job(args: argparse.Namespace) -> int:
             plant_args += ["--world", args.world]
             endpoint = plant_endpoint(config)
             plant_args += ["--zenoh-listen", endpoint] if endpoint else ["--no-zenoh"]
-            group.start("seo-plant", plant_args, env=can_env["plant"])
+            plant = group.start("seo-plant", plant_args, env=can_env["plant"])
+            # The drive is the plant's: its --duration-s counts from its own start, so a slow start-up
+            # of the plant does not eat the drive (seod's ticks before its first radar frame are stale).
+            drive_deadline = time.monotonic() + args.duration_s + PLANT_GRACE_S
             names = ", ".join(name for name, _ in group.children)
             print(f"seo-run: {names} running (logs in {logs}); Ctrl-C stops them")
+            drive_over = False
             while seod.poll() is None and not interrupted:
                 time.sleep(0.1)
                 failure = child_failure(skip=("seod",))  # seod's own end is the loop's condition
                 if failure is not None:  # the vehicle, its bus or its edge is gone: no point driving on
                     print(f"seo-run: {failure}; stopping seod", file=sys.stderr)
                     break
-            if (interrupted or failure) and seod.poll() is None:
+                if plant.poll() == 0:  # the plant ended the drive (end of road, or its duration)
+                    drive_over = True
+                    break
+                if time.monotonic() > drive_deadline:
+                    failure = f"seo-plant did not end the drive within {args.duration_s + PLANT_GRACE_S:g} s"
+                    print(f"seo-run: {failure}; stopping seod", file=sys.stderr)
+                    break
+            if (interrupted or failure or drive_over) and seod.poll() is None:
                 seod.send_signal(signal.SIGTERM)  # seod finishes its tick and writes the summary
                 with contextlib.suppress(subprocess.TimeoutExpired):
                     seod.wait(10)  # else the supervisor kills it
