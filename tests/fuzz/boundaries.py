@@ -1103,8 +1103,12 @@ class ConfigFiles(Boundary):
     def setup(self, workdir: Path) -> None:
         super().setup(workdir)
         import seod.config as config_module
+        import seod.config.merging as merging
 
         self.module = config_module
+        # Every module that bound load_yaml by name gets the injecting one (seod.config.merging reads
+        # the vehicle file: patched only in seod.config, the vehicle's structural mutations never arrived).
+        self.patched = [config_module, merging]
         self.dir = workdir / "config"
         shutil.copytree(ROOT / "config", self.dir, dirs_exist_ok=True)
         self.files = {
@@ -1122,13 +1126,16 @@ class ConfigFiles(Boundary):
         def load_yaml(path: Path) -> Any:
             path = Path(path).resolve()
             if path in self.injected:
+                self.delivered += 1
                 return copy.deepcopy(self.injected[path])
             if path in cache and path not in self.text_mutated:
                 return copy.deepcopy(cache[path])
             return self.real_load_yaml(path)
 
         self.text_mutated: set[Path] = set()
-        config_module.load_yaml = load_yaml
+        self.delivered = self.missed = 0
+        for module in self.patched:
+            module.load_yaml = load_yaml  # type: ignore[attr-defined]
         for k in self.files:
             self.files[k] = self.files[k].resolve()
         cache.clear()
@@ -1153,8 +1160,11 @@ class ConfigFiles(Boundary):
             self.text_mutated.add(path)
         else:
             self.injected[path] = value
+        delivered = self.delivered
         try:
             self.module.load_config(self.files["vehicle"])
+            if not as_text and self.delivered == delivered:  # a load that succeeded read every file
+                self.missed += 1
         except self.module.ConfigError as exc:
             if str(self.dir) not in str(
                 exc
@@ -1166,8 +1176,14 @@ class ConfigFiles(Boundary):
                 path.write_bytes(self.texts[kind])
         return "ok"
 
+    def check(self) -> str | None:
+        if self.missed:
+            return f"{self.missed} mutated file(s) never reached load_config: the injection is bypassed"
+        return None
+
     def close(self) -> None:
-        self.module.load_yaml = self.real_load_yaml
+        for module in self.patched:
+            module.load_yaml = self.real_load_yaml  # type: ignore[attr-defined]
 
 
 from .can_boundaries import CAN_BOUNDARIES  # noqa: E402 - they subclass Boundary, defined above
