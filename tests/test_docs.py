@@ -165,7 +165,8 @@ def test_record_keeps_a_command_s_json_with_its_command_line_and_date(tmp_path: 
     code = "import json; print('progress'); print(json.dumps([{'a': 1}]))"
     assert readme_tables.main(["record", "--out", str(out), "--", sys.executable, "-c", code]) == 0
     doc = json.loads(out.read_text())
-    assert doc["output"] == [{"a": 1}] and doc["command"].startswith(Path(sys.executable).name + " -c ")
+    assert doc["output"] == [{"a": 1}] and doc["command"].startswith(".venv/bin/python -c ")
     assert len(doc["date"]) == 10
+    assert len(doc["load_average"]) == 2 and all(x >= 0 for x in doc["load_average"])
     assert readme_tables.main(["record", "--out", str(out), "--", sys.executable, "-c", "exit(3)"]) == 1
     assert readme_tables.main(["record", "--out", str(out), "--", sys.executable, "-c", "print('x')"]) == 1

@@ -21,6 +21,7 @@ import argparse
 import datetime
 import json
 import math
+import os
 import shlex
 import subprocess
 import sys
@@ -193,12 +194,17 @@ def draw_fleet(root: Path, png: Path) -> None:
 
 
 def record(out: Path, command: Sequence[str]) -> dict[str, Any]:
+    load_start = os.getloadavg()[0]  # what else ran: a timing figure means little without it
     result = subprocess.run(list(command), check=True, capture_output=True, text=True)
     lines = [line for line in result.stdout.splitlines() if line.strip()]
     shown = [Path(command[0]).name, *command[1:]]  # seo-eval, not .venv/bin/seo-eval
+    if shown[0].startswith("python") and len(shown) > 1:
+        shown[0] = ".venv/bin/python"  # a script run by the project's interpreter, as the README says
     doc = {
         "command": shlex.join(shown),
         "date": datetime.datetime.now(datetime.UTC).date().isoformat(),
+        "load_average": [round(load_start, 2), round(os.getloadavg()[0], 2)],
+        "cpus": os.cpu_count(),
         "output": json.loads(lines[-1]),
     }
     out.parent.mkdir(parents=True, exist_ok=True)
