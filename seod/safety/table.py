@@ -30,7 +30,7 @@ import json
 import math
 import zipfile
 from array import array
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -149,14 +149,23 @@ def load_table(path: Path | str, cfg: SafetyConfig, method: BoundMethod | None =
     return ExpirationTable(path, cfg, method, grid, values, meta)
 
 
+ProbeFn = Callable[[Iterable[tuple[float, float]], float, float], float]
+
+
 class ExpirationTable:
     """A loaded table T. `delta_max` is the per-tick probe: plain float arithmetic, O(1) per obstacle.
 
-    The probe is written for the interpreter: every constant is an attribute read once, the
-    beyond-horizon bound (`beyond_horizon_arclength`, with its closed-form never-unsafe test) and the
-    speed bound (`time_from_arclength`) are inlined with the same arithmetic, and no call is made for
-    a state inside the table. The vectorised `cell_values_np` / `delta_max_np` are the reference the
-    tests compare it with.
+    The probe is written for the interpreter (`_make_probe`): a closure over the constants, one pass
+    with the beyond-horizon bound and the speed bound inlined, no call but cos and floor for a state
+    inside the table. The vectorised `cell_values_np` / `delta_max_np` are the reference the tests
+    compare it with.
+    """
+
+    delta_max: ProbeFn
+    """Δmax in seconds for control (v, β) held constant: min over obstacles (r, ξ) of T.
+
+    No obstacles → inf. Any bad value (NaN/inf/negative r or v, NaN β) → 0.0. inf means no crossing
+    ever (the held path never comes near an obstacle); callers cap it (`max_window`).
     """
 
     def __init__(
@@ -168,29 +177,20 @@ class ExpirationTable:
         self.grid = grid
         self.values = values
         self.meta = meta
-        # float32 in one contiguous buffer: one cache line per probe (a list of floats costs two misses).
-        self._flat = array("f", np.ascontiguousarray(values, dtype=np.float32).tobytes())
-        self._sigma = cfg.sigma
-        self._one_minus_sigma = 1.0 - cfg.sigma
-        self._r_bar = cfg.r_bar_m
-        self._d_min = grid.offset_min
-        self._inv_dd = 1.0 / grid.offset_step
-        self._n_d = grid.n_offset
-        self._inv_dxi = 1.0 / grid.xi_step
-        self._n_xi = grid.n_xi
-        self._b_max = grid.beta_max
+        # What config validation ensures and the probe relies on: d ≥ 0 implies r > 0, and a bound
+        # beyond the horizon is > 0. A NaN cell would be skipped by the probe's min (a corrupt table).
+        if not (cfg.r_bar_m > 0.0 and 0.0 <= cfg.sigma <= 1.0 and grid.offset_min >= 0.0):
+            raise LutError(f"{path}: the probe needs r_bar_m > 0, 0 <= sigma <= 1 and bands >= 0")
+        if not (cfg.horizon_m > 0.0 and cfg.v_max_mps > 0.0) or np.isnan(values).any():
+            raise LutError(f"{path}: the probe needs horizon_m > 0, v_max_mps > 0 and no NaN cell")
         self._b_lim = grid.beta_max * (1.0 + 1e-12)
+        self._inv_dd = 1.0 / grid.offset_step
+        self._inv_dxi = 1.0 / grid.xi_step
         self._inv_db = 1.0 / grid.beta_step
-        self._n_b = grid.n_beta
         self._is_path = method == "path"
         self._v_max = cfg.v_max_mps
-        self._a_max = cfg.a_max_mps2
-        self._horizon = cfg.horizon_m
-        self._r_min_pi = r_min(math.pi, cfg)
-        self._never_limit = self._r_min_pi * (1.0 + 1e-9)  # as in `never_unsafe`
-        # Beyond the horizon: an arc length (path), or divided by v_max, a time at v_max (lipschitz).
-        self._beyond_div = 1.0 if self._is_path else cfg.v_max_mps
-        self._half_curvature = 1.0 / (2.0 * cfg.l_r_m)
+        self.delta_max = _make_probe(self, as_time=True)
+        self._arclength = _make_probe(self, as_time=False)  # the stored unit, min over obstacles
 
     def cell_value(self, r: float, xi: float, beta: float) -> float:
         """The stored bound for one obstacle: arc length (path) or time at v_max (lipschitz).
@@ -199,76 +199,7 @@ class ExpirationTable:
         to the actuator limit) and for bad input. Beyond the horizon: `beyond_horizon_arclength` (as a
         time at v_max for lipschitz), inf only where no crossing is possible at all.
         """
-        if not (r >= 0.0 and r < _INF and -_INF < xi < _INF and -self._b_lim <= beta <= self._b_lim):
-            return 0.0
-        if xi > _PI or xi < -_PI:
-            xi = math.atan2(math.sin(xi), math.cos(xi))
-        if xi < 0.0:
-            xi, beta = -xi, -beta
-        d = r - self._r_bar / (self._sigma * math.cos(0.5 * xi) + self._one_minus_sigma) - self._d_min
-        if d < 0.0:
-            return 0.0
-        band = d * self._inv_dd  # may overflow to inf for a huge (finite) r: beyond the horizon too
-        if band < self._n_d:
-            j = int(xi * self._inv_dxi)
-            if j >= self._n_xi:
-                j = self._n_xi - 1
-            k = int((beta + self._b_max) * self._inv_db)
-            if k >= self._n_b:
-                k = self._n_b - 1
-            elif k < 0:
-                k = 0
-            value = self._flat[(int(band) * self._n_xi + j) * self._n_b + k]
-            if value != _INF:
-                return value
-        # Beyond the horizon: inlined `beyond_horizon_arclength` with `never_unsafe`'s arithmetic
-        # (r > 0 finite, ξ ∈ [0, π], β finite here).
-        sd = math.sin(xi - beta)
-        sb = math.sin(beta)
-        limit = self._never_limit
-        if -1e-12 < sb < 1e-12:
-            never = (r if math.cos(xi - beta) >= 0.0 else abs(r * sd)) > limit
-        else:
-            u = (sb if sb > 0.0 else -sb) * self._half_curvature
-            w = u * r * r + (r * sd if sb > 0.0 else -r * sd)
-            ul2 = u * limit * limit
-            never = w > limit + ul2 or (u * limit < 0.5 and w < ul2 - limit)
-        if never:
-            return _INF
-        s = r - self._r_min_pi
-        return (s if s > self._horizon else self._horizon) / self._beyond_div
-
-    def delta_max(self, obstacles: Iterable[tuple[float, float]], beta: float, v: float) -> float:
-        """Δmax in seconds for control (v, β) held constant: min over obstacles (r, ξ) of T.
-
-        No obstacles → inf. Any bad value (NaN/inf/negative r or v, NaN β) → 0.0. inf means no crossing
-        ever (the held path never comes near an obstacle); callers cap it (`max_window`).
-        """
-        if not (0.0 <= v < math.inf):
-            return 0.0
-        best = _INF
-        cell_value = self.cell_value
-        for r, xi in obstacles:
-            value = cell_value(r, xi, beta)
-            if value < best:
-                if value <= 0.0:
-                    return 0.0
-                best = value
-        if best == _INF:
-            return best
-        vmax = self._v_max
-        if not self._is_path:
-            return best if v <= vmax else best * vmax / v
-        # Inlined `time_from_arclength` (best > 0 finite here).
-        if v >= vmax:
-            return best / v
-        a = self._a_max
-        if a <= 0.0:
-            return best / v if v > 0.0 else math.inf
-        s_ramp = (vmax * vmax - v * v) / (2.0 * a)
-        if best <= s_ramp:
-            return 2.0 * best / (v + math.sqrt(v * v + 2.0 * a * best))
-        return (vmax - v) / a + (best - s_ramp) / vmax
+        return self._arclength(((r, xi),), beta, 0.0)
 
     def cell_values_np(self, r: Array, xi: Array, beta: Array) -> Array:
         """Vectorised `cell_value`."""
@@ -306,6 +237,140 @@ class ExpirationTable:
             with np.errstate(divide="ignore", invalid="ignore"):
                 t = np.where(vv <= self._v_max, value, value * self._v_max / vv)
         return np.where(ok_v, t, 0.0)
+
+
+def _padded(values: Array) -> array[float]:
+    """The float32 values, flat, with a guard cell on each edge the probe's floors reach: j = n_ξ
+    (ξ = π) copies n_ξ − 1, k = n_β (β up to β_max·(1 + 10⁻¹²)) copies n_β − 1, and k = −1 (β a hair
+    below −β_max) lands on the previous row's last slot, which holds this row's k = 0 (row 0: index
+    −1, the buffer's last slot). So the probe needs no clamp. One contiguous buffer: one cache line."""
+    n_d, n_xi, n_b = values.shape
+    padded = np.empty((n_d, n_xi + 1, n_b + 2), dtype=np.float32)
+    padded[:, :n_xi, :n_b] = values
+    padded[:, n_xi, :n_b] = values[:, n_xi - 1, :]
+    padded[:, :, n_b] = padded[:, :, n_b - 1]
+    rows = padded.reshape(-1, n_b + 2)
+    rows[:, n_b + 1] = np.roll(rows[:, 0], -1)
+    return array("f", rows.tobytes())
+
+
+def _fold(xi: float, beta: float) -> tuple[float, float] | None:
+    """(|ξ|, ±β) for ξ outside [−π, π] (wrapped first); None if ξ is ±inf. The rare case, out of line."""
+    if not (-_INF < xi < _INF):
+        return None
+    xi = math.atan2(math.sin(xi), math.cos(xi))
+    return (-xi, -beta) if xi < 0.0 else (xi, beta)
+
+
+def _make_probe(table: ExpirationTable, as_time: bool) -> ProbeFn:
+    """The probe as a closure (its constants are cell variables: cheaper than attribute reads).
+
+    Per obstacle: fold ξ to [0, π] (the mirror symmetry), the offset band, one table read; an inf cell or
+    a state beyond the last band takes the beyond-horizon bound of `beyond_horizon_arclength` with the
+    arithmetic of `never_unsafe` (the same floats as before, bit for bit). `as_time`: Δmax in seconds
+    (`time_from_arclength` inlined), else the min of the stored unit (`cell_value`). A cell ≤ 0 makes
+    Δmax 0.0; the min keeps it and the end says so.
+    """
+    cfg, grid = table.cfg, table.grid
+    flat = _padded(table.values)
+    b_lim, nb_lim = table._b_lim, -table._b_lim
+    r_bar, sigma, one_minus_sigma = cfg.r_bar_m, cfg.sigma, 1.0 - cfg.sigma
+    d_min, inv_dd, n_d = grid.offset_min, table._inv_dd, float(grid.n_offset)
+    row_b = grid.n_beta + 2
+    row_xi = (grid.n_xi + 1) * row_b
+    inv_dxi, b_max, inv_db = table._inv_dxi, grid.beta_max, table._inv_db
+    r_min_pi = r_min(math.pi, cfg)
+    limit = r_min_pi * (1.0 + 1e-9)  # as in `never_unsafe`
+    half_curvature = 1.0 / (2.0 * cfg.l_r_m)
+    horizon = cfg.horizon_m
+    # Beyond the horizon: an arc length (path), or divided by v_max, a time at v_max (lipschitz);
+    # never below horizon / div, so a min already there needs no beyond-horizon test.
+    div = 1.0 if table._is_path else cfg.v_max_mps
+    least_beyond = horizon / div
+    is_path, vmax, a = table._is_path, cfg.v_max_mps, cfg.a_max_mps2
+    vmax2, two_a = vmax * vmax, 2.0 * a  # exact: the same floats as computed in place
+    wide = 1.0 + 1e-9  # |sin| ≤ 1, with room for any libm's last bit
+    floor, sin, cos, sqrt, fold, inf, pi, npi = math.floor, math.sin, math.cos, math.sqrt, _fold, _INF, _PI, -_PI
+
+    def probe(obstacles: Iterable[tuple[float, float]], beta: float, v: float) -> float:
+        if not (v >= 0.0 and v < inf):
+            return 0.0
+        if not (beta >= nb_lim and beta <= b_lim):  # outside the steering range: 0.0 for any obstacle
+            for _ in obstacles:
+                return 0.0
+            return inf
+        best = inf
+        for r, xi in obstacles:
+            if xi < 0.0:
+                if xi < npi:
+                    folded = fold(xi, beta)
+                    if folded is None:
+                        return 0.0
+                    xi, b = folded
+                else:
+                    xi, b = -xi, -beta
+            elif xi > pi:
+                folded = fold(xi, beta)
+                if folded is None:
+                    return 0.0
+                xi, b = folded
+            else:
+                b = beta
+            d = r - r_bar / (sigma * cos(0.5 * xi) + one_minus_sigma) - d_min  # NaN for a NaN r or ξ
+            if d < 0.0:  # also r < 0 (r_min > 0, d_min ≥ 0)
+                return 0.0
+            band = d * inv_dd  # inf for a huge r: beyond the horizon
+            if band < n_d:
+                # floor = int here (all ≥ 0, or k ∈ (−1, 0) where the guard cell equals k = 0), 4× cheaper
+                value = flat[floor(band) * row_xi + floor(xi * inv_dxi) * row_b + floor((b + b_max) * inv_db)]
+                if value < best:
+                    best = value
+                    continue
+                if value != inf:
+                    continue
+            elif not (r < inf and xi == xi):
+                return 0.0
+            if best <= least_beyond:
+                continue
+            # Beyond the horizon (r > 0 finite, ξ ∈ [0, π], β finite here): inf if `never_unsafe`.
+            sb = sin(b)
+            u = sb if sb > 0.0 else -sb
+            if u < 1e-12:
+                sd = sin(xi - b)
+                if (r if cos(xi - b) >= 0.0 else abs(r * sd)) > limit:
+                    continue
+            else:
+                u = u * half_curvature
+                w = u * r * r
+                ul2 = u * limit * limit
+                outside = limit + ul2
+                if w - r * wide > outside:  # W ≥ u·r² − r: outside the circle whatever sin(ξ − β) is
+                    continue
+                sd = sin(xi - b)
+                w = w + (r * sd if sb > 0.0 else -r * sd)
+                if w > outside or (u * limit < 0.5 and w < ul2 - limit):
+                    continue
+            s = r - r_min_pi
+            value = (s if s > horizon else horizon) / div
+            if value < best:
+                best = value
+        if best == inf or not as_time:
+            return best
+        if best <= 0.0:
+            return 0.0
+        if not is_path:
+            return best if v <= vmax else best * vmax / v
+        # Inlined `time_from_arclength` (best > 0 finite here).
+        if v >= vmax:
+            return best / v
+        if a <= 0.0:
+            return best / v if v > 0.0 else inf
+        s_ramp = (vmax2 - v * v) / two_a
+        if best <= s_ramp:
+            return 2.0 * best / (v + sqrt(v * v + two_a * best))
+        return (vmax - v) / a + (best - s_ramp) / vmax
+
+    return probe
 
 
 def default_table(cfg: SafetyConfig) -> ExpirationTable:
