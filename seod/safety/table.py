@@ -189,8 +189,9 @@ class ExpirationTable:
         self._inv_db = 1.0 / grid.beta_step
         self._is_path = method == "path"
         self._v_max = cfg.v_max_mps
-        self.delta_max = _make_probe(self, as_time=True)
-        self._arclength = _make_probe(self, as_time=False)  # the stored unit, min over obstacles
+        flat = _padded(values)
+        self.delta_max = _make_probe(self, flat, as_time=True)
+        self._arclength = _make_probe(self, flat, as_time=False)  # the stored unit, min over obstacles
 
     def cell_value(self, r: float, xi: float, beta: float) -> float:
         """The stored bound for one obstacle: arc length (path) or time at v_max (lipschitz).
@@ -262,7 +263,7 @@ def _fold(xi: float, beta: float) -> tuple[float, float] | None:
     return (-xi, -beta) if xi < 0.0 else (xi, beta)
 
 
-def _make_probe(table: ExpirationTable, as_time: bool) -> ProbeFn:
+def _make_probe(table: ExpirationTable, flat: array[float], as_time: bool) -> ProbeFn:
     """The probe as a closure (its constants are cell variables: cheaper than attribute reads).
 
     Per obstacle: fold ξ to [0, π] (the mirror symmetry), the offset band, one table read; an inf cell or
@@ -272,7 +273,6 @@ def _make_probe(table: ExpirationTable, as_time: bool) -> ProbeFn:
     Δmax 0.0; the min keeps it and the end says so.
     """
     cfg, grid = table.cfg, table.grid
-    flat = _padded(table.values)
     b_lim, nb_lim = table._b_lim, -table._b_lim
     r_bar, sigma, one_minus_sigma = cfg.r_bar_m, cfg.sigma, 1.0 - cfg.sigma
     d_min, inv_dd, n_d = grid.offset_min, table._inv_dd, float(grid.n_offset)
@@ -288,7 +288,7 @@ def _make_probe(table: ExpirationTable, as_time: bool) -> ProbeFn:
     div = 1.0 if table._is_path else cfg.v_max_mps
     least_beyond = horizon / div
     is_path, vmax, a = table._is_path, cfg.v_max_mps, cfg.a_max_mps2
-    vmax2, two_a = vmax * vmax, 2.0 * a  # exact: the same floats as computed in place
+    vmax2, two_a = vmax * vmax, 2.0 * a  # the same floats the per-call arithmetic gave
     wide = 1.0 + 1e-9  # |sin| ≤ 1, with room for any libm's last bit
     floor, sin, cos, sqrt, fold, inf, pi, npi = math.floor, math.sin, math.cos, math.sqrt, _fold, _INF, _PI, -_PI
 
