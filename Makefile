@@ -81,6 +81,7 @@ docs: $(STAMP)
 	$(BIN)/python bench/can_auth.py --readme $(DOCS_README) --from bench/results/can_auth.json
 	$(BIN)/python bench/results/runtime_cost_readme.py --readme $(DOCS_README) > /dev/null
 	$(BIN)/python bench/results/churn_readme.py --readme $(DOCS_README)
+	$(BIN)/python bench/results/benchmarks_readme.py --readme $(DOCS_README)
 	$(BIN)/python -m seod_tools.readme_tables --readme $(DOCS_README) --png $(FLEET_PNG)
 
 # Re-make the deterministic result files behind `make docs` (virtual time, seeded: ~1 min each on 2

@@ -119,6 +119,39 @@ def sample_cpu(stop: threading.Event, cpu: dict[str, float], started: dict[str, 
         stop.wait(0.5)
 
 
+def sample_steal(stop: threading.Event, samples: list[tuple[float, int]]) -> None:
+    """(wall clock, steal jiffies of all CPUs) every 50 ms, from /proc/stat: time the hypervisor ran
+    someone else on our virtual CPUs, which no priority inside this machine can win back."""
+    while not stop.is_set():
+        fields = Path("/proc/stat").read_text().split("\n", 1)[0].split()
+        samples.append((time.time(), int(fields[8]) if len(fields) > 8 else 0))
+        stop.wait(0.05)
+
+
+def steal_ms(samples: list[tuple[float, int]], start: float, end: float) -> float:
+    """Steal (CPU ms, all CPUs) between the last sample before `start` and the first after `end`."""
+    before = [j for t, j in samples if t <= start]
+    after = [j for t, j in samples if t >= end]
+    if not before or not after:
+        return float("nan")
+    return (after[0] - before[-1]) * 1000.0 / TICK_S
+
+
+def overrun_lines(lines: list[str], samples: list[tuple[float, int]]) -> list[dict[str, object]]:
+    """seod's overrun log lines, each with the steal around it (the 200 ms before it was logged)."""
+    found: list[dict[str, object]] = []
+    for line in lines:
+        if "overran" not in line:
+            continue
+        stamp, _, message = line.partition(" WARNING ")
+        try:
+            when = time.mktime(time.strptime(stamp[:19], "%Y-%m-%d %H:%M:%S")) + int(stamp[20:23]) / 1000.0
+        except ValueError:
+            when = float("nan")
+        found.append({"line": message, "steal_ms_200ms_before": round(steal_ms(samples, when - 0.2, when), 1)})
+    return found[:20]
+
+
 def hog(deadline: float) -> None:
     """Burn one core until `deadline` (monotonic): a bounded load that stops itself."""
     x = 0
@@ -140,11 +173,15 @@ def drive(seconds: float, realtime: str) -> tuple[dict[str, object], dict[str, f
         stop = threading.Event()
         sampler = threading.Thread(target=sample_cpu, args=(stop, cpu, started), daemon=True)
         sampler.start()
+        steal: list[tuple[float, int]] = []
+        steal_sampler = threading.Thread(target=sample_steal, args=(stop, steal), daemon=True)
+        steal_sampler.start()
         wall_start = time.monotonic()
         code = run_cli.main(["--config", str(config), "--out", str(out), "--duration-s", str(seconds)])
         wall = time.monotonic() - wall_start
         stop.set()
         sampler.join()
+        steal_sampler.join()
         if code != 0:
             print(f"seo-run failed with {code}", file=sys.stderr)
             raise SystemExit(1)
@@ -152,7 +189,11 @@ def drive(seconds: float, realtime: str) -> tuple[dict[str, object], dict[str, f
         # Which ticks overran, from seod's own log (rate-limited there: the first five, then every 100th).
         log_file = out / "logs" / "seod.log"
         lines = log_file.read_text(errors="replace").splitlines() if log_file.exists() else []
-        summary["overrun_log"] = [line.split(" WARNING ", 1)[-1] for line in lines if "overran" in line][:20]
+        overruns = overrun_lines(lines, steal)
+        summary["overrun_log"] = [str(o["line"]) for o in overruns]
+        summary["overrun_steal_ms"] = [o["steal_ms_200ms_before"] for o in overruns]
+        total = steal_ms(steal, steal[0][0], steal[-1][0]) if len(steal) > 1 else float("nan")
+        summary["steal_fraction"] = round(total / 1000.0 / (wall * (os.cpu_count() or 1)), 4)
     return summary, cpu, wall
 
 
@@ -220,6 +261,8 @@ def main(argv: list[str] | None = None) -> dict[str, object]:
                 "tick_work_p99_ms": f(r, "tick_work_p99_ms"),
                 "late_window_ends": r.get("late_window_ends", 0),
                 "overrun_log": r.get("overrun_log", []),
+                "overrun_steal_ms": r.get("overrun_steal_ms", []),
+                "steal_fraction": r.get("steal_fraction"),
                 "phases": r.get("phases", {}),
                 "net_gain": r.get("net_gain", {}),
                 "overhead_j": r.get("overhead_j"),
@@ -263,10 +306,11 @@ def main(argv: list[str] | None = None) -> dict[str, object]:
     for k, r in enumerate(result["runs"]):  # type: ignore[arg-type]
         print(
             f"run {k + 1} with the settings: overruns {r['overruns']} of {r['ticks']} ticks, jitter p99 "
-            f"{r['jitter_p99_ms']} ms, work p99 {r['tick_work_p99_ms']} ms"
+            f"{r['jitter_p99_ms']} ms, work p99 {r['tick_work_p99_ms']} ms, CPU steal "
+            f"{r['steal_fraction']:.1%} of the machine"
         )
-        for line in r["overrun_log"][:5]:
-            print(f"    {line}")
+        for line, stolen in list(zip(r["overrun_log"], r["overrun_steal_ms"], strict=False))[:5]:
+            print(f"    {line}  [steal in the 200 ms before: {stolen:g} CPU ms]")
     print(
         "CPU share of one core per process (with the settings): "
         + ", ".join(f"{k} {v:.0%}" for k, v in cpu_share.items())

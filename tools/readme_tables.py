@@ -36,6 +36,7 @@ ROOT = Path(__file__).resolve().parent.parent
 FLEET_SWEEP = "bench/results/fleet_sweep.json"
 SENSOR_GATING = "bench/results/sensor_gating.json"
 REAL_FLEET = "bench/results/fleet_2026-12-18_load22.json"
+REAL_FLEET_QUIET = "bench/results/fleet.json"
 EVALUATION = "results/sim/results.json"
 
 # Result files written before results carried their command and date: both as the commit that added the
@@ -56,7 +57,9 @@ def made_by(root: Path, name: str, doc: Any) -> str:
         command, date = doc["command"], doc["date"]
     else:
         command, date = PROVENANCE[name]
-    return f"*Written by `make docs` from `{name}`, made by `{command}` on {date}.*"
+    load = doc.get("load_average") if isinstance(doc, dict) else None
+    where = f" (load average {load[0]:g} before, {load[1]:g} after)" if load else ""
+    return f"*Written by `make docs` from `{name}`, made by `{command}` on {date}{where}.*"
 
 
 def _f(x: Any) -> float:
@@ -100,10 +103,11 @@ def sensor_gating_table(doc: dict[str, Any]) -> list[str]:
 
 
 def real_fleet_table(doc: dict[str, Any]) -> list[str]:
+    doc = doc.get("output", doc)  # a `record` file keeps bench/fleet.py's line under "output"
     lines = [
         "| vehicles | edges | acceptance | predicted | gain | predicted gain | late outputs | fairness | "
-        "overruns / ticks run (worst vehicle) | CPU s per wall s |",
-        "| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+        "edge utilisation | overruns / ticks run (worst vehicle) | CPU s per wall s |",
+        "| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
     ]
     rows = [*doc["rows"], *([doc["check_3x2"]] if "check_3x2" in doc else [])]
     for r in rows:
@@ -116,8 +120,17 @@ def real_fleet_table(doc: dict[str, Any]) -> list[str]:
         lines.append(
             f"| {r['vehicles']} | {r['edges']} | {acceptance} | {predicted} | {_pct(r['gain'])} | "
             f"{_pct(r['predicted_gain'])} | {r['late_outputs']} | {r['fairness']:.3f} | "
+            f"{' / '.join(_pct(u, 0) for u in r['edge_utilisation'])} | "
             f"{r['overruns_max']} / {r['ticks_min']} | {r['cpu_per_wall_s']:.2f} |"
         )
+    busiest = max(u for r in rows for u in r["edge_utilisation"])
+    cpu = {r["vehicles"]: r["cpu_per_wall_s"] for r in doc["rows"] if r["edges"] == 1}
+    lines += [
+        "",
+        f"The busiest edge: {_pct(busiest, 0)} utilised; CPU of the whole fleet per wall second on one edge: "
+        + ", ".join(f"{cpu[n]:.2f} at {n} vehicle{'s' if n > 1 else ''}" for n in sorted(cpu))
+        + f"; late outputs in all: {sum(r['late_outputs'] for r in rows)}.",
+    ]
     return lines
 
 
@@ -159,6 +172,7 @@ BLOCKS: dict[str, tuple[str, Callable[[dict[str, Any]], list[str]]]] = {
     "fleet-sweep": (FLEET_SWEEP, fleet_sweep_table),
     "sensor-gating": (SENSOR_GATING, sensor_gating_table),
     "real-fleet": (REAL_FLEET, real_fleet_table),
+    "real-fleet-quiet": (REAL_FLEET_QUIET, real_fleet_table),
     "evaluation": (EVALUATION, evaluation_table),
 }
 
