@@ -273,12 +273,16 @@ class Seod:
                     self.stats.ticks, f"overrun at tick {self.stats.ticks} ({format_phases(self.phase_ms)} ms)"
                 )
                 if due(overruns, every=100):  # rate-limited: a slow machine must not flood the log
+                    # The loop thread's CPU time beside the wall time: far less means it waited (the GIL,
+                    # a lock, a blocking call, or a CPU taken away), not that it worked.
+                    cpu = self.loop.phases.tick_cpu_ms
                     log.warning(
-                        "tick %d overran τ (%d overruns so far; lag %.2f ms; phases ms: %s)",
+                        "tick %d overran τ (%d overruns so far; lag %.2f ms; phases ms: %s; loop thread CPU %.2f ms)",
                         self.stats.ticks,
                         overruns,
                         self.keeper.stats.lags_s[-1] * 1e3 if self.keeper.stats.lags_s else 0.0,
                         format_phases(self.phase_ms),
+                        cpu[-1] if cpu else 0.0,
                     )
         if self.notifier is not None:
             self.notifier.stopping()

@@ -90,3 +90,54 @@ def test_radar_silence_on_a_real_bus_trips_the_fail_safe(tmp_path: Path) -> None
     assert all(stale for stale, _ in silent)
     assert all(d["camera"] == "compute" for _, d in silent), "stale critical state: full rate"
     assert loop.counters.stale_critical_ticks >= len(silent)
+
+
+class _SlowActuator:
+    """The configured actuator, but one tick's send waits 40 ms and another's computes 40 ms of CPU."""
+
+    def __init__(self, inner: object, wait_at: int, work_at: int) -> None:
+        self.inner, self.wait_at, self.work_at, self.calls = inner, wait_at, work_at, 0
+
+    def send(self, command: object) -> None:
+        import time
+
+        if self.calls == self.wait_at:
+            time.sleep(0.04)
+        elif self.calls == self.work_at:
+            end = time.thread_time() + 0.04
+            while time.thread_time() < end:
+                pass
+        self.calls += 1
+        self.inner.send(command)  # type: ignore[attr-defined]
+
+    def __getattr__(self, name: str) -> object:
+        return getattr(self.inner, name)
+
+
+def test_an_overrun_s_log_line_names_its_phase_and_whether_the_loop_worked_or_waited(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    import logging
+    import re
+
+    from seod.clock import MonotonicClock
+
+    config = load_config(INPROCESS)
+    clock = MonotonicClock()
+    loop = build_loop(config, clock)
+    drivers = build_drivers(config, clock)
+    actuator = _SlowActuator(drivers.actuator, wait_at=5, work_at=15)
+    daemon = Seod(loop, radar=drivers.radar, sources=drivers.sources, actuator=actuator, clock=clock)  # type: ignore[arg-type]
+    with caplog.at_level(logging.WARNING, logger="seod.daemon"):
+        try:
+            daemon.run(duration_s=0.6)
+        finally:
+            daemon.close()
+    lines = {int(m.group(1)): m for r in caplog.records
+             if (m := re.search(r"tick (\d+) overran .*phases ms: (\w+) ([\d.]+).*loop thread CPU ([\d.]+) ms", r.getMessage()))}  # fmt: skip
+    # The log counts ticks from 1: the 6th send is tick 6's.
+    assert {6, 16} <= set(lines), [r.getMessage() for r in caplog.records]
+    for tick in (6, 16):
+        assert lines[tick].group(2) == "actuate" and float(lines[tick].group(3)) >= 40.0
+    assert float(lines[6].group(4)) < 25.0, "a tick that slept: little CPU on the loop thread"
+    assert float(lines[16].group(4)) >= 40.0, "a tick that computed: its CPU time is the overrun"
