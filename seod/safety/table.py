@@ -323,7 +323,7 @@ def _make_probe(table: ExpirationTable, flat: array[float], as_time: bool) -> Pr
             if band < n_d:
                 # floor = int here (all ≥ 0, or k ∈ (−1, 0) where the guard cell equals k = 0), 4× cheaper
                 value = flat[floor(band) * row_xi + floor(xi * inv_dxi) * row_b + floor((b + b_max) * inv_db)]
-                if value < best:
+                if value < best:  # a cell ≤ 0 too: kept, and the end answers 0.0
                     best = value
                     continue
                 if value != inf:
@@ -344,7 +344,8 @@ def _make_probe(table: ExpirationTable, flat: array[float], as_time: bool) -> Pr
                 w = u * r * r
                 ul2 = u * limit * limit
                 outside = limit + ul2
-                if w - r * wide > outside:  # W ≥ u·r² − r: outside the circle whatever sin(ξ − β) is
+                # W ≥ u·r² − r·|sin(ξ − β)| and rounding is monotone: if this holds, so does `w > outside`
+                if w - r * wide > outside:
                     continue
                 sd = sin(xi - b)
                 w = w + (r * sd if sb > 0.0 else -r * sd)
