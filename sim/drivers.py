@@ -1,7 +1,8 @@
 """The simulator as in-process drivers: ``sim_radar``, ``sim_camera``, ``sim_lidar``, ``sim_truth``
 (sources) and ``sim_actuator`` (sink), all sharing one `SimWorld` per process.
 
-The world advances lazily to the driver clock: every `read()`/`send()` first steps the simulator in
+The world advances lazily to the driver clock, from the first read or send on (the start-up before
+it is not driven): every `read()`/`send()` first steps the simulator in
 fixed steps of `dt` until it has caught up with `clock.now()` (so on a VirtualClock it runs as fast
 as the daemon loop, on a MonotonicClock in real time). Frame timestamps are on the driver clock.
 Until an actuator command arrives the built-in ground-truth policy drives (``autopilot``), so a
@@ -46,14 +47,17 @@ class SimWorld:
         self.sim = sim
         self.clock = clock
         self.dt = dt
-        self.t0 = clock.now()
+        # The drive begins at the first read or send, not here: the daemon's start-up (seconds of
+        # mlockall on a busy machine, a start gate) must not be driven by the autopilot unseen.
+        self.t0: float | None = None
         self.autopilot = GroundTruthPolicy.for_simulator(sim) if autopilot else None
         self.command: ActuatorCommand | None = None
         self.queues: dict[str, deque[Frame]] = {s: deque(maxlen=256) for s in STREAMS}
         self.truth = sim.ground_truth()
-        self._restamp(sim.observe())
+        self._first = sim.observe()
 
     def _restamp(self, out: Any) -> None:
+        assert self.t0 is not None
         for name in SENSORS:
             frame = getattr(out, name)
             if frame is not None:
@@ -62,6 +66,9 @@ class SimWorld:
 
     def sync(self) -> None:
         """Step the simulator until it has caught up with the clock."""
+        if self.t0 is None:
+            self.t0 = self.clock.now()
+            self._restamp(self._first)
         target = self.clock.now() - self.t0
         while self.sim.t + self.dt <= target + 1e-9:
             if self.command is not None:

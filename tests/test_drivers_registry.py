@@ -203,6 +203,22 @@ def test_sim_drivers_share_one_world_and_follow_the_clock() -> None:
     ctx.shared.clear()
 
 
+def test_the_sim_world_s_drive_begins_at_its_first_read_not_at_construction() -> None:
+    """A daemon's start-up (mlockall, a start gate) between building the drivers and its first tick
+    must not be driven by the autopilot unseen: the first read is t = 0 of the drive."""
+    ctx = context(scenario="straight_0", seed=1)
+    truth = create_driver("sim_truth", ctx)
+    clock = ctx.clock
+    assert isinstance(clock, VirtualClock)
+    clock.advance(5.0)  # a long start-up
+    first = truth.read()
+    assert len(first) == 1 and first[0].timestamp == pytest.approx(5.0)
+    assert first[0].x_m == 0.0  # type: ignore[union-attr]  # where the scenario starts: nothing was driven
+    clock.advance(0.2)
+    assert len(truth.read()) == 10
+    ctx.shared.clear()
+
+
 def test_sim_actuator_drives_the_world() -> None:
     ctx = context(scenario="straight_0", seed=1)
     truth = create_driver("sim_truth", ctx)

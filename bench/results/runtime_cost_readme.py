@@ -34,32 +34,42 @@ def _pct(x: float) -> str:
     return f"{x:.1%}"
 
 
+def _infinite_cells(name: str = "path") -> float | None:
+    """The fraction of the shipped table's cells that store ∞ (certified over the whole horizon)."""
+    path = ROOT / "models" / "luts" / f"{name}.npz"
+    if not path.exists():
+        return None
+    import numpy as np
+
+    with np.load(path) as data:
+        return float(np.isinf(data["values"]).mean())
+
+
 def probe_section(r: dict[str, Any] | None, t: dict[str, Any] | None) -> list[str]:
     if r is None or t is None:
         return ["*(bench/results/lut_probe.json or lut_probe_timing.json missing)*", ""]
+    met = t["probe_median_us"] <= 2.0
+    infinite = _infinite_cells()
+    share = f"{infinite:.0%} of the shipped path table's cells store ∞" if infinite is not None else "most cells store ∞"
     return [
         "**The table probe** (`.venv/bin/python bench/lut_probe.py --probe-only --json-out "
         f"bench/results/lut_probe_timing.json`, load average {t['load_average_1min']}): median "
         f"**{t['probe_median_us']} µs** wall, **{t['probe_cpu_median_us']} µs** of the thread's CPU time per "
-        f"probe (1 obstacle); φ computed directly is {t['direct_over_probe']}× the probe in the same run. The "
-        "goal (≤ 2 µs median) is **not met** "
-        + (
-            "on this machine, although this run had it to itself: the probe is about 60 interpreted "
-            "operations, and a probe under 2 µs here needs fewer of them or compiled code."
-            if t["load_average_1min"] < 1.5
-            else "(the machine was loaded while it ran)."
-        )
+        f"probe (1 obstacle), {t['probe_4_obstacles_us']} µs for 4; φ computed directly is "
+        f"{t['direct_over_probe']}× the probe in the same run. The goal (≤ 2 µs median) is "
+        + ("**met** in this run." if met else "**not met** in this run (load average above).")
         + " Sweeps (`.venv/bin/python bench/lut_probe.py --states 200000 "
         "--drives 3 --online-states 20000 --json-out bench/results/lut_probe.json`): optimistic answers: "
         f"{r['optimistic']} of "
         f"{r['states']:,} random states (∞ where φ is finite: {r['optimistic_inf']}) and {r['drive_optimistic']} of "
-        f"{r['drive_states']:,} drive states. What made it slow was the beyond-horizon answer, reached by "
-        "most probes (85 % of the cells store ∞: certified over the whole horizon) through three calls, a "
-        "square root and six trigonometric functions, and a table of 0.9 M Python floats (two cache misses a "
-        "probe); now the closed-form never-unsafe test is inlined with two sines and no square root "
-        "(the same arithmetic in `never_unsafe`/`never_unsafe_np`, 2·10⁶ states agree with the old form) "
-        "and the values are one float32 array. Same answers, bit for bit (the tests compare the probe "
-        "with the vectorised reference).",
+        f"{r['drive_states']:,} drive states. Why the probe costs what it does: {share} (certified over "
+        "the whole horizon), so most probes end in the beyond-horizon bound, whose closed-form never-unsafe "
+        "test is inlined — with a pre-test that skips its second sine where rounding cannot change the "
+        "verdict. The probe is a closure over its constants, the table one float32 buffer with a guard cell "
+        "on each edge the index can reach (no clamps), `math.floor` rather than `int()` (the cheaper call in "
+        "CPython), and each validity check only where bad input can land. Its answers are bit "
+        "for bit those of the previous probe (`tests/test_probe_identity.py` keeps it verbatim as the "
+        "oracle, over edge cases, random states and a hypothesis property) and of the vectorised reference.",
         "",
     ]
 
