@@ -123,9 +123,13 @@ def sample_steal(stop: threading.Event, samples: list[tuple[float, int]]) -> Non
     """(wall clock, steal jiffies of all CPUs) every 50 ms, from /proc/stat: time the hypervisor ran
     someone else on our virtual CPUs, which no priority inside this machine can win back."""
     while not stop.is_set():
-        fields = Path("/proc/stat").read_text().split("\n", 1)[0].split()
-        samples.append((time.time(), int(fields[8]) if len(fields) > 8 else 0))
+        samples.append((time.time(), _steal_jiffies()))
         stop.wait(0.05)
+
+
+def _steal_jiffies() -> int:
+    fields = Path("/proc/stat").read_text().split("\n", 1)[0].split()
+    return int(fields[8]) if len(fields) > 8 else 0
 
 
 def steal_ms(samples: list[tuple[float, int]], start: float, end: float) -> float:
@@ -214,7 +218,9 @@ def main(argv: list[str] | None = None) -> dict[str, object]:
             h.start()
     try:
         floor_p50, floor_p99 = bare_floor(10.0)
+        steal0, t0 = _steal_jiffies(), time.monotonic()
         floor_fifo = fifo_floor(20.0)
+        floor_steal = (_steal_jiffies() - steal0) / TICK_S / ((time.monotonic() - t0) * (os.cpu_count() or 1))
         sleep_p99, sleep_fifo_p99 = sleep_overshoot_p99_ms(False), sleep_overshoot_p99_ms(True)
         runs = [drive(args.duration_s, "auto") for _ in range(max(1, args.runs))]
         rt, cpu, wall = runs[0]
@@ -245,6 +251,7 @@ def main(argv: list[str] | None = None) -> dict[str, object]:
         "jitter_p50_ms_no_rt": f(no_rt, "tick_jitter_p50_ms"),
         "jitter_p99_ms_no_rt": p99_no,
         "overruns_no_rt": no_rt["overruns"],
+        "steal_fraction_no_rt": no_rt.get("steal_fraction"),
         "late_window_ends_no_rt": no_rt.get("late_window_ends", 0),
         "ratio_p99_no_rt_to_rt": round(p99_no / p99, 2) if p99 > 0 else None,
         "floor_jitter_p50_ms": round(floor_p50, 3),
@@ -271,12 +278,14 @@ def main(argv: list[str] | None = None) -> dict[str, object]:
         ],
         "overruns_per_run": [r["overruns"] for r, _, _ in runs],
         "floor_fifo": floor_fifo,
+        "floor_fifo_steal_fraction": round(floor_steal, 4),
         "ratio_jitter_p99_to_fifo_floor": (
             round(p99 / floor_fifo["jitter_p99_ms"], 2)
             if floor_fifo and floor_fifo["jitter_p99_ms"] > 0
             else None
         ),
         "load_average_1min_end": round(os.getloadavg()[0], 2),
+        "cpus": os.cpu_count(),
         "baseline_skipped": args.no_baseline,
     }
     print(

@@ -155,14 +155,39 @@ def realtime_section(r: dict[str, Any] | None) -> list[str]:
         f"{[x['jitter_p99_ms'] for x in runs]} ms, work per tick p99 {[x['tick_work_p99_ms'] for x in runs]} ms. "
         f"The machine's floor in the same run, a bare SCHED_FIFO Ratekeeper loop with no work for 20 s under "
         f"the same load: jitter p50 {floor.get('jitter_p50_ms')} ms, p99 {floor.get('jitter_p99_ms')} ms, max "
-        f"{floor.get('jitter_max_ms')} ms, missed ticks {floor.get('overruns')} of {floor.get('ticks')}; seod's "
+        f"{floor.get('jitter_max_ms')} ms, missed ticks {floor.get('overruns')} of {floor.get('ticks')}"
+        + (f" (CPU steal meanwhile: {r['floor_fifo_steal_fraction']:.1%} of the machine)" if "floor_fifo_steal_fraction" in r else "")
+        + "; seod's "
         f"p99 / the floor's = {r.get('ratio_jitter_p99_to_fifo_floor')}. Without the settings: "
-        f"{'not run' if r.get('baseline_skipped') else str(r['overruns_no_rt']) + ' overruns, p99 ' + str(r['jitter_p99_ms_no_rt']) + ' ms'}.",
+        f"{'not run' if r.get('baseline_skipped') else str(r['overruns_no_rt']) + ' overruns, p99 ' + str(r['jitter_p99_ms_no_rt']) + ' ms'}"
+        + (f" (CPU steal {r['steal_fraction_no_rt']:.1%}; that drive ran last)" if r.get("steal_fraction_no_rt") is not None else "")
+        + ".",
         "",
     ]
+    if runs and all("steal_fraction" in x for x in runs):
+        cpus = r.get("cpus") or 2
+        stolen = [ms for x in runs for ms in x.get("overrun_steal_ms", [])]
+        means = [x["steal_fraction"] * cpus * 200.0 for x in runs]  # CPU ms stolen in an average 200 ms
+        lines += [
+            "**CPU steal** (`/proc/stat`, sampled every 50 ms beside each drive): the hypervisor took "
+            + ", ".join(f"{x['steal_fraction']:.1%}" for x in runs)
+            + " of the machine's CPU time in the three runs, i.e. on average "
+            + ", ".join(f"{m:.0f}" for m in means)
+            + f" CPU ms in any 200 ms (of {cpus * 200} on {cpus} CPUs). In the 200 ms before each logged overrun "
+            + ("it took " + ", ".join(f"{ms:g}" for ms in stolen) + " CPU ms." if stolen else "— no overrun was logged.")
+            + " Time the hypervisor gives to another guest is lost to every thread of this machine whatever its"
+            " priority: where an overrun coincides with a burst of steal several times the run's mean, the"
+            " cause is outside seod.",
+            "",
+        ]
     logs = [line for x in runs for line in x.get("overrun_log", [])][:6]
     if logs:
-        lines += ["Each overrun's log line names the tick's phases (wall ms, largest first):", "", "```"]
+        lines += [
+            "Each overrun's log line names the tick's phases (wall ms, largest first) and the loop thread's CPU "
+            "time in that tick (far below the wall time: it waited rather than worked):",
+            "",
+            "```",
+        ]
         lines += logs
         lines += ["```", ""]
     if runs and runs[0].get("phases"):
