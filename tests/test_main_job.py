@@ -67,6 +67,18 @@ def test_main_job_across_processes(tmp_path: Path) -> None:
             assert s.connect_ex(("127.0.0.1", port)) != 0, port
 
 
+@pytest.mark.integration
+def test_the_main_job_driven_to_the_end_of_the_road_exits_0(tmp_path: Path) -> None:
+    """seod stops itself at the plant's last frame; seo-run waits for its close (it once SIGTERMed a
+    closing seod: exit 1 after a complete drive)."""
+    config, _ = config_tree(tmp_path)
+    out = tmp_path / "out"
+    assert run_cli.main(["--config", str(config), "--out", str(out), "--duration-s", "60"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["finished"] is True and summary["collisions"] == 0
+    assert plant_summary(out / "logs" / "seo-plant.log")["truth"]["finished"] is True  # type: ignore[index]
+
+
 def plant_summary(log: Path) -> dict[str, object]:
     """The plant's last JSON line (`"event": "stopped"`): what it drove."""
     lines = [json.loads(line) for line in log.read_text().splitlines() if line.startswith("{")]

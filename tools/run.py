@@ -31,6 +31,7 @@ from pathlib import Path
 from seod_drivers.can_hub import CanHub, HubError
 from seod_drivers.can_hub_protocol import CREDENTIAL_ENV
 from seod_tools import cli
+from seod_tools.startup import CLOSE_TIMEOUT_S
 from seod_tools.supervise import Supervisor, bin_path
 
 from seod import pki
@@ -39,6 +40,7 @@ from seod.daemon import format_summary
 from seod.drivers import DriverKind, is_kind
 from seod.offload.session import ZenohConfigError, load_zenoh_config, node_security, pki_dir, roster_of
 
+SEOD_CLOSE_S = 10.0 + CLOSE_TIMEOUT_S  # a stopping seod's last tick, summary and close
 PLANT_GRACE_S = 30.0  # beyond the plant's --duration-s: its start-up and its stop, on a slow machine
 
 
@@ -104,6 +106,27 @@ def wait_ready(sock: socket.socket, problem: Callable[[], str | None], timeout_s
         if "READY=1" in message.splitlines():
             return
     raise TimeoutError(f"seod did not report READY within {timeout_s:g} s")
+
+
+def said_stopping(sock: socket.socket) -> bool:
+    """Drain seod's non-blocking NOTIFY_SOCKET (a full queue would drop its next message); whether
+    one of the messages was STOPPING=1."""
+    seen = False
+    try:
+        while True:
+            seen |= "STOPPING=1" in sock.recv(4096).decode(errors="replace").splitlines()
+    except BlockingIOError:
+        return seen
+
+
+def stopping_within(sock: socket.socket, daemon: subprocess.Popen[bytes], timeout_s: float) -> bool:
+    """Whether seod says STOPPING=1 (or exits) within `timeout_s`."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and daemon.poll() is None:
+        if said_stopping(sock):
+            return True
+        time.sleep(0.02)
+    return daemon.poll() is not None
 
 
 def child_error(log_path: Path) -> str | None:
@@ -225,7 +248,7 @@ def run_main_job(args: argparse.Namespace) -> int:
                 wait_ready(notify, child_failure, timeout_s=60.0)
             except (RuntimeError, TimeoutError) as exc:  # a child died or seod hung at start-up: relay why
                 raise start_failure(exc, group.first_death(may_finish=["seo-plant"]), logs) from None
-            notify.close()  # nothing reads it from now on; seod drops further messages
+            notify.setblocking(False)  # read on: STOPPING=1 says seod's loop has ended by itself
             plant_args = [
                 bin_path("seo-plant"),
                 *config_arg,
@@ -244,24 +267,29 @@ def run_main_job(args: argparse.Namespace) -> int:
             drive_deadline = time.monotonic() + args.duration_s + PLANT_GRACE_S
             names = ", ".join(name for name, _ in group.children)
             print(f"seo-run: {names} running (logs in {logs}); Ctrl-C stops them")
-            drive_over = False
+            drive_over = stopped_itself = False
             while seod.poll() is None and not interrupted:
                 time.sleep(0.1)
+                stopped_itself |= said_stopping(notify)
                 failure = child_failure(skip=("seod",))  # seod's own end is the loop's condition
                 if failure is not None:  # the vehicle, its bus or its edge is gone: no point driving on
                     print(f"seo-run: {failure}; stopping seod", file=sys.stderr)
                     break
                 if plant.poll() == 0:  # the plant ended the drive (end of road, or its duration)
-                    drive_over = True
+                    # At the end of the road seod sees the plant's last frame and stops itself: a SIGTERM
+                    # then could land in its interpreter's exit. Only a drive cut by the plant's duration
+                    # (no STOPPING within a second) needs one.
+                    drive_over = not (stopped_itself or stopping_within(notify, seod, 1.0))
                     break
                 if time.monotonic() > drive_deadline:
                     failure = f"seo-plant did not end the drive within {args.duration_s + PLANT_GRACE_S:g} s"
                     print(f"seo-run: {failure}; stopping seod", file=sys.stderr)
                     break
-            if (interrupted or failure or drive_over) and seod.poll() is None:
-                seod.send_signal(signal.SIGTERM)  # seod finishes its tick and writes the summary
+            if seod.poll() is None:
+                if interrupted or failure or drive_over:
+                    seod.send_signal(signal.SIGTERM)  # seod finishes its tick and writes the summary
                 with contextlib.suppress(subprocess.TimeoutExpired):
-                    seod.wait(10)  # else the supervisor kills it
+                    seod.wait(SEOD_CLOSE_S)  # its summary, recording and drivers; else the supervisor kills it
         finally:
             signal.signal(signal.SIGINT, previous)
     if not summary.exists():
