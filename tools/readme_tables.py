@@ -38,6 +38,7 @@ SENSOR_GATING = "bench/results/sensor_gating.json"
 REAL_FLEET = "bench/results/fleet_2026-12-18_load22.json"
 REAL_FLEET_QUIET = "bench/results/fleet.json"
 EVALUATION = "results/sim/results.json"
+MAIN_JOB = "bench/results/main_job.json"
 
 # Result files written before results carried their command and date: both as the commit that added the
 # file says (git log), here once instead of in the README's prose.
@@ -138,6 +139,12 @@ EXPIRATIONS = ("lipschitz", "path", "oracle")
 OUTCOMES = ("finished", "stopped", "collided", "off_road")
 
 
+def main_job_output(doc: dict[str, Any]) -> list[str]:
+    from seod.daemon import format_summary
+
+    return ["```", format_summary(doc["output"]), "```"]
+
+
 def evaluation_table(doc: dict[str, Any]) -> list[str]:
     """The §9 grid, expirations side by side (as the README has it since 2026-12-15)."""
     index = {
@@ -174,6 +181,7 @@ BLOCKS: dict[str, tuple[str, Callable[[dict[str, Any]], list[str]]]] = {
     "real-fleet": (REAL_FLEET, real_fleet_table),
     "real-fleet-quiet": (REAL_FLEET_QUIET, real_fleet_table),
     "evaluation": (EVALUATION, evaluation_table),
+    "main-job": (MAIN_JOB, main_job_output),
 }
 
 
@@ -207,10 +215,13 @@ def draw_fleet(root: Path, png: Path) -> None:
 # --- record: a command's JSON output with its command line and date -----------------------------------
 
 
-def record(out: Path, command: Sequence[str]) -> dict[str, Any]:
+def record(out: Path, command: Sequence[str], json_file: Path | None = None) -> dict[str, Any]:
+    """Run `command`; keep its last stdout line (or the JSON file it wrote, `json_file`) as "output"."""
     load_start = os.getloadavg()[0]  # what else ran: a timing figure means little without it
     result = subprocess.run(list(command), check=True, capture_output=True, text=True)
     lines = [line for line in result.stdout.splitlines() if line.strip()]
+    if json_file is not None:
+        lines = [json.dumps(json.loads(json_file.read_text(encoding="utf-8")))]
     shown = [Path(command[0]).name, *command[1:]]  # seo-eval, not .venv/bin/seo-eval
     if shown[0].startswith("python") and len(shown) > 1:
         shown[0] = ".venv/bin/python"  # a script run by the project's interpreter, as the README says
@@ -239,17 +250,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args and args[0] == "record":
         p = argparse.ArgumentParser(prog="python -m seod_tools.readme_tables record")
         p.add_argument("--out", type=Path, required=True, help="the result file to write")
+        p.add_argument("--json-file", type=Path, default=None, help="take the JSON the command wrote here "
+                       "(default: its last line on stdout)")  # fmt: skip
         p.add_argument("command", nargs=argparse.REMAINDER, help="-- the command (its last line: JSON)")
         ns = p.parse_args(args[1:])
         command = ns.command[1:] if ns.command[:1] == ["--"] else ns.command
         if not command:
             p.error("no command given (after --)")
         try:
-            record(ns.out, command)
+            record(ns.out, command, ns.json_file)
         except subprocess.CalledProcessError as exc:  # the command's own error, then its exit status
             print(f"readme_tables record: {shlex.join(command)} failed:\n{exc.stderr}", file=sys.stderr)
             return cli.EXIT_FAILED
-        except (ValueError, IndexError) as exc:  # nothing, or not JSON, on its last line
+        except (ValueError, IndexError, OSError) as exc:  # nothing, or not JSON, on its last line
             print(f"readme_tables record: {shlex.join(command)} printed no JSON: {exc}", file=sys.stderr)
             return cli.EXIT_FAILED
         print(f"wrote {ns.out}")
