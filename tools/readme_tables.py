@@ -39,6 +39,7 @@ REAL_FLEET = "bench/results/fleet_2026-12-18_load22.json"
 REAL_FLEET_QUIET = "bench/results/fleet.json"
 EVALUATION = "results/sim/results.json"
 MAIN_JOB = "bench/results/main_job.json"
+FUZZ = "bench/results/fuzz_2026-12-18.json"
 
 # Result files written before results carried their command and date: both as the commit that added the
 # file says (git log), here once instead of in the README's prose.
@@ -139,6 +140,20 @@ EXPIRATIONS = ("lipschitz", "path", "oracle")
 OUTCOMES = ("finished", "stopped", "collided", "off_road")
 
 
+def fuzz_table(doc: dict[str, Any]) -> list[str]:
+    lines = [
+        "| boundary | inputs | crashes | hangs | invariant | peak RSS | seconds | outcomes (most frequent) |",
+        "| --- | ---: | ---: | ---: | --- | ---: | ---: | --- |",
+    ]
+    for name, b in doc["boundaries"].items():
+        top = sorted(b["outcomes"].items(), key=lambda kv: -kv[1])[:3]
+        lines.append(
+            f"| `{name}` | {b['inputs']:,} | {b['crashes']} | {b['hangs']} | {b['invariant'] or 'held'} | "
+            f"{b['peak_rss_mb']} MB | {b['seconds']:g} | {', '.join(f'{k} {v:,}' for k, v in top)} |"
+        )
+    return [*lines, "", str(doc["note"])]
+
+
 def main_job_output(doc: dict[str, Any]) -> list[str]:
     from seod.daemon import format_summary
 
@@ -182,6 +197,7 @@ BLOCKS: dict[str, tuple[str, Callable[[dict[str, Any]], list[str]]]] = {
     "real-fleet-quiet": (REAL_FLEET_QUIET, real_fleet_table),
     "evaluation": (EVALUATION, evaluation_table),
     "main-job": (MAIN_JOB, main_job_output),
+    "fuzz": (FUZZ, fuzz_table),
 }
 
 
