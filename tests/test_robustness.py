@@ -470,3 +470,32 @@ def test_config_values_the_fuzzer_found_are_config_errors(tmp_path: Path, overri
     path.write_text(f"extends: default.yaml\n{override}\n")
     with pytest.raises(ConfigError):
         load_config(path)
+
+
+@pytest.mark.parametrize("depth", [65, 3000])
+def test_brackets_nested_past_the_limit_are_refused_before_pyyaml_parses_them(tmp_path: Path, depth: int) -> None:
+    """make fuzz's config boundary: 3000 nested brackets cost PyYAML's scanner 2.5 s (a "hang" at the
+    fuzzer's limit, beside other work); now a ConfigError naming the file, at once."""
+    import time
+
+    from seod.config import ConfigError
+
+    shutil.copytree(Path(__file__).parents[1] / "config", tmp_path / "config")
+    path = tmp_path / "config" / "site.yaml"
+    path.write_text(f"extends: default.yaml\nx: {'[' * depth}{']' * depth}\n")
+    started = time.process_time()
+    with pytest.raises(ConfigError, match=rf"site\.yaml.*nested {depth} deep"):
+        load_config(path)
+    assert time.process_time() - started < 0.5
+
+
+def test_brackets_within_the_limit_and_in_strings_still_load(tmp_path: Path) -> None:
+    from seod.config.loader import MAX_FLOW_DEPTH, flow_depth
+
+    text = "b: 'unclosed [ in a string'\na: " + "[" * MAX_FLOW_DEPTH + "]" * MAX_FLOW_DEPTH + "\n"
+    assert flow_depth(text) == MAX_FLOW_DEPTH + 1  # the string's bracket counts: an upper bound
+    path = tmp_path / "ok.yaml"
+    path.write_text("a: " + "[" * MAX_FLOW_DEPTH + "]" * MAX_FLOW_DEPTH + "\nb: 'a [ b ] c {d}'\n")
+    from seod.config import load_yaml
+
+    assert load_yaml(path)["b"] == "a [ b ] c {d}"

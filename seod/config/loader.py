@@ -61,6 +61,23 @@ def yaml_fields(cls: type) -> dict[str, dataclasses.Field[Any]]:
     return {f.name: f for f in dataclasses.fields(cls) if f.init and not f.metadata.get("derived", False)}
 
 
+MAX_FLOW_DEPTH = 64  # a config's lists and mappings in brackets nest a few levels deep
+
+
+def flow_depth(text: str) -> int:
+    """The deepest nesting of `[`/`{` in `text`, counted over every character (quoted or not): an
+    upper bound of the YAML flow nesting, since a bracket in a string can only add to it."""
+    depth = deepest = 0
+    for c in text:
+        if c in "[{":
+            depth += 1
+            if depth > deepest:
+                deepest = depth
+        elif c in "]}" and depth > 0:
+            depth -= 1
+    return deepest
+
+
 def load_yaml(path: Path) -> Any:
     try:
         text = path.read_text(encoding="utf-8")
@@ -68,6 +85,9 @@ def load_yaml(path: Path) -> Any:
         raise ConfigError(path, "", "a readable YAML file", exc.strerror) from None
     except UnicodeDecodeError as exc:  # found by make fuzz: a traceback, not a config error
         raise ConfigError(path, "", "UTF-8 text", f"a byte that is not UTF-8 at offset {exc.start}") from None
+    # Before PyYAML, whose scanner is quadratic in the nesting (2.5 s for 3000 levels here).
+    if text.count("[") + text.count("{") > MAX_FLOW_DEPTH and (depth := flow_depth(text)) > MAX_FLOW_DEPTH:
+        raise ConfigError(path, "", "valid YAML", f"brackets nested {depth} deep (at most {MAX_FLOW_DEPTH})")
     try:
         return yaml.safe_load(text)
     except RecursionError:  # found by make fuzz: YAML nested thousands deep

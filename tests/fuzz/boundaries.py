@@ -119,7 +119,7 @@ class _HangTimer:
         wall = time.monotonic() - self.t0
         own = wall - (_waited_s() - self.w0)
         if own >= HANG_S * 0.98 or wall >= self.STARVED_MAX_S:
-            raise Hang()
+            raise Hang(f"{own:.1f} s own time, {wall:.1f} s wall")
         signal.setitimer(signal.ITIMER_REAL, max(0.05, HANG_S - own))
 
 
@@ -311,8 +311,9 @@ class Boundary:
                 timer.start()
                 try:
                     outcome = self.feed(x)
-                except Hang:
+                except Hang as hang:  # which input, and whether it computed or was starved
                     outcome = "HANG"
+                    examples.setdefault(outcome, f"{hang}"[:200] + f" on {x!r}"[:500])
                 except Exception as exc:  # the contract broken: keep the first example
                     outcome = f"CRASH:{type(exc).__name__}"
                     examples.setdefault(outcome, f"{exc!r}"[:300] + f" on {x!r}"[:500])
