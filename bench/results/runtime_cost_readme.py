@@ -184,7 +184,8 @@ def realtime_section(r: dict[str, Any] | None) -> list[str]:
     if logs:
         lines += [
             "Each overrun's log line names the tick's phases (wall ms, largest first) and the loop thread's CPU "
-            "time in that tick (far below the wall time: it waited rather than worked):",
+            "time in that tick: CPU far below the phases' wall time means the thread waited rather than "
+            "worked; phases that add up to well under τ mean the time was lost outside the tick's own work:",
             "",
             "```",
         ]
