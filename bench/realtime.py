@@ -12,7 +12,7 @@ seod's tick jitter (wake-up lateness) p50/p99, overruns and late window ends fro
 the CPU use of each process (sampled from /proc). Baselines, measured in the same run: a bare
 Ratekeeper loop with no work for 10 s under the same load (the timing floor), and the drive without
 the settings; the ratio is the p99 jitter without over with. The machine's own floor: a bare
-Ratekeeper loop with no work under SCHED_FIFO (what the settings give the loop thread) for 20 s under
+Ratekeeper loop with no work under SCHED_FIFO (what the settings give the loop thread) for `--floor-s` (20 s) under
 the same load, its jitter and missed ticks reported, and seod's p99 as a ratio of it. `--runs K`
 repeats the drive with the settings K times in a row (the goal: 0 overruns in each); seod's per-phase
 tick timing (`phases` in its summary) and the overruns' log lines (each with its phases) are reported.
@@ -56,12 +56,20 @@ def fifo_floor(seconds: float) -> dict[str, float] | None:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))
     except (OSError, AttributeError):
         return None
+    steal: list[tuple[float, int]] = []
+    stop = threading.Event()
+    sampler = threading.Thread(target=sample_steal, args=(stop, steal), daemon=True)
+    sampler.start()
+    missed_at: list[float] = []  # wall clock of each missed tick, for the steal around it
     try:
         keeper = Ratekeeper(0.02, MonotonicClock())
         for _ in range(round(seconds / 0.02)):
-            keeper.keep_time()
+            if keeper.keep_time():
+                missed_at.append(time.time())
     finally:
         os.sched_setscheduler(0, previous[0], previous[1])
+        stop.set()
+        sampler.join()
     lags = sorted(keeper.stats.lags_s)
     return {
         "jitter_p50_ms": round(keeper.stats.percentile_ms(50), 4),
@@ -69,6 +77,8 @@ def fifo_floor(seconds: float) -> dict[str, float] | None:
         "jitter_max_ms": round(lags[-1] * 1e3, 3) if lags else 0.0,
         "overruns": keeper.stats.overruns,
         "ticks": round(seconds / 0.02),
+        "seconds": seconds,
+        "missed_steal_ms": [round(steal_ms(steal, t - 0.2, t), 1) for t in missed_at][:20],
     }
 
 
@@ -208,10 +218,13 @@ def main(argv: list[str] | None = None) -> dict[str, object]:
     parser.add_argument("--runs", type=int, default=1, help="drives with the settings, one after the other")
     parser.add_argument("--no-baseline", action="store_true", help="skip the drive without the settings")
     parser.add_argument("--json-out", type=Path)
+    parser.add_argument(
+        "--floor-s", type=float, default=20.0, help="how long the bare SCHED_FIFO floor runs (default 20 s)"
+    )
     args = parser.parse_args(argv)
     hogs: list[multiprocessing.Process] = []
     if args.load > 0:
-        deadline = time.monotonic() + 40.0 + (args.runs + 1) * (args.duration_s + 30.0)
+        deadline = time.monotonic() + 40.0 + args.floor_s + (args.runs + 1) * (args.duration_s + 30.0)
         context = multiprocessing.get_context("fork")
         hogs = [context.Process(target=hog, args=(deadline,), daemon=True) for _ in range(args.load)]
         for h in hogs:
@@ -219,7 +232,7 @@ def main(argv: list[str] | None = None) -> dict[str, object]:
     try:
         floor_p50, floor_p99 = bare_floor(10.0)
         steal0, t0 = _steal_jiffies(), time.monotonic()
-        floor_fifo = fifo_floor(20.0)
+        floor_fifo = fifo_floor(args.floor_s)
         floor_steal = (_steal_jiffies() - steal0) / TICK_S / ((time.monotonic() - t0) * (os.cpu_count() or 1))
         sleep_p99, sleep_fifo_p99 = sleep_overshoot_p99_ms(False), sleep_overshoot_p99_ms(True)
         runs = [drive(args.duration_s, "auto") for _ in range(max(1, args.runs))]
@@ -307,7 +320,7 @@ def main(argv: list[str] | None = None) -> dict[str, object]:
     )
     if floor_fifo is not None:
         print(
-            f"bare SCHED_FIFO Ratekeeper floor (20 s, same load): p50 {floor_fifo['jitter_p50_ms']} ms, p99 "
+            f"bare SCHED_FIFO Ratekeeper floor ({floor_fifo['seconds']:g} s, same load): p50 {floor_fifo['jitter_p50_ms']} ms, p99 "
             f"{floor_fifo['jitter_p99_ms']} ms, max {floor_fifo['jitter_max_ms']} ms, missed ticks "
             f"{floor_fifo['overruns']} of {floor_fifo['ticks']}; seod's p99 / floor p99 = "
             f"{result['ratio_jitter_p99_to_fifo_floor']}"

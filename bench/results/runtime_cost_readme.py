@@ -148,15 +148,23 @@ def realtime_section(r: dict[str, Any] | None) -> list[str]:
     runs = r.get("runs", [])
     floor = r.get("floor_fifo") or {}
     lines = [
-        "**Overruns** (`SEO_BENCH_DURATION_S=60 .venv/bin/python bench/realtime.py --load 2 --runs 3 --json-out "
+        "**Overruns** (`SEO_BENCH_DURATION_S=60 .venv/bin/python bench/realtime.py --load 2 --runs 3 "
+        + (f"--floor-s {floor['seconds']:g} " if floor.get("seconds", 20) != 20 else "")
+        + "--json-out "
         f"bench/results/realtime.json`; load average {r.get('load_average_1min_end')} at the end, the 2 hogs and "
         f"the drive's own processes{'' if r.get('load_average_1min_end', 99) < 5 else ' and other work on the machine'}): with the real-time settings, overruns per run "
         f"{r['overruns_per_run']} (ticks {[x['ticks'] for x in runs]}), jitter p99 "
         f"{[x['jitter_p99_ms'] for x in runs]} ms, work per tick p99 {[x['tick_work_p99_ms'] for x in runs]} ms. "
-        f"The machine's floor in the same run, a bare SCHED_FIFO Ratekeeper loop with no work for 20 s under "
+        f"The machine's floor in the same run, a bare SCHED_FIFO Ratekeeper loop with no work for "
+        f"{floor.get('seconds', 20):g} s under "
         f"the same load: jitter p50 {floor.get('jitter_p50_ms')} ms, p99 {floor.get('jitter_p99_ms')} ms, max "
         f"{floor.get('jitter_max_ms')} ms, missed ticks {floor.get('overruns')} of {floor.get('ticks')}"
         + (f" (CPU steal meanwhile: {r['floor_fifo_steal_fraction']:.1%} of the machine)" if "floor_fifo_steal_fraction" in r else "")
+        + (
+            f"; steal in the 200 ms before each missed tick: {', '.join(f'{x:g}' for x in floor['missed_steal_ms'])} CPU ms"
+            if floor.get("missed_steal_ms")
+            else ""
+        )
         + "; seod's "
         f"p99 / the floor's = {r.get('ratio_jitter_p99_to_fifo_floor')}. Without the settings: "
         f"{'not run' if r.get('baseline_skipped') else str(r['overruns_no_rt']) + ' overruns, p99 ' + str(r['jitter_p99_ms_no_rt']) + ' ms'}"
