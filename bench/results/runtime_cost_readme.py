@@ -181,13 +181,35 @@ def realtime_section(r: dict[str, Any] | None) -> list[str]:
             + ", ".join(f"{x['steal_fraction']:.1%}" for x in runs)
             + " of the machine's CPU time in the three runs, i.e. on average "
             + ", ".join(f"{m:.0f}" for m in means)
-            + f" CPU ms in any 200 ms (of {cpus * 200} on {cpus} CPUs). In the 200 ms before each logged overrun "
-            + ("it took " + ", ".join(f"{ms:g}" for ms in stolen) + " CPU ms." if stolen else "— no overrun was logged.")
+            + f" CPU ms in any 200 ms (of {cpus * 200} on {cpus} CPUs)."
+            + (
+                " In the 200 ms before each logged overrun it took " + ", ".join(f"{ms:g}" for ms in stolen) + " CPU ms."
+                if stolen
+                else " No overrun was logged."
+            )
             + " Time the hypervisor gives to another guest is lost to every thread of this machine whatever its"
             " priority: where an overrun coincides with a burst of steal several times the run's mean, the"
             " cause is outside seod.",
             "",
         ]
+    previous = _load("realtime_previous.json")
+    if previous is not None:  # the set before, with the same code: not replaced, shown beside it
+        prev_runs = previous.get("runs", [])
+        stolen = [ms for x in prev_runs for ms in x.get("overrun_steal_ms", [])]
+        lines += [
+            "**The set of runs before this one** (same command and code, on the same day; "
+            f"`bench/results/realtime_previous.json`): overruns per run {previous['overruns_per_run']}, jitter p99 "
+            f"{[x['jitter_p99_ms'] for x in prev_runs]} ms, CPU steal "
+            + ", ".join(f"{x.get('steal_fraction', float('nan')):.1%}" for x in prev_runs)
+            + (f"; steal in the 200 ms before each of its overruns: {', '.join(f'{ms:g}' for ms in stolen)} CPU ms" if stolen else "")
+            + ". So 0 overruns in three runs holds for one set and not for every set on this machine: the"
+            " remaining overruns come with the hypervisor's steal"
+            + (", and the bare floor above misses ticks too." if floor.get("overruns") else "."),
+            "",
+        ]
+        prev_logs = [line for x in prev_runs for line in x.get("overrun_log", [])][:5]
+        if prev_logs:
+            lines += ["Its overruns' log lines:", "", "```", *prev_logs, "```", ""]
     logs = [line for x in runs for line in x.get("overrun_log", [])][:6]
     if logs:
         lines += [
