@@ -49,7 +49,7 @@ class DaemonStats:
     collisions: int = 0
     off_road: int = 0
     finished: bool = False
-    run_s: float = 0.0  # clock seconds from the first tick to the end of the last one
+    run_s: float = 0.0  # clock seconds the loop ran, from its first tick to its end (0 if it died)
     source_stale_ticks: dict[str, int] = field(default_factory=dict)  # ticks each Λ' sensor was stale
 
 
@@ -242,7 +242,6 @@ class Seod:
         last_status = start
         while True:
             self.step()
-            self.stats.run_s = self.clock.now() - start
             if flags is not None and flags.reload.is_set():
                 flags.reload.clear()
                 log.warning(
@@ -284,6 +283,7 @@ class Seod:
                         format_phases(self.phase_ms),
                         cpu[-1] if cpu else 0.0,
                     )
+        self.stats.run_s = self.clock.now() - start  # once, at the end: not another clock read per tick
         if self.notifier is not None:
             self.notifier.stopping()
 
